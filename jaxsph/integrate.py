@@ -1,0 +1,199 @@
+"""Time integration: the predictor-corrector step, compiled chunks of steps, and the host loop.
+
+Structure of one compiled chunk (all static, so it vmaps without any data-dependent control flow):
+    chunk = n_blocks x block,  block = (shepard_every / rebuild_every) x sub-block,
+    sub-block = rebuild the neighbour list, then rebuild_every predictor-corrector steps;
+    the last sub-block of each block ends with the Shepard filter (every 30 steps).
+
+Time is carried as the time left to the end of the run at the chunk's start (`t_left`, set by the
+host, which keeps absolute time in float64) and the time elapsed within the chunk: a float32 clock
+summed over 10^6 steps would drift, a clock summed over one chunk does not. A step
+never overshoots: dt = min(dt_CFL, t_left), so a scene that has reached its end time stops exactly
+there while the others in its batch go on. A scene that becomes unstable keeps its last good state
+and stops (dt = 0), and its status flags say why; the others are unaffected.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from jaxsph import neighbors, status
+from jaxsph.physics.rates import Rates, compute_rates, shepard_density
+from jaxsph.state import BED, FLUID, Config, Params, State, Tags
+
+
+class Carry(NamedTuple):
+    """What a chunk carries from step to step (per scene)."""
+
+    state: State
+    t_left: jax.Array  # simulated time left until the end of the run at the chunk's start [s]
+    elapsed: jax.Array  # simulated time since the chunk's start [s]
+    flags: jax.Array  # int32 status bits
+    steps: jax.Array  # int32 steps taken with dt > 0 in this chunk
+    fail_elapsed: jax.Array  # elapsed when the scene became unstable (-1 if it did not)
+    max_count: jax.Array  # int32 largest neighbour count seen (sizes a regrown list)
+    max_cell: jax.Array  # int32 fullest grid cell seen (sizes a regrown grid)
+    accum: Any  # diagnostics accumulator pytree (or None)
+
+
+def cfl_time_step(state: State, tags: Tags, rates: Rates, params: Params, cfg: Config):
+    """dt = C min(h / (c0 + max|u|), sqrt(h / max|a|), h^2 / max(nu_0 + nu_t)) over fluid particles."""
+    fluid = (tags.kind == FLUID) & tags.active
+    h = cfg.h
+    umax = jnp.sqrt(jnp.max(jnp.where(fluid, jnp.sum(state.vel**2, -1), 0.0)))
+    amax = jnp.sqrt(jnp.max(jnp.where(fluid, jnp.sum(rates.acc**2, -1), 0.0)))
+    numax = params.nu + jnp.max(jnp.where(fluid, rates.nu_t, 0.0))
+    dt = jnp.minimum(h / (cfg.sound_speed + umax), jnp.sqrt(h / jnp.maximum(amax, 1e-30)))
+    return cfg.cfl * jnp.minimum(dt, h * h / numax)
+
+
+def _advance(state: State, base: State, rates: Rates, moving, evolving, dt):
+    """base + dt * rates for moving (fluid) particles' x and u, evolving particles' rho."""
+    pos = jnp.where(moving[:, None], base.pos + dt * state.vel, base.pos)
+    vel = jnp.where(moving[:, None], base.vel + dt * rates.acc, base.vel)
+    rho = jnp.where(evolving, base.rho + dt * rates.drho, base.rho)
+    return State(pos, vel, rho)
+
+
+def _wrap(state: State, params: Params, cfg: Config) -> State:
+    if not cfg.periodic:
+        return state
+    x = jnp.mod(state.pos[:, 0], params.length)
+    return state._replace(pos=state.pos.at[:, 0].set(x))
+
+
+def unstable_flags(state: State, tags: Tags, cfg: Config):
+    """NONFINITE, DENSITY_BOUND and LEFT_DOMAIN bits of a state."""
+    act = tags.active
+    finite = jnp.all(
+        jnp.where(act, jnp.isfinite(state.rho) & jnp.all(jnp.isfinite(state.pos), -1)
+                  & jnp.all(jnp.isfinite(state.vel), -1), True)
+    )
+    dev = jnp.max(jnp.where(act, jnp.abs(state.rho / cfg.rho0 - 1.0), 0.0))
+    z = state.pos[:, 1]
+    inside = jnp.all(jnp.where(act, (z >= cfg.z_min) & (z <= cfg.z_max), True))
+    flags = jnp.where(finite, 0, status.NONFINITE)
+    flags |= jnp.where(dev > cfg.density_bound, status.DENSITY_BOUND, 0)
+    flags |= jnp.where(inside, 0, status.LEFT_DOMAIN)
+    return flags.astype(jnp.int32)
+
+
+def make_step(cfg: Config):
+    """Returns step(state, tags, nbrs, params, t_left) -> (state, dt, rates).
+
+    One Monaghan (1989) predictor-corrector step, two evaluations of the rates:
+    phi* = phi^n + dt/2 F(phi^n);  phi** = phi^n + dt/2 F(phi*);  phi^{n+1} = 2 phi** - phi^n.
+    The time step comes from the first evaluation (CFL) or is cfg.dt, and is clipped to t_left.
+    """
+
+    def step(state: State, tags: Tags, nbrs, params: Params, t_left):
+        moving = (tags.kind == FLUID) & tags.active
+        evolving = ((tags.kind == FLUID) | (tags.kind == BED)) & tags.active
+        r0 = compute_rates(state, tags, nbrs, params, cfg)
+        if cfg.dt is None:
+            dt = cfl_time_step(state, tags, r0, params, cfg)
+        else:
+            dt = jnp.asarray(cfg.dt, state.rho.dtype)
+        dt = jnp.clip(dt, 0.0, t_left)
+        half = _advance(state, state, r0, moving, evolving, 0.5 * dt)
+        r1 = compute_rates(half, tags, nbrs, params, cfg)
+        mid = _advance(half, state, r1, moving, evolving, 0.5 * dt)
+        new = State(*(2.0 * m - s for m, s in zip(mid, state, strict=True)))
+        return _wrap(new, params, cfg), dt, r1
+
+    return step
+
+
+class Observer(NamedTuple):
+    """Diagnostics hook, accumulated inside the compiled loop.
+
+    init(state, tags, params) -> accum;
+    update(accum, state, tags, params, rates, dt, t_left) -> accum, called after every step with the
+    new state, the rates of the step's corrector evaluation, the step's dt and the time left before it.
+    """
+
+    init: Any
+    update: Any
+
+
+def make_chunk(cfg: Config, n_blocks: int, observer: Observer | None = None):
+    """Returns chunk(carry, tags, params) -> carry: n_blocks * shepard_every steps, one jit-able body.
+
+    Not jitted here, so that callers can vmap it first; see `make_runner`.
+    """
+    step = make_step(cfg)
+    m = cfg.rebuild_every
+    subs = cfg.shepard_every // m
+
+    def one_step(nbrs, tags, params):
+        def body(c: Carry, _):
+            alive = (c.flags & status.UNSTABLE) == 0
+            t_left = jnp.where(alive, c.t_left - c.elapsed, 0.0)
+            new, dt, rates = step(c.state, tags, nbrs, params, t_left)
+            bad = unstable_flags(new, tags, cfg)
+            failed_now = alive & (bad != 0)
+            new = jax.tree.map(lambda a, b: jnp.where(failed_now, a, b), c.state, new)
+            dt = jnp.where(failed_now, 0.0, dt)
+            accum = c.accum
+            if observer is not None:
+                accum = observer.update(accum, new, tags, params, rates, dt, t_left)
+            return c._replace(
+                state=new,
+                elapsed=c.elapsed + dt,
+                flags=c.flags | jnp.where(failed_now, bad, 0),
+                steps=c.steps + (dt > 0).astype(jnp.int32),
+                fail_elapsed=jnp.where(failed_now, c.elapsed, c.fail_elapsed),
+                accum=accum,
+            ), None
+
+        return body
+
+    def sub_block(c: Carry, sub_index, tags, params):
+        nbrs = neighbors.build(c.state.pos, tags.active, params.length, cfg)
+        c, _ = lax.scan(one_step(nbrs, tags, params), c, None, length=m)
+        flags = c.flags | nbrs.flags | neighbors.skin_flag(c.state.pos, nbrs, params.length, cfg)
+        # Shepard filter with this (still valid) list at the end of each block; computed every
+        # sub-block and selected, so that the body has no data-dependent branch under vmap.
+        rho_f = shepard_density(c.state, tags, nbrs, params, cfg)
+        alive = (c.flags & status.UNSTABLE) == 0
+        rho = jnp.where((sub_index == subs - 1) & alive, rho_f, c.state.rho)
+        return c._replace(
+            state=c.state._replace(rho=rho),
+            flags=flags,
+            max_count=jnp.maximum(c.max_count, nbrs.max_count),
+            max_cell=jnp.maximum(c.max_cell, nbrs.max_cell),
+        )
+
+    def chunk(c: Carry, tags: Tags, params: Params) -> Carry:
+        def body(c, k):
+            return sub_block(c, k % subs, tags, params), None
+
+        zero_i = jnp.zeros((), jnp.int32)
+        c = c._replace(
+            elapsed=jnp.zeros_like(c.elapsed), steps=zero_i, max_count=zero_i, max_cell=zero_i
+        )
+        c, _ = lax.scan(body, c, jnp.arange(n_blocks * subs))
+        return c
+
+    return chunk
+
+
+def init_carry(state: State, tags: Tags, params: Params, t_left, observer: Observer | None = None):
+    """The carry of a single scene at the start of a run (vmap it for a batch)."""
+    dtype = state.rho.dtype
+    zero_i = jnp.zeros((), jnp.int32)
+    return Carry(
+        state=state,
+        t_left=jnp.asarray(t_left, dtype),
+        elapsed=jnp.zeros((), dtype),
+        flags=zero_i,
+        steps=zero_i,
+        fail_elapsed=jnp.full((), -1.0, dtype),
+        max_count=zero_i,
+        max_cell=zero_i,
+        accum=None if observer is None else observer.init(state, tags, params),
+    )

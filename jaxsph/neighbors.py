@@ -1,0 +1,157 @@
+"""Dense cell-grid neighbour search, built inside jit, giving a fixed-width neighbour list.
+
+The grid covers a fixed box with cells of side >= the list cutoff (2h + skin). Along a periodic x
+the cell side is L / floor(L / cutoff), so the cells tile the period exactly and L may be a traced
+parameter (changing the depth or length of a scene does not recompile). Each cell holds at most
+`cell_capacity` particles; the list holds at most `max_neighbors` per particle. Both overflows are
+returned as bit flags (jax-md's `did_buffer_overflow` idea), never silently truncated without a flag.
+
+Construction: sort the particles by cell id, find each cell's slice by binary search, read the
+3 x 3 cells around each particle into a candidate block, keep those within the cutoff, and compact
+them to the fixed width with a cumulative-sum scatter.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph import status
+from jaxsph.state import Config
+
+
+class NeighborList(NamedTuple):
+    """Fixed-width neighbour list.
+
+    Attributes:
+      idx: int32 [N, K] neighbour indices, padded with the sentinel N.
+      ref_pos: [N, 2] positions when the list was built (for the skin check).
+      flags: int32 scalar, status.CELL_OVERFLOW | status.NEIGHBOR_OVERFLOW as they occurred.
+      max_count: int32 scalar, the largest neighbour count found (to size a regrown list).
+      max_cell: int32 scalar, the fullest cell's count (to size a regrown grid).
+    """
+
+    idx: jax.Array
+    ref_pos: jax.Array
+    flags: jax.Array
+    max_count: jax.Array
+    max_cell: jax.Array
+
+
+def minimum_image(dx, length, periodic: bool):
+    """Wraps x-separations into [-L/2, L/2] on a periodic axis."""
+    if not periodic:
+        return dx
+    return dx - length * jnp.round(dx / length)
+
+
+def cells_along_x(length, cfg: Config):
+    """Number of cells used along x for a traced length (at least 3, at most cfg.nx_cells)."""
+    n = jnp.floor(length / cfg.cutoff).astype(jnp.int32)
+    return jnp.clip(n, 3, cfg.nx_cells)
+
+
+def cell_coordinates(pos, length, cfg: Config):
+    """Integer cell coordinates (ix, iz) of each particle, clamped into the grid."""
+    nxu = cells_along_x(length, cfg)
+    x = pos[:, 0]
+    if cfg.periodic:
+        csx = length / nxu
+        x = jnp.mod(x, length)
+    else:
+        csx = cfg.cutoff
+    ix = jnp.clip(jnp.floor(x / csx).astype(jnp.int32), 0, nxu - 1)
+    iz = jnp.floor((pos[:, 1] - cfg.z_min) / cfg.cutoff).astype(jnp.int32)
+    iz = jnp.clip(iz, 0, cfg.nz_cells - 1)
+    return ix, iz, nxu
+
+
+def build(pos, active, length, cfg: Config) -> NeighborList:
+    """Builds the neighbour list of all active particles.
+
+    Args:
+      pos: positions [N, 2].
+      active: bool [N]; inactive slots neither have nor are neighbours.
+      length: periodic length L (traced scalar).
+      cfg: static configuration (grid shape, capacities, cutoff).
+    """
+    n = pos.shape[0]
+    cap, k_max = cfg.cell_capacity, cfg.max_neighbors
+    nz = cfg.nz_cells
+    n_cells = cfg.nx_cells * nz
+
+    ix, iz, nxu = cell_coordinates(pos, length, cfg)
+    cell = jnp.where(active, ix * nz + iz, n_cells)
+    order = jnp.argsort(cell)
+    sorted_cell = cell[order]
+    ids = jnp.arange(n_cells + 1, dtype=cell.dtype)
+    start = jnp.searchsorted(sorted_cell, ids, side="left")
+    count = jnp.searchsorted(sorted_cell, ids, side="right") - start
+    count = count.at[n_cells].set(0)  # the sentinel cell is always empty
+    max_cell = jnp.max(count)
+    slot = jnp.arange(cap)
+    table = jnp.where(
+        slot[None, :] < count[:, None], order[jnp.clip(start[:, None] + slot, 0, n - 1)], n
+    )  # [n_cells + 1, cap]
+
+    offsets = jnp.array([-1, 0, 1], dtype=jnp.int32)
+    nix = ix[:, None] + offsets  # [N, 3]
+    if cfg.periodic:
+        nix_ok = jnp.ones_like(nix, dtype=bool)
+        nix = jnp.mod(nix, nxu)
+    else:
+        nix_ok = (nix >= 0) & (nix < cfg.nx_cells)
+    niz = iz[:, None] + offsets
+    niz_ok = (niz >= 0) & (niz < nz)
+    ncell = nix[:, :, None] * nz + niz[:, None, :]
+    ncell = jnp.where(nix_ok[:, :, None] & niz_ok[:, None, :], ncell, n_cells)
+    cand = table[ncell.reshape(n, 9)].reshape(n, 9 * cap)
+
+    cand_safe = jnp.minimum(cand, n - 1)
+    dx = minimum_image(pos[:, None, 0] - pos[cand_safe, 0], length, cfg.periodic)
+    dz = pos[:, None, 1] - pos[cand_safe, 1]
+    r2 = dx * dx + dz * dz
+    ok = (cand < n) & (cand != jnp.arange(n)[:, None]) & (r2 < cfg.cutoff**2) & active[:, None]
+
+    rank = jnp.cumsum(ok, axis=1, dtype=jnp.int32) - 1
+    counts = rank[:, -1] + 1
+    target = jnp.where(ok & (rank < k_max), rank, k_max)  # column k_max is a dump
+    rows = jnp.broadcast_to(jnp.arange(n)[:, None], cand.shape)
+    idx = jnp.full((n, k_max + 1), n, dtype=jnp.int32).at[rows, target].set(cand)[:, :k_max]
+
+    flags = jnp.where(max_cell > cap, status.CELL_OVERFLOW, 0) | jnp.where(
+        jnp.max(counts) > k_max, status.NEIGHBOR_OVERFLOW, 0
+    )
+    return NeighborList(
+        idx=idx,
+        ref_pos=pos,
+        flags=flags.astype(jnp.int32),
+        max_count=jnp.max(counts).astype(jnp.int32),
+        max_cell=max_cell.astype(jnp.int32),
+    )
+
+
+def skin_flag(pos, nbrs: NeighborList, length, cfg: Config):
+    """status.SKIN_EXCEEDED if a particle moved more than skin / 2 since the list was built."""
+    dx = minimum_image(pos[:, 0] - nbrs.ref_pos[:, 0], length, cfg.periodic)
+    dz = pos[:, 1] - nbrs.ref_pos[:, 1]
+    moved2 = jnp.max(dx * dx + dz * dz)
+    return jnp.where(moved2 > (0.5 * cfg.skin * cfg.dp) ** 2, status.SKIN_EXCEEDED, 0).astype(
+        jnp.int32
+    )
+
+
+def brute_force(pos, active, length, radius, periodic: bool) -> np.ndarray:
+    """Reference all-pairs search on the host: bool [N, N], True where 0 < |r_ab| < radius."""
+    pos = np.asarray(pos, dtype=np.float64)
+    act = np.asarray(active)
+    dx = pos[:, None, 0] - pos[None, :, 0]
+    if periodic:
+        dx = dx - float(length) * np.round(dx / float(length))
+    dz = pos[:, None, 1] - pos[None, :, 1]
+    near = dx * dx + dz * dz < radius * radius
+    np.fill_diagonal(near, False)
+    return near & act[:, None] & act[None, :]

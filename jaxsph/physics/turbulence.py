@@ -1,0 +1,88 @@
+"""Sub-particle-scale turbulence: eddy viscosity models and the SPS stress (Eqs. 4 to 10).
+
+These are pointwise functions of the velocity gradient and the elevation, shared by the particle
+solver and the reduced column models so that both use exactly the same closure.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+KAPPA = 0.41  # von Karman constant
+TURBULENCE_MODELS = ("mixing-length", "smagorinsky", "none")
+
+
+def check_turbulence_model(name: str) -> str:
+    if name not in TURBULENCE_MODELS:
+        raise ValueError(f"unknown turbulence model {name!r}; expected one of {TURBULENCE_MODELS}")
+    return name
+
+
+def mixing_length(z, depth, wake=0.0):
+    """Mixing length of Nezu & Rodi (1986), Eq. 9, and its wake-free form, Eq. 10.
+
+    l_m / H = kappa sqrt(1 - xi) / (1 / xi + pi Pi sin(pi xi)),  xi = z / H.
+    With Pi = 0 this is l_m = kappa z sqrt(1 - z / H) (Eq. 10). l_m = 0 outside 0 < z < H.
+
+    Args:
+      z: elevations above the numerical bed, any shape [m].
+      depth: flow depth H [m].
+      wake: Coles' wake parameter Pi [-].
+    """
+    xi = z / depth
+    inside = (xi > 0.0) & (xi < 1.0)
+    xi_s = jnp.where(inside, xi, 0.5)
+    lm = depth * KAPPA * jnp.sqrt(1.0 - xi_s) / (1.0 / xi_s + np.pi * wake * jnp.sin(np.pi * xi_s))
+    return jnp.where(inside, lm, 0.0)
+
+
+def strain_rate_magnitude(dudx, dudz, dwdx, dwdz, eps=1e-30):
+    """|S| = sqrt(2 S_ij S_ij) (the spec's **Choice**), equal to |du/dz| in simple shear.
+
+    The small eps keeps the gradient of the square root finite at zero strain.
+    """
+    sxz = 0.5 * (dudz + dwdx)
+    s2 = dudx * dudx + dwdz * dwdz + 2.0 * sxz * sxz
+    return jnp.sqrt(2.0 * s2 + eps)
+
+
+def eddy_viscosity(model: str, strain, z, *, depth, dp, wake=0.0, cs=0.15):
+    """Eddy viscosity nu_t [m^2/s] of the chosen model.
+
+    - "mixing-length": nu_t = l_m^2 |S| (Eq. 8) with l_m from Eq. 9 / 10.
+    - "smagorinsky": nu_t = (C_s Delta)^2 |S| (Eq. 7), Delta = d_p.
+    - "none": nu_t = 0.
+
+    Args:
+      model: one of TURBULENCE_MODELS (static).
+      strain: |S| [1/s], any shape.
+      z: elevations [m], same shape as strain.
+    """
+    if model == "mixing-length":
+        lm = mixing_length(z, depth, wake)
+        return lm * lm * strain
+    elif model == "smagorinsky":
+        return (cs * dp) ** 2 * strain
+    elif model == "none":
+        return jnp.zeros_like(strain)
+    else:
+        raise ValueError(f"unknown turbulence model {model!r}; expected one of {TURBULENCE_MODELS}")
+
+
+def sps_stress_over_rho(nu_t, dudx, dudz, dwdx, dwdz):
+    """tau_ij / rho = 2 nu_t S_ij - (2/3) k delta_ij (Eq. 4), k = nu_t (du_i/dx_i + du_j/dx_j) (Eq. 6).
+
+    Eq. 6 is implemented as printed (the spec's **Choice**): k = 2 nu_t div(u), which is near zero in
+    nearly incompressible flow (`tests/test_turbulence.py` checks that it stays negligible).
+
+    Returns:
+      (txx, txz, tzz): the three independent components of tau / rho [m^2/s^2].
+    """
+    div = dudx + dwdz
+    k = nu_t * 2.0 * div
+    iso = (2.0 / 3.0) * k
+    txx = 2.0 * nu_t * dudx - iso
+    tzz = 2.0 * nu_t * dwdz - iso
+    txz = nu_t * (dudz + dwdx)
+    return txx, txz, tzz

@@ -1,0 +1,204 @@
+"""Scene builders: lattice placement, dummy-particle walls, hydrostatic density, padding.
+
+A `Scene` bundles the initial `State`, the `Tags`, the traced `Params` and the static `Config`.
+
+**Choice (lattice):** the fluid sits on a lattice of n_z = round(H / d_p) rows at z = k dz,
+k = 1..n_z, with dz = H / n_z, and n_x = round(L / d_p) columns at x = (i + 1/2) dx, dx = L / n_x;
+the three bed rows sit at z = 0, -dz, -2dz. Each particle has mass rho_0 dx dz. The water above the
+bed therefore weighs exactly rho_0 H per unit area, so the bed shear stress is rho g H S0 (Eq. 22)
+whatever d_p, and the period is tiled exactly. When H / d_p and L / d_p are integers this is the
+spec's square lattice with m = rho_0 d_p^2; otherwise the rows are up to a few per cent apart from
+d_p, and the kernel still uses h = 1.2 d_p.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph.physics.pressure import hydrostatic_density
+from jaxsph.state import BED, FLUID, GRAVITY, NU0, RHO0, Config, Params, State, Tags, make_params
+
+MIN_ROWS = 10  # fewest particles over the depth that the solver accepts
+BED_ROWS = 3
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """Initial condition and configuration of one scene (host object, not a pytree)."""
+
+    state: State
+    tags: Tags
+    params: Params
+    cfg: Config
+    n_particles: int  # active particles (capacity may be larger)
+
+    def with_cfg(self, **changes) -> Scene:
+        return dataclasses.replace(self, cfg=self.cfg.replace(**changes))
+
+
+def _lattice(nx, dx, rows_z):
+    x = (np.arange(nx) + 0.5) * dx
+    xx, zz = np.meshgrid(x, np.asarray(rows_z), indexing="xy")
+    return np.stack([xx.ravel(), zz.ravel()], -1)
+
+
+def _grid_box(length, z_lo, z_hi, cfg_kw, dp):
+    probe = Config(dp=dp, capacity=1, nx_cells=3, nz_cells=1, z_min=0.0, **cfg_kw)
+    cut = probe.cutoff
+    z_min = z_lo - cut
+    nz = int(np.ceil((z_hi + cut - z_min) / cut))
+    nx = int(np.floor(length / cut))
+    return nx, nz, z_min
+
+
+def check_channel(*, depth, slope, rd, dp, sphere_diameter, length):
+    """Eager checks of a channel's inputs, before anything is compiled; raises ValueError."""
+    if not np.isfinite(depth) or depth <= 0:
+        raise ValueError(f"depth H = {depth} m must be positive (e.g. --depth 0.05)")
+    if not np.isfinite(slope) or slope < 0 or slope >= 1:
+        raise ValueError(f"slope S0 = {slope} must lie in [0, 1) (e.g. --slope 0.004)")
+    if not np.isfinite(dp) or dp <= 0:
+        raise ValueError(f"d_p = {dp} m must be positive (e.g. --dp 0.002)")
+    if sphere_diameter <= 0:
+        raise ValueError(f"sphere diameter d_s = {sphere_diameter} m must be positive")
+    if not (0.0 < rd <= sphere_diameter):
+        raise ValueError(
+            f"R_d = {rd} m lies outside (0, d_s] = (0, {sphere_diameter}]; the roughness zone"
+            " cannot be thicker than one sphere"
+        )
+    if rd >= depth:
+        raise ValueError(f"R_d = {rd} m must be smaller than the depth H = {depth} m")
+    rows = int(round(depth / dp))
+    if rows < MIN_ROWS:
+        raise ValueError(
+            f"d_p = {dp} m gives {rows} particles over H = {depth} m; at least {MIN_ROWS} are"
+            f" needed, so use d_p <= {depth / MIN_ROWS:.4g} m"
+        )
+    if length is not None and length <= 0:
+        raise ValueError(f"domain length L = {length} m must be positive")
+
+
+def channel(
+    *,
+    depth: float,
+    slope: float,
+    rd: float,
+    dp: float,
+    length: float | None = None,
+    sphere_diameter: float = 0.024,
+    cd: float = 1.0,
+    nu: float = NU0,
+    wake: float = 0.0,
+    velocity: Callable[[np.ndarray], np.ndarray] | None = None,
+    capacity: int | None = None,
+    length_max: float | None = None,
+    depth_max: float | None = None,
+    dtype=None,
+    **cfg_kw,
+) -> Scene:
+    """A periodic, uniform open channel over a dummy-particle bed (spec sections 1 and 5).
+
+    Args:
+      depth, slope, rd, dp: H [m], S0 [-], R_d [m], d_p [m].
+      length: domain length L [m], default 4 H.
+      sphere_diameter, cd, nu, wake: d_s [m], C_d, nu_0 [m^2/s], Coles' Pi.
+      velocity: initial streamwise velocity u(z) [m/s] as a function of z (None: at rest).
+      capacity: padded particle count N_max (default: the particle count).
+      length_max, depth_max: size the neighbour grid for the largest scene of a batch.
+      dtype: float dtype of the arrays (default: JAX's default float).
+      **cfg_kw: further `Config` fields (turbulence, sound_speed, cfl, dt, ...).
+    """
+    length = 4.0 * depth if length is None else length
+    check_channel(depth=depth, slope=slope, rd=rd, dp=dp, sphere_diameter=sphere_diameter,
+                  length=length)
+    nx, nzf = int(round(length / dp)), int(round(depth / dp))
+    dx, dz = length / nx, depth / nzf
+    fluid = _lattice(nx, dx, dz * np.arange(1, nzf + 1))
+    bed = _lattice(nx, dx, -dz * np.arange(BED_ROWS))
+    u = np.zeros(len(fluid)) if velocity is None else np.asarray(velocity(fluid[:, 1]), float)
+    vel_f = np.stack([u, np.zeros_like(u)], -1)
+    return _assemble(
+        fluid=fluid, fluid_vel=vel_f, walls=bed, mass=RHO0 * dx * dz,
+        depth=depth, slope=slope, rd=rd, dp=dp, length=length, sphere_diameter=sphere_diameter,
+        cd=cd, nu=nu, wake=wake, g=GRAVITY, body_force=(0.0, 0.0), capacity=capacity,
+        box=(length_max or length, -dz * (BED_ROWS - 1), (depth_max or depth) * 1.5),
+        dtype=dtype, cfg_kw=cfg_kw,
+    )
+
+
+def _assemble(*, fluid, fluid_vel, walls, mass, depth, slope, rd, dp, length, sphere_diameter,
+              cd, nu, wake, g, body_force, capacity, box, dtype, cfg_kw):
+    n = len(fluid) + len(walls)
+    capacity = n if capacity is None else int(capacity)
+    if capacity < n:
+        raise ValueError(f"capacity {capacity} is smaller than the {n} particles of the scene")
+    length_box, z_lo, z_hi = box
+    nx_cells, nz_cells, z_min = _grid_box(length_box, z_lo, z_hi, cfg_kw, dp)
+    cfg = Config(dp=dp, capacity=capacity, nx_cells=nx_cells, nz_cells=nz_cells, z_min=z_min,
+                 **cfg_kw)
+    pos = np.zeros((capacity, 2))
+    pos[:, 1] = z_min
+    pos[: len(fluid)] = fluid
+    pos[len(fluid) : n] = walls
+    vel = np.zeros((capacity, 2))
+    vel[: len(fluid)] = fluid_vel
+    g_normal = g * np.cos(np.arctan(slope))
+    rho = np.full(capacity, cfg.rho0)
+    rho[:n] = hydrostatic_density(pos[:n, 1], depth=depth, g_normal=g_normal, rho0=cfg.rho0,
+                                  c0=cfg.sound_speed)
+    kind = np.full(capacity, FLUID, np.int32)
+    kind[len(fluid) : n] = BED
+    active = np.arange(capacity) < n
+    dtype = dtype or jnp.zeros(()).dtype
+    state = State(jnp.asarray(pos, dtype), jnp.asarray(vel, dtype), jnp.asarray(rho, dtype))
+    tags = Tags(jnp.asarray(kind), jnp.asarray(active))
+    params = make_params(rd=rd, slope=slope, depth=depth, length=length, mass=mass, cd=cd,
+                         sphere_diameter=sphere_diameter, nu=nu, wake=wake, g=g,
+                         body_force=body_force, dtype=dtype)
+    return Scene(state=state, tags=tags, params=params, cfg=cfg, n_particles=n)
+
+
+def poiseuille(*, width: float, dp: float, length: float, body_force: float, nu: float,
+               dtype=None, **cfg_kw) -> Scene:
+    """Plane Poiseuille flow between two dummy-particle walls, driven by a body force along x.
+
+    Wall rows (three each) sit at z = 0, -dz, -2dz and z = D, D + dz, D + 2dz; the fluid rows at
+    z = k dz, k = 1..n - 1, with dz = D / n. No gravity, no turbulence, no drag. Steady solution:
+    u(z) = f z (D - z) / (2 nu).
+    """
+    nx, nz = int(round(length / dp)), int(round(width / dp))
+    dx, dz = length / nx, width / nz
+    fluid = _lattice(nx, dx, dz * np.arange(1, nz))
+    walls = np.concatenate([_lattice(nx, dx, -dz * np.arange(BED_ROWS)),
+                            _lattice(nx, dx, width + dz * np.arange(BED_ROWS))])
+    cfg_kw = {"turbulence": "none", "drag": False, **cfg_kw}
+    return _assemble(
+        fluid=fluid, fluid_vel=np.zeros_like(fluid), walls=walls, mass=RHO0 * dx * dz,
+        depth=width, slope=0.0, rd=0.5 * dp, dp=dp, length=length, sphere_diameter=dp,
+        cd=0.0, nu=nu, wake=0.0, g=0.0, body_force=(body_force, 0.0), capacity=None,
+        box=(length, -dz * (BED_ROWS - 1), width + dz * (BED_ROWS - 1)), dtype=dtype, cfg_kw=cfg_kw,
+    )
+
+
+def slab(*, thickness: float, dp: float, length: float, velocity: np.ndarray | None = None,
+         nu: float = NU0, dtype=None, **cfg_kw) -> Scene:
+    """A free slab of fluid, periodic in x, no walls, no gravity, no drag (for conservation tests).
+
+    Args:
+      velocity: optional initial velocities [n, 2] of the slab's particles.
+    """
+    nx, nz = int(round(length / dp)), int(round(thickness / dp))
+    dx, dz = length / nx, thickness / nz
+    fluid = _lattice(nx, dx, dz * (np.arange(nz) + 0.5))
+    vel = np.zeros_like(fluid) if velocity is None else np.asarray(velocity)
+    cfg_kw = {"drag": False, **cfg_kw}
+    return _assemble(
+        fluid=fluid, fluid_vel=vel, walls=np.zeros((0, 2)), mass=RHO0 * dx * dz,
+        depth=thickness, slope=0.0, rd=0.5 * dp, dp=dp, length=length, sphere_diameter=dp,
+        cd=0.0, nu=nu, wake=0.0, g=0.0, body_force=(0.0, 0.0), capacity=None,
+        box=(length, -thickness, 2.0 * thickness), dtype=dtype, cfg_kw=cfg_kw,
+    )

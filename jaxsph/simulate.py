@@ -1,0 +1,177 @@
+"""The host loop: compiled chunks of steps, capacity regrowth with reruns, progress, failures.
+
+    result = simulate(scene, duration=1.0)                      # one scene
+    result = simulate(batch, duration=1.0)                      # a vmapped batch (see batch.py)
+
+Between chunks the host checks the status flags. A capacity flag (cell or neighbour overflow, a
+particle outrunning the skin) means the chunk's results are invalid: the host grows the capacity
+(or rebuilds the list more often), recompiles, and reruns the chunk from its start, so nothing
+computed before is lost. Instability flags stop that scene at its last good state; `check_stable`
+turns them into an error that says at which step and time and why.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import numpy as np
+
+from jaxsph import status
+from jaxsph.integrate import Carry, Observer, init_carry, make_chunk
+from jaxsph.state import Config, Params, State, Tags
+
+
+class UnstableRunError(RuntimeError):
+    """Raised by `check_stable` when a scene blew up; carries the step, time and cause."""
+
+    def __init__(self, message, *, step, time, flags):
+        super().__init__(message)
+        self.step, self.time, self.flags = step, time, flags
+
+
+class Result(NamedTuple):
+    """Outcome of `simulate` (arrays have a leading batch axis for a batch)."""
+
+    state: State
+    time: np.ndarray  # simulated time reached [s], float64
+    steps: np.ndarray  # steps taken
+    flags: np.ndarray  # status bits (0 = ok)
+    fail_time: np.ndarray  # time at which the scene became unstable (nan if it did not)
+    fail_step: np.ndarray  # step at which it became unstable (-1 if it did not)
+    accum: Any  # diagnostics accumulator
+    cfg: Config  # the configuration finally used (capacities may have grown)
+    wall: float  # wall-clock seconds, compilation included
+    regrowths: int  # how many chunks were rerun with more capacity
+
+
+@functools.lru_cache(maxsize=64)
+def compiled_chunk(cfg: Config, n_blocks: int, observer: Observer | None, batched: bool):
+    """The jitted (and, for a batch, vmapped) chunk; cached per static configuration."""
+    fn = make_chunk(cfg, n_blocks, observer)
+    if batched:
+        fn = jax.vmap(fn)
+    return jax.jit(fn, donate_argnums=())
+
+
+def grow(cfg: Config, carry: Carry, flags: int) -> Config:
+    """A configuration with room for what overflowed (the host's response to capacity flags)."""
+    changes = {}
+    if flags & status.CELL_OVERFLOW:
+        need = int(np.max(np.asarray(carry.max_cell)))
+        changes["cell_capacity"] = max(need + 2, cfg.cell_capacity + 2)
+    if flags & status.NEIGHBOR_OVERFLOW:
+        need = int(np.max(np.asarray(carry.max_count)))
+        changes["max_neighbors"] = max(need + 4, cfg.max_neighbors + 4)
+    if flags & status.SKIN_EXCEEDED:
+        divisors = [d for d in range(1, cfg.rebuild_every) if cfg.shepard_every % d == 0]
+        if divisors:
+            changes["rebuild_every"] = divisors[-1]
+        else:
+            changes["skin"] = cfg.skin * 1.5
+    if flags & status.BUFFER_EXHAUSTED:
+        raise RuntimeError("inflow buffer exhausted; rebuild the scene with a larger capacity")
+    return cfg.replace(**changes)
+
+
+def simulate(
+    scene,
+    *,
+    duration: float,
+    observer: Observer | None = None,
+    blocks_per_chunk: int = 4,
+    callback: Callable[[dict], None] | None = None,
+    max_regrowths: int = 8,
+    carry: Carry | None = None,
+    time_offset=0.0,
+) -> Result:
+    """Advances a scene (or a batch) by `duration` seconds of simulated time.
+
+    Args:
+      scene: a `Scene` or `Batch` (anything with state, tags, params, cfg; batched if params.rd
+        has a batch axis).
+      duration: simulated time to run [s].
+      observer: diagnostics accumulated inside the loop.
+      blocks_per_chunk: chunk length in units of shepard_every steps (host checks between chunks).
+      callback: called after each accepted chunk with a dict (time, steps, wall, flags, carry).
+      max_regrowths: give up after this many capacity regrowths.
+      carry: resume from this carry (e.g. a checkpoint) instead of the scene's initial state.
+      time_offset: simulated time already run before `carry` (float or per-scene array) [s].
+    """
+    if duration <= 0:
+        raise ValueError(f"duration = {duration} s must be positive")
+    cfg: Config = scene.cfg
+    tags: Tags = scene.tags
+    params: Params = scene.params
+    batched = np.ndim(params.rd) > 0
+    start = time.perf_counter()
+    if carry is None:
+        init = functools.partial(init_carry, observer=observer)
+        carry = (jax.vmap(init, in_axes=(0, 0, 0, None)) if batched else init)(
+            scene.state, tags, params, duration
+        )
+    shape = np.shape(params.rd)
+    t_now = np.broadcast_to(np.asarray(time_offset, np.float64), shape).copy()
+    t_end = t_now + duration
+    steps = np.zeros(shape, np.int64)
+    flags_all = np.zeros(shape, np.int64)
+    fail_time = np.full(shape, np.nan)
+    fail_step = np.full(shape, -1, np.int64)
+    regrowths = 0
+    while True:
+        running = (t_end - t_now > 1e-12 * np.maximum(1.0, t_end)) & (
+            (flags_all & status.UNSTABLE) == 0
+        )
+        if not running.any():
+            break
+        t_left = np.where(running, t_end - t_now, 0.0)
+        carry = carry._replace(t_left=jax.numpy.asarray(t_left, carry.t_left.dtype))
+        fn = compiled_chunk(cfg, blocks_per_chunk, observer, batched)
+        new = fn(carry, tags, params)
+        flags = np.asarray(new.flags)
+        cap = int(np.bitwise_or.reduce(flags.ravel() & status.CAPACITY)) if flags.size else 0
+        if cap:
+            regrowths += 1
+            if regrowths > max_regrowths:
+                raise RuntimeError(f"capacity still short after {max_regrowths} regrowths: "
+                                   f"{status.describe(cap)}")
+            cfg = grow(cfg, new, cap)
+            continue  # rerun the same chunk from its start with the larger configuration
+        elapsed = np.asarray(new.elapsed, np.float64)
+        new_fail = ((flags & status.UNSTABLE) != 0) & ((flags_all & status.UNSTABLE) == 0)
+        fe = np.asarray(new.fail_elapsed, np.float64)
+        fail_time = np.where(new_fail, t_now + np.maximum(fe, 0.0), fail_time)
+        stp = np.asarray(new.steps)
+        fail_step = np.where(new_fail, steps + stp, fail_step)
+        steps += stp
+        t_now = t_now + elapsed
+        flags_all |= flags
+        carry = new
+        if callback is not None:
+            callback({"time": t_now.copy(), "steps": steps.copy(), "flags": flags_all.copy(),
+                      "wall": time.perf_counter() - start, "carry": carry, "cfg": cfg})
+    jax.block_until_ready(carry.state)
+    return Result(state=carry.state, time=t_now, steps=steps, flags=flags_all,
+                  fail_time=fail_time, fail_step=fail_step, accum=carry.accum, cfg=cfg,
+                  wall=time.perf_counter() - start, regrowths=regrowths)
+
+
+def check_stable(result: Result) -> Result:
+    """Raises UnstableRunError naming the step, time and cause if any scene became unstable."""
+    flags = np.atleast_1d(result.flags)
+    bad = np.flatnonzero(flags & status.UNSTABLE)
+    if bad.size:
+        i = int(bad[0])
+        step = int(np.atleast_1d(result.fail_step)[i])
+        t = float(np.atleast_1d(result.fail_time)[i])
+        which = f"scene {i} of the batch" if np.ndim(result.flags) else "the run"
+        raise UnstableRunError(
+            f"{which} became unstable at step {step}, t = {t:.6g} s: "
+            f"{status.describe(int(flags[i]) & status.UNSTABLE)}. Try a smaller --cfl or a larger "
+            "--sound-speed.",
+            step=step, time=t, flags=int(flags[i]),
+        )
+    return result

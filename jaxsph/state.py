@@ -1,0 +1,217 @@
+"""Particle state, particle tags, traced physical parameters and the static configuration.
+
+- `State` holds what is differentiated (positions, velocities, densities), all floating point.
+- `Tags` holds what is not (particle kind, active mask), kept apart so that gradients never see
+  integers.
+- `Params` holds every physical parameter that may be swept, vmapped or differentiated; each is a
+  JAX array, never a Python float.
+- `Config` is frozen and hashable: everything that fixes shapes or code paths. It is a static
+  argument of the compiled functions, so changing it recompiles and changing `Params` does not.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph.physics.turbulence import check_turbulence_model
+
+# particle kinds
+FLUID = 0
+BED = 1  # fixed dummy particles (bed or wall), zero velocity, density by Eq. 16
+INFLOW = 2  # inflow buffer particles (equations not solved)
+OUTFLOW = 3  # outflow buffer particles (equations not solved)
+
+RHO0 = 1000.0  # reference density of water [kg/m^3]
+NU0 = 1.0e-6  # kinematic viscosity of water [m^2/s]
+GRAVITY = 9.81  # [m/s^2]
+
+
+class State(NamedTuple):
+    """Differentiable particle state; padded to the capacity N_max.
+
+    Attributes:
+      pos: positions [N, 2] (x downstream, z bed-normal) [m].
+      vel: velocities [N, 2] [m/s].
+      rho: densities [N] [kg/m^3].
+    """
+
+    pos: jax.Array
+    vel: jax.Array
+    rho: jax.Array
+
+
+class Tags(NamedTuple):
+    """Non-differentiable particle tags; padded slots have active = False.
+
+    Attributes:
+      kind: int32 [N], FLUID, BED, INFLOW or OUTFLOW.
+      active: bool [N].
+    """
+
+    kind: jax.Array
+    active: jax.Array
+
+
+class Params(NamedTuple):
+    """Traced physical parameters (scalars, or leading batch axis under vmap).
+
+    Attributes:
+      rd: effective roughness height R_d [m].
+      slope: bed slope S0 = tan(theta) [-].
+      depth: flow depth H above the numerical bed [m].
+      length: periodic domain length L [m].
+      mass: particle mass per unit width [kg/m].
+      cd: drag coefficient C_d [-].
+      sphere_diameter: d_s [m].
+      nu: laminar kinematic viscosity nu_0 [m^2/s].
+      wake: Coles' wake parameter Pi of the mixing length [-].
+      cs: Smagorinsky constant C_s [-].
+      g: gravity magnitude [m/s^2]; it acts as g (sin theta, -cos theta).
+      body_force: extra body acceleration [2] [m/s^2] (zero for open-channel flow).
+    """
+
+    rd: jax.Array
+    slope: jax.Array
+    depth: jax.Array
+    length: jax.Array
+    mass: jax.Array
+    cd: jax.Array
+    sphere_diameter: jax.Array
+    nu: jax.Array
+    wake: jax.Array
+    cs: jax.Array
+    g: jax.Array
+    body_force: jax.Array
+
+    @property
+    def gravity(self):
+        """Gravity on the tilted axes, g (sin theta, -cos theta) with tan theta = S0, plus body_force."""
+        theta = jnp.arctan(self.slope)
+        gvec = jnp.stack([self.g * jnp.sin(theta), -self.g * jnp.cos(theta)], axis=-1)
+        return gvec + self.body_force
+
+
+def make_params(
+    *,
+    rd,
+    slope,
+    depth,
+    length,
+    mass,
+    cd=1.0,
+    sphere_diameter=0.024,
+    nu=NU0,
+    wake=0.0,
+    cs=0.15,
+    g=GRAVITY,
+    body_force=(0.0, 0.0),
+    dtype=None,
+) -> Params:
+    """Builds `Params` with every entry a JAX array of the default float dtype (or `dtype`)."""
+    dtype = dtype or jnp.zeros(()).dtype
+    as_arr = lambda v: jnp.asarray(v, dtype=dtype)  # noqa: E731
+    return Params(
+        rd=as_arr(rd),
+        slope=as_arr(slope),
+        depth=as_arr(depth),
+        length=as_arr(length),
+        mass=as_arr(mass),
+        cd=as_arr(cd),
+        sphere_diameter=as_arr(sphere_diameter),
+        nu=as_arr(nu),
+        wake=as_arr(wake),
+        cs=as_arr(cs),
+        g=as_arr(g),
+        body_force=as_arr(body_force),
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Static configuration: shapes, code paths and numerical constants.
+
+    Attributes:
+      dp: particle spacing d_p [m]; h = h_factor * d_p.
+      capacity: N_max, the padded particle count.
+      nx_cells: cells along x of the neighbour grid (the most any scene in a batch needs).
+      nz_cells: cells along z.
+      z_min: lower edge of the grid [m]; its upper edge is z_min + nz_cells * cutoff.
+      periodic: periodic ends in x (period Params.length); False for inflow/outflow scenes.
+      cell_capacity: particles one cell may hold; overflow is flagged and grown by the host.
+      max_neighbors: neighbour-list width K; overflow is flagged and grown by the host.
+      skin: neighbour-list skin in units of d_p; pairs within 2h + skin are listed.
+      rebuild_every: steps between neighbour-list rebuilds; must divide shepard_every. The host
+        checks that no particle moved more than skin / 2 in between, and halves it if one did.
+      turbulence: "mixing-length", "smagorinsky" or "none".
+      drag: whether the roughness drag zone is on.
+      sound_speed: c_0 [m/s] of the equation of state (Eq. 18).
+      rho0: reference density [kg/m^3].
+      cfl: Courant number C of the time step.
+      dt: fixed time step [s]; None selects the CFL step.
+      shepard_every: steps between Shepard density filters (30 in the reference study).
+      h_factor: h / d_p.
+      eta2_factor: eta^2 / h^2 in the laminar viscosity.
+      density_bound: a run whose |rho / rho0 - 1| exceeds this is flagged unstable.
+    """
+
+    dp: float
+    capacity: int
+    nx_cells: int
+    nz_cells: int
+    z_min: float
+    periodic: bool = True
+    cell_capacity: int = 12
+    max_neighbors: int = 32
+    skin: float = 0.5
+    rebuild_every: int = 10
+    turbulence: str = "mixing-length"
+    drag: bool = True
+    sound_speed: float = 16.0
+    rho0: float = RHO0
+    cfl: float = 0.25
+    dt: float | None = None
+    shepard_every: int = 30
+    h_factor: float = 1.2
+    eta2_factor: float = 0.01
+    density_bound: float = 0.05
+
+    def __post_init__(self):
+        check_turbulence_model(self.turbulence)
+        if self.shepard_every % self.rebuild_every:
+            raise ValueError(
+                f"rebuild_every = {self.rebuild_every} must divide shepard_every = "
+                f"{self.shepard_every}; choose one of its divisors"
+            )
+        if self.nx_cells < 3:
+            raise ValueError(
+                f"the neighbour grid needs at least 3 cells along a periodic x (got {self.nx_cells});"
+                " make the domain at least 3 * (2h + skin) long"
+            )
+
+    @property
+    def h(self) -> float:
+        return self.h_factor * self.dp
+
+    @property
+    def cutoff(self) -> float:
+        """Neighbour-list radius 2h + skin; also the side of a grid cell."""
+        return 2.0 * self.h + self.skin * self.dp
+
+    @property
+    def z_max(self) -> float:
+        return self.z_min + self.nz_cells * self.cutoff
+
+    def replace(self, **changes) -> Config:
+        return dataclasses.replace(self, **changes)
+
+
+def grid_shape(length_max: float, z_min: float, z_max: float, cutoff: float) -> tuple[int, int]:
+    """Cells along x and z for a box [0, length_max] x [z_min, z_max], cells of side >= cutoff."""
+    nx = int(np.floor(length_max / cutoff))
+    nz = int(np.ceil((z_max - z_min) / cutoff))
+    return nx, max(nz, 1)
