@@ -155,7 +155,7 @@ def make_chunk(cfg: Config, n_blocks: int, observer: Observer | None = None):
     def sub_block(c: Carry, sub_index, tags, params):
         nbrs = neighbors.build(c.state.pos, tags.active, params.length, cfg)
         c, _ = lax.scan(one_step(nbrs, tags, params), c, None, length=m)
-        flags = c.flags | nbrs.flags | neighbors.skin_flag(c.state.pos, nbrs, params.length, cfg)
+        flags = c.flags | nbrs.flags | neighbors.skin_flag(c.state.pos, nbrs, tags.active, params.length, cfg)
         # Shepard filter with this (still valid) list at the end of each block; computed every
         # sub-block and selected, so that the body has no data-dependent branch under vmap.
         rho_f = shepard_density(c.state, tags, nbrs, params, cfg)

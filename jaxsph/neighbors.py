@@ -6,7 +6,7 @@ parameter (changing the depth or length of a scene does not recompile). Each cel
 `cell_capacity` particles; the list holds at most `max_neighbors` per particle. Both overflows are
 returned as bit flags (jax-md's `did_buffer_overflow` idea), never silently truncated without a flag.
 
-Construction: sort the particles by cell id, find each cell's slice by binary search, read the
+Construction: sort the particles by cell id, find each cell's slice from the cell counts, read the
 3 x 3 cells around each particle into a candidate block, keep those within the cutoff, and compact
 them to the fixed width with a cumulative-sum scatter.
 """
@@ -27,7 +27,7 @@ class NeighborList(NamedTuple):
     """Fixed-width neighbour list.
 
     Attributes:
-      idx: int32 [N, K] neighbour indices, padded with the sentinel N.
+      idx: int32 [K, N] neighbour indices, neighbour-major, padded with the sentinel N.
       ref_pos: [N, 2] positions when the list was built (for the skin check).
       flags: int32 scalar, status.CELL_OVERFLOW | status.NEIGHBOR_OVERFLOW as they occurred.
       max_count: int32 scalar, the largest neighbour count found (to size a regrown list).
@@ -84,18 +84,16 @@ def build(pos, active, length, cfg: Config) -> NeighborList:
     n_cells = cfg.nx_cells * nz
 
     ix, iz, nxu = cell_coordinates(pos, length, cfg)
-    cell = jnp.where(active, ix * nz + iz, n_cells)
-    order = jnp.argsort(cell)
-    sorted_cell = cell[order]
-    ids = jnp.arange(n_cells + 1, dtype=cell.dtype)
-    start = jnp.searchsorted(sorted_cell, ids, side="left")
-    count = jnp.searchsorted(sorted_cell, ids, side="right") - start
+    cell = jnp.where(active, ix * nz + iz, n_cells).astype(jnp.int32)
+    order = jnp.argsort(cell).astype(jnp.int32)
+    count = jnp.zeros(n_cells + 1, jnp.int32).at[cell].add(1)
+    start = jnp.cumsum(count) - count  # first sorted position of each cell
     count = count.at[n_cells].set(0)  # the sentinel cell is always empty
     max_cell = jnp.max(count)
     slot = jnp.arange(cap)
     table = jnp.where(
         slot[None, :] < count[:, None], order[jnp.clip(start[:, None] + slot, 0, n - 1)], n
-    )  # [n_cells + 1, cap]
+    ).astype(jnp.int32)  # [n_cells + 1, cap]
 
     offsets = jnp.array([-1, 0, 1], dtype=jnp.int32)
     nix = ix[:, None] + offsets  # [N, 3]
@@ -110,17 +108,19 @@ def build(pos, active, length, cfg: Config) -> NeighborList:
     ncell = jnp.where(nix_ok[:, :, None] & niz_ok[:, None, :], ncell, n_cells)
     cand = table[ncell.reshape(n, 9)].reshape(n, 9 * cap)
 
-    cand_safe = jnp.minimum(cand, n - 1)
-    dx = minimum_image(pos[:, None, 0] - pos[cand_safe, 0], length, cfg.periodic)
-    dz = pos[:, None, 1] - pos[cand_safe, 1]
+    pc = pos[jnp.minimum(cand, n - 1)]  # [N, 9 cap, 2], one gather of both coordinates
+    dx = minimum_image(pos[:, None, 0] - pc[..., 0], length, cfg.periodic)
+    dz = pos[:, None, 1] - pc[..., 1]
     r2 = dx * dx + dz * dz
     ok = (cand < n) & (cand != jnp.arange(n)[:, None]) & (r2 < cfg.cutoff**2) & active[:, None]
 
+    # compaction to the fixed width: the k-th kept candidate goes to column k (column K is a dump)
     rank = jnp.cumsum(ok, axis=1, dtype=jnp.int32) - 1
     counts = rank[:, -1] + 1
-    target = jnp.where(ok & (rank < k_max), rank, k_max)  # column k_max is a dump
+    target = jnp.where(ok & (rank < k_max), rank, k_max)
     rows = jnp.broadcast_to(jnp.arange(n)[:, None], cand.shape)
     idx = jnp.full((n, k_max + 1), n, dtype=jnp.int32).at[rows, target].set(cand)[:, :k_max]
+    idx = idx.T  # neighbour-major for the force sums
 
     flags = jnp.where(max_cell > cap, status.CELL_OVERFLOW, 0) | jnp.where(
         jnp.max(counts) > k_max, status.NEIGHBOR_OVERFLOW, 0
@@ -134,11 +134,24 @@ def build(pos, active, length, cfg: Config) -> NeighborList:
     )
 
 
-def skin_flag(pos, nbrs: NeighborList, length, cfg: Config):
-    """status.SKIN_EXCEEDED if a particle moved more than skin / 2 since the list was built."""
+def skin_flag(pos, nbrs: NeighborList, active, length, cfg: Config):
+    """status.SKIN_EXCEEDED if the list may have missed a pair within 2h.
+
+    For any common shift c, |r_ab(now)| >= |r_ab(built)| - |d_a - c| - |d_b - c| (d the
+    displacements since the build), so the list stays complete while max |d - c| < skin / 2.
+    Taking c as the midrange of the displacements (not zero) means a uniform drift, such as the
+    bulk flow of a channel, costs nothing: only the spread of the displacements counts.
+    """
     dx = minimum_image(pos[:, 0] - nbrs.ref_pos[:, 0], length, cfg.periodic)
     dz = pos[:, 1] - nbrs.ref_pos[:, 1]
-    moved2 = jnp.max(dx * dx + dz * dz)
+
+    def centred(d):
+        hi = jnp.max(jnp.where(active, d, -jnp.inf))
+        lo = jnp.min(jnp.where(active, d, jnp.inf))
+        return jnp.where(active, d - 0.5 * (hi + lo), 0.0)
+
+    cx, cz = centred(dx), centred(dz)
+    moved2 = jnp.max(cx * cx + cz * cz)
     return jnp.where(moved2 > (0.5 * cfg.skin * cfg.dp) ** 2, status.SKIN_EXCEEDED, 0).astype(
         jnp.int32
     )

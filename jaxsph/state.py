@@ -166,9 +166,9 @@ class Config:
     z_min: float
     periodic: bool = True
     cell_capacity: int = 12
-    max_neighbors: int = 32
+    max_neighbors: int = 28
     skin: float = 0.5
-    rebuild_every: int = 10
+    rebuild_every: int = 15
     turbulence: str = "mixing-length"
     drag: bool = True
     sound_speed: float = 16.0

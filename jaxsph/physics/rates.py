@@ -22,7 +22,9 @@ from jaxsph.state import BED, FLUID, Config, Params, State, Tags
 
 
 class Pairs(NamedTuple):
-    """Pair geometry of one evaluation, [N, K] each; invalid pairs have f = 0."""
+    """Pair geometry of one evaluation, neighbour-major [K, N] each (the sums over neighbours run
+    along the leading axis, so the particle axis stays contiguous and vectorises); invalid pairs
+    have f = 0, which zeroes every pair term."""
 
     j: jax.Array  # neighbour index, clamped into range
     rx: jax.Array  # x_a - x_b (minimum image)
@@ -45,9 +47,10 @@ class Rates(NamedTuple):
 
 def pair_geometry(pos, nbrs: NeighborList, length, cfg: Config) -> Pairs:
     n = pos.shape[0]
-    j = jnp.minimum(nbrs.idx, n - 1)
-    rx = minimum_image(pos[:, None, 0] - pos[j, 0], length, cfg.periodic)
-    rz = pos[:, None, 1] - pos[j, 1]
+    j = jnp.minimum(nbrs.idx, n - 1)  # [K, N]
+    x, z = pos[:, 0], pos[:, 1]
+    rx = minimum_image(x - x[j], length, cfg.periodic)
+    rz = z - z[j]
     r2 = rx * rx + rz * rz
     h = cfg.h
     valid = (nbrs.idx < n) & (r2 < (kernels.SUPPORT * h) ** 2)
@@ -56,16 +59,20 @@ def pair_geometry(pos, nbrs: NeighborList, length, cfg: Config) -> Pairs:
     return Pairs(j=j, rx=rx, rz=rz, r2=r2, f=f, valid=valid)
 
 
-def velocity_gradient(vel, rho, pairs: Pairs, mass):
-    """(du_i/dx_j)_a = sum_b (m_b / rho_b) (u_b - u_a)_i (grad_a W_ab)_j, as [N, 4] (xx, xz, zx, zz)."""
-    vb = mass / rho[pairs.j]
-    du = vel[pairs.j, 0] - vel[:, None, 0]
-    dw = vel[pairs.j, 1] - vel[:, None, 1]
-    wgt = vb * pairs.f
+def velocity_gradient(vel, volume, pairs: Pairs):
+    """(du_i/dx_j)_a = sum_b V_b (u_b - u_a)_i (grad_a W_ab)_j, V_b = m_b / rho_b.
+
+    Returns [N, 4] (du/dx, du/dz, dw/dx, dw/dz) and the pair velocity differences u_b - u_a.
+    """
+    u, w = vel[:, 0], vel[:, 1]
+    du = u[pairs.j] - u
+    dw = w[pairs.j] - w
+    wgt = volume[pairs.j] * pairs.f
     gx, gz = wgt * pairs.rx, wgt * pairs.rz
-    return jnp.stack(
-        [jnp.sum(du * gx, 1), jnp.sum(du * gz, 1), jnp.sum(dw * gx, 1), jnp.sum(dw * gz, 1)], -1
+    grad = jnp.stack(
+        [jnp.sum(du * gx, 0), jnp.sum(du * gz, 0), jnp.sum(dw * gx, 0), jnp.sum(dw * gz, 0)], -1
     )
+    return grad, du, dw
 
 
 def compute_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config):
@@ -74,6 +81,10 @@ def compute_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, 
     Fluid particles get the full momentum equation; bed (dummy) particles get only the continuity
     equation (their velocity is zero and fixed) and carry no SPS stress (the spec's **Choice**);
     buffer particles get nothing (their equations are not solved).
+
+    The pressure and SPS terms are summed as one stress: with s = (tau - P I) / rho^2,
+    -sum m (P_a/rho_a^2 + P_b/rho_b^2) grad W + sum m (tau_a/rho_a^2 + tau_b/rho_b^2) . grad W
+    = sum m (s_a + s_b) . grad W, the same sums in one pass with three gathered components.
     """
     pos, vel, rho = state
     fluid = (tags.kind == FLUID) & tags.active
@@ -82,7 +93,7 @@ def compute_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, 
     m = params.mass
 
     # pass 1: velocity gradient -> continuity and SPS stress
-    grad_u = velocity_gradient(vel, rho, pairs, m)
+    grad_u, du, dw = velocity_gradient(vel, m / rho, pairs)
     drho = jnp.where(fluid | solid, -rho * (grad_u[:, 0] + grad_u[:, 3]), 0.0)
     strain = turbulence.strain_rate_magnitude(*grad_u.T)
     nu_t = turbulence.eddy_viscosity(
@@ -92,23 +103,22 @@ def compute_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, 
     nu_t = jnp.where(fluid, nu_t, 0.0)
     tau = jnp.stack(turbulence.sps_stress_over_rho(nu_t, *grad_u.T), -1)  # tau / rho
 
-    # pass 2: momentum. Per-particle factors first, then one sum over the pairs.
+    # pass 2: momentum, pressure + SPS as one stress, laminar viscosity beside it
     p = pressure.equation_of_state(rho, rho0=cfg.rho0, c0=cfg.sound_speed)
     p_r2 = p / (rho * rho)
-    t_r2 = tau / rho[:, None]  # (tau / rho) / rho = tau / rho^2
+    inv_rho = 1.0 / rho
+    sxx = tau[:, 0] * inv_rho - p_r2
+    sxz = tau[:, 1] * inv_rho
+    szz = tau[:, 2] * inv_rho - p_r2
     j = pairs.j
-    pc = pressure.pressure_pair_coefficient(p_r2[:, None], p_r2[j])
+    cxx, cxz, czz = sxx + sxx[j], sxz + sxz[j], szz + szz[j]
     vc = viscosity.laminar_pair_coefficient(
-        rho[:, None], rho[j], pairs.r2, nu=params.nu, eta2=cfg.eta2_factor * cfg.h**2
+        rho, rho[j], pairs.r2, nu=params.nu, eta2=cfg.eta2_factor * cfg.h**2
     )
-    txx = t_r2[:, None, 0] + t_r2[j, 0]
-    txz = t_r2[:, None, 1] + t_r2[j, 1]
-    tzz = t_r2[:, None, 2] + t_r2[j, 2]
-    ux = vel[:, None, 0] - vel[j, 0]
-    uz = vel[:, None, 1] - vel[j, 1]
     mf = m * pairs.f
-    ax = jnp.sum(mf * (-pc * pairs.rx + txx * pairs.rx + txz * pairs.rz + vc * ux), 1)
-    az = jnp.sum(mf * (-pc * pairs.rz + txz * pairs.rx + tzz * pairs.rz + vc * uz), 1)
+    # u_ab = u_a - u_b = -du
+    ax = jnp.sum(mf * (cxx * pairs.rx + cxz * pairs.rz - vc * du), 0)
+    az = jnp.sum(mf * (cxz * pairs.rx + czz * pairs.rz - vc * dw), 0)
     acc = jnp.stack([ax, az], -1) + params.gravity
 
     if cfg.drag:
@@ -132,7 +142,7 @@ def shepard_density(state: State, tags: Tags, nbrs: NeighborList, params: Params
     h = cfg.h
     wab = jnp.where(pairs.valid, kernels.w(jnp.sqrt(jnp.where(pairs.valid, pairs.r2, 0.0)), h), 0.0)
     w0 = kernels.w(jnp.zeros(()), h)
-    num = w0 + jnp.sum(wab, 1)  # uniform mass: m cancels
-    den = w0 / rho + jnp.sum(wab / rho[pairs.j], 1)
+    num = w0 + jnp.sum(wab, 0)  # uniform mass: m cancels
+    den = w0 / rho + jnp.sum(wab / rho[pairs.j], 0)
     apply = tags.active & ((tags.kind == FLUID) | (tags.kind == BED))
     return jnp.where(apply, num / den, rho)

@@ -1,0 +1,119 @@
+"""Batches of scenes for one vmapped run: padding to a common size, parameter sweeps.
+
+    batch = stack([scene_a, scene_b])          # different tests, padded to one capacity and grid
+    batch = sweep(scene, rd=[0.004, 0.008])    # one scene, several parameter values
+    result = simulate(batch, duration=1.0)     # one compiled, vmapped run
+
+Scenes of a batch must share every static option (d_p, turbulence model, sound speed, ...); the
+capacity and the neighbour grid are taken as the largest any member needs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph.state import Config, Params, State, Tags
+
+_SIZE_FIELDS = ("capacity", "nx_cells", "nz_cells", "z_min")
+
+
+@dataclasses.dataclass(frozen=True)
+class Batch:
+    """A stack of scenes with a leading batch axis on state, tags and params."""
+
+    state: State
+    tags: Tags
+    params: Params
+    cfg: Config
+    n_particles: tuple[int, ...]
+
+    @property
+    def size(self) -> int:
+        return len(self.n_particles)
+
+    def with_cfg(self, **changes) -> Batch:
+        return dataclasses.replace(self, cfg=self.cfg.replace(**changes))
+
+    def member(self, i: int):
+        """(state, tags, params) of member i."""
+        take = lambda tree: jax.tree.map(lambda a: a[i], tree)  # noqa: E731
+        return take(self.state), take(self.tags), take(self.params)
+
+
+def common_config(cfgs) -> Config:
+    """The configuration that fits every member: equal static options, largest size."""
+    first = cfgs[0]
+    for c in cfgs[1:]:
+        diff = [f.name for f in dataclasses.fields(Config) if f.name not in _SIZE_FIELDS
+                and f.name not in ("cell_capacity", "max_neighbors")
+                and getattr(c, f.name) != getattr(first, f.name)]
+        if diff:
+            raise ValueError(f"scenes in one batch must share their static options; they differ in"
+                             f" {diff}. Run them as separate batches.")
+    z_min = min(c.z_min for c in cfgs)
+    z_max = max(c.z_max for c in cfgs)
+    nz = int(np.ceil((z_max - z_min) / first.cutoff - 1e-9))
+    return first.replace(
+        capacity=max(c.capacity for c in cfgs),
+        nx_cells=max(c.nx_cells for c in cfgs),
+        nz_cells=nz,
+        z_min=z_min,
+        cell_capacity=max(c.cell_capacity for c in cfgs),
+        max_neighbors=max(c.max_neighbors for c in cfgs),
+    )
+
+
+def pad(state: State, tags: Tags, capacity: int, z_park: float):
+    """Pads a scene's arrays with inactive slots up to `capacity` (parked at z = z_park)."""
+    n = state.rho.shape[0]
+    extra = capacity - n
+    if extra < 0:
+        raise ValueError(f"cannot pad {n} slots down to a capacity of {capacity}")
+    if extra == 0:
+        return state, tags
+    park = jnp.zeros((extra, 2), state.pos.dtype).at[:, 1].set(z_park)
+    st = State(
+        pos=jnp.concatenate([state.pos, park]),
+        vel=jnp.concatenate([state.vel, jnp.zeros((extra, 2), state.vel.dtype)]),
+        rho=jnp.concatenate([state.rho, jnp.full((extra,), state.rho[0], state.rho.dtype)]),
+    )
+    tg = Tags(
+        kind=jnp.concatenate([tags.kind, jnp.zeros((extra,), tags.kind.dtype)]),
+        active=jnp.concatenate([tags.active, jnp.zeros((extra,), bool)]),
+    )
+    return st, tg
+
+
+def stack(scenes) -> Batch:
+    """Stacks scenes (each a `Scene`) into one `Batch`, padded to a common capacity and grid."""
+    scenes = list(scenes)
+    if not scenes:
+        raise ValueError("stack() needs at least one scene")
+    cfg = common_config([s.cfg for s in scenes])
+    padded = [pad(s.state, s.tags, cfg.capacity, cfg.z_min) for s in scenes]
+    st = jax.tree.map(lambda *a: jnp.stack(a), *[p[0] for p in padded])
+    tg = jax.tree.map(lambda *a: jnp.stack(a), *[p[1] for p in padded])
+    pr = jax.tree.map(lambda *a: jnp.stack(a), *[s.params for s in scenes])
+    return Batch(state=st, tags=tg, params=pr, cfg=cfg,
+                 n_particles=tuple(s.n_particles for s in scenes))
+
+
+def sweep(scene, **values) -> Batch:
+    """A batch of copies of one scene, one member per value of the named Params fields.
+
+    Example: sweep(scene, rd=np.linspace(0.004, 0.024, 8)). Several fields must have equal lengths.
+    """
+    lengths = {k: len(np.atleast_1d(v)) for k, v in values.items()}
+    if len(set(lengths.values())) != 1:
+        raise ValueError(f"swept fields need equal lengths, got {lengths}")
+    m = next(iter(lengths.values()))
+    bcast = lambda a: jnp.broadcast_to(a, (m,) + jnp.shape(a))  # noqa: E731
+    params = jax.tree.map(bcast, scene.params)
+    dtype = scene.params.rd.dtype
+    params = params._replace(**{k: jnp.asarray(np.atleast_1d(v), dtype) for k, v in values.items()})
+    return Batch(state=jax.tree.map(bcast, scene.state), tags=jax.tree.map(bcast, scene.tags),
+                 params=params, cfg=scene.cfg, n_particles=(scene.n_particles,) * m)

@@ -1,0 +1,289 @@
+"""What both column models share: the static config, the profile, the Newton solver, helpers.
+
+Both models solve the steady, streamwise-averaged uniform-flow equation (spec section 9)
+
+    0 = g_x + d/dz[(nu_0 + nu_t) du/dz] - C_d W_d(z) u|u| / (2 d_s),   u(0) = 0,  tau(H) = 0,
+
+with nu_t from `physics.turbulence.eddy_viscosity` (Eqs. 7 to 10, |S| = |du/dz|) and W_d from
+`physics.roughness.shape_function` (Eq. 20). The discrete residual r(u; params) = 0 is solved by a
+damped Newton method and differentiated implicitly (`jax.lax.custom_root`): the tangent of the
+solution is -(dr/du)^-1 dr/dparams at the root, so the iterations are never differentiated.
+
+Residual scaling (what `ColumnProfile.residual` reports): every equation is the out-of-balance
+force on one cell or row, r_i = R_i dz_i / (|g_x| H), with R_i the acceleration [m/s^2] and dz_i the
+thickness of the cell or row: the fraction of the column's weight along the slope that is not
+balanced in the worst cell. It is independent of grid stretching and of float32 cancellation in
+thin cells.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph.physics import turbulence
+from jaxsph.state import Params
+
+MODELS = ("continuum", "lattice")
+LINE_SEARCH = 2.0 ** -np.arange(10)  # step lengths tried by each Newton iteration
+DEFAULT_TOL = {4: 2e-6, 8: 1e-11}  # residual tolerance by float size (bytes), when cfg.tol is None
+
+
+@dataclasses.dataclass(frozen=True)
+class ColumnConfig:
+    """Static configuration of a column solve (hashable: a static jit argument).
+
+    Attributes:
+      model: "continuum" (finite volumes) or "lattice" (the particle solver's SPH sums, frozen).
+      dp: particle spacing d_p [m]: strip height of W_d (Eq. 20) and Smagorinsky Delta (Eq. 7);
+        for the lattice also the row spacing and h = h_factor d_p.
+      turbulence: "mixing-length", "smagorinsky" or "none".
+      drag: whether the roughness drag zone is on.
+      n_cells: continuum cells over the depth.
+      stretch: continuum grid clustering towards the bed, z_f = H (1 - tanh(a (1 - xi)) / tanh(a));
+        0 gives a uniform grid. The default puts the first face at about 0.03 H / n_cells, which
+        resolves the viscous layer at z = 0.
+      max_rows: lattice rows held (padded), None: round(max_depth / dp).
+      max_depth: deepest flow the padded lattice must hold when max_rows is None [m].
+      tol: residual tolerance (see module docstring); None: 2e-6 in float32, 1e-11 in float64.
+      max_iter: cap on Newton iterations.
+      h_factor: h / d_p of the lattice kernel (the particle solver's Config.h_factor).
+      eta2_factor: eta^2 / h^2 of the lattice's laminar term (Config.eta2_factor).
+    """
+
+    model: str = "continuum"
+    dp: float = 0.002
+    turbulence: str = "mixing-length"
+    drag: bool = True
+    n_cells: int = 400
+    stretch: float = 3.0
+    max_rows: int | None = None
+    max_depth: float = 0.1
+    tol: float | None = None
+    max_iter: int = 60
+    h_factor: float = 1.2
+    eta2_factor: float = 0.01
+
+    def __post_init__(self):
+        if self.model not in MODELS:
+            raise ValueError(f"unknown column model {self.model!r}; expected one of {MODELS}")
+        turbulence.check_turbulence_model(self.turbulence)
+        if not self.dp > 0:
+            raise ValueError(f"d_p = {self.dp} m must be positive (e.g. dp=0.002)")
+        if self.n_cells < 4:
+            raise ValueError(f"n_cells = {self.n_cells} is too few; use at least 4 (default 400)")
+        if self.stretch < 0:
+            raise ValueError(f"stretch = {self.stretch} must be >= 0 (0: uniform grid)")
+        if self.max_rows is not None and self.max_rows < 1:
+            raise ValueError(f"max_rows = {self.max_rows} must be positive or None")
+        if self.max_iter < 1:
+            raise ValueError(f"max_iter = {self.max_iter} must be positive")
+
+    @property
+    def rows(self) -> int:
+        """Padded lattice row count."""
+        if self.max_rows is not None:
+            return int(self.max_rows)
+        return max(int(round(self.max_depth / self.dp)), 1)
+
+    @property
+    def h(self) -> float:
+        return self.h_factor * self.dp
+
+    def tolerance(self, dtype) -> float:
+        if self.tol is not None:
+            return float(self.tol)
+        return DEFAULT_TOL[jnp.dtype(dtype).itemsize]
+
+    def replace(self, **changes) -> ColumnConfig:
+        return dataclasses.replace(self, **changes)
+
+
+class ColumnProfile(NamedTuple):
+    """A steady column profile ([M] arrays; a leading batch axis when vmapped).
+
+    Attributes:
+      z: elevations above the numerical bed [M] [m]: cell centres (continuum) or lattice rows
+        (padded rows continue the lattice above H).
+      u: steady streamwise velocity [M] [m/s]; padded rows repeat the top row.
+      mask: [M] bool, the real entries.
+      weight: [M] quadrature weights of the depth average (zero on padding; they sum to 1).
+      dudz: du/dz [M] [1/s]: the model's own gradient (face average, or the SPH sum).
+      tau: turbulent shear stress tau_xz / rho = nu_t du/dz [M] [m^2/s^2].
+      depth: H [m].
+      residual: max abs scaled residual at the solution (see module docstring); inf if the
+        lattice's max_rows cannot hold the depth.
+      converged: residual <= tolerance (and the lattice holds the depth).
+      iterations: Newton iterations taken.
+    """
+
+    z: jax.Array
+    u: jax.Array
+    mask: jax.Array
+    weight: jax.Array
+    dudz: jax.Array
+    tau: jax.Array
+    depth: jax.Array
+    residual: jax.Array
+    converged: jax.Array
+    iterations: jax.Array
+
+
+def gravity_x(params: Params):
+    """g_x = g sin(arctan S0) + body_force[0] [m/s^2]."""
+    return params.gravity[..., 0]
+
+
+def residual_scale(params: Params):
+    """|g_x| H, the column's weight along the slope per unit mass-area; guarded away from zero."""
+    tiny = jnp.finfo(jnp.result_type(params.depth)).tiny
+    return jnp.maximum(jnp.abs(gravity_x(params)) * params.depth, 1e3 * tiny)
+
+
+def stretched_faces(n: int, stretch: float) -> np.ndarray:
+    """Static face positions xi_f in [0, 1], clustered towards xi = 0 (host numpy, [n + 1])."""
+    xi = np.linspace(0.0, 1.0, n + 1)
+    if stretch == 0:
+        return xi
+    phi = 1.0 - np.tanh(stretch * (1.0 - xi)) / np.tanh(stretch)
+    phi[0], phi[-1] = 0.0, 1.0
+    return phi
+
+
+def eddy_viscosity(cfg: ColumnConfig, params: Params, dudz, z):
+    """nu_t at elevations z, from the particle solver's closure with |S| = |du/dz|."""
+    strain = turbulence.strain_rate_magnitude(0.0, dudz, 0.0, 0.0)
+    return turbulence.eddy_viscosity(
+        cfg.turbulence, strain, z, depth=params.depth, dp=cfg.dp, wake=params.wake, cs=params.cs
+    )
+
+
+def initial_guess(z, params: Params, cfg: ColumnConfig):
+    """The drag-free profile: (nu + c(z) |u'|) u' = g_x (H - z), integrated from u(0) = 0.
+
+    nu_t = c(z) |du/dz| for every model, so this local stress balance has the closed form
+    u' = 2 tau / (nu + sqrt(nu^2 + 4 c tau)); it is the exact continuum solution without drag, and
+    an upper bound with it, from which Newton descends without overshoot. Integrated by the
+    trapezoidal rule on a fine stretched grid and interpolated to z.
+    """
+    zf = params.depth * jnp.asarray(stretched_faces(512, 4.0), z.dtype)
+    gx = gravity_x(params)
+    tau = jnp.abs(gx) * (params.depth - zf)
+    c = eddy_viscosity(cfg, params, jnp.ones_like(zf), zf) / turbulence.strain_rate_magnitude(
+        0.0, 1.0, 0.0, 0.0
+    )
+    dudz = 2.0 * tau / (params.nu + jnp.sqrt(params.nu**2 + 4.0 * c * tau))
+    uf = jnp.concatenate([jnp.zeros(1, z.dtype), jnp.cumsum(0.5 * (dudz[1:] + dudz[:-1])
+                                                             * jnp.diff(zf))])
+    return jnp.sign(gx) * jnp.interp(z, zf, uf)
+
+
+# --- linear solves of the Jacobian, from its matvec (so they serve Newton and custom_root) ---
+
+
+def tridiagonal_solve(matvec, b):
+    """Solves A x = b for a tridiagonal A known only through x -> A x (three probe products)."""
+    n = b.shape[0]
+    idx = np.arange(n)
+    probes = jnp.asarray(idx[None, :] % 3 == np.arange(3)[:, None], b.dtype)
+    cols = jax.vmap(matvec)(probes)  # cols[c, i] = sum_j A_ij [j % 3 == c]
+    d = cols[idx % 3, idx]
+    dl = jnp.where(idx > 0, cols[(idx - 1) % 3, idx], 0.0)
+    du = jnp.where(idx < n - 1, cols[(idx + 1) % 3, idx], 0.0)
+    return jax.lax.linalg.tridiagonal_solve(dl, d, du, b[:, None])[:, 0]
+
+
+def dense_solve(matvec, b):
+    """Solves A x = b with A assembled column by column from x -> A x (small systems)."""
+    a = jax.vmap(matvec)(jnp.eye(b.shape[0], dtype=b.dtype)).T
+    return jnp.linalg.solve(a, b)
+
+
+def _transposable(direct, direct_t):
+    """A tangent solve for custom_root that reverse mode can transpose (custom_linear_solve)."""
+
+    def tangent_solve(matvec, b):
+        return jax.lax.custom_linear_solve(matvec, b, solve=direct, transpose_solve=direct_t)
+
+    return tangent_solve
+
+
+def newton_root(residual, u0, direct, direct_t=None, *, tol, max_iter):
+    """Root of residual(u) = 0 by damped Newton, differentiable by the implicit function theorem.
+
+    Each iteration solves J delta = r, tries the step lengths LINE_SEARCH together and keeps the
+    first that lowers |r|^2 by the Armijo factor (else the best one); it stops at max |r| <= tol,
+    at max_iter, or when no step lowers |r|^2 (round-off floor). A while_loop with a cap, so it
+    vmaps (members that finish early idle).
+
+    Args:
+      residual: u [M] -> r [M], closing over the traced parameters.
+      u0: initial guess [M].
+      direct: linear solver (matvec, b) -> x of the Jacobian of residual.
+      direct_t: the same for the transposed Jacobian, given its matvec (default: direct, which
+        suits solvers that only assume the structure, such as `dense_solve`).
+
+    Returns:
+      (u, max |r|, iterations); u carries the implicit gradient w.r.t. the closed-over values.
+    """
+    alphas = LINE_SEARCH
+
+    def solve(f, x0):
+        def merit(x):
+            r = f(x)
+            return r, jnp.sum(r * r)
+
+        def cond(carry):
+            _, r, _, k, stalled = carry
+            return (k < max_iter) & (jnp.max(jnp.abs(r)) > tol) & ~stalled
+
+        def body(carry):
+            x, r, m, k, _ = carry
+            _, lin = jax.linearize(f, x)
+            delta = direct(lin, r)
+            a = jnp.asarray(alphas, x.dtype)
+            trial = x[None, :] - a[:, None] * delta[None, :]
+            rs, ms = jax.vmap(merit)(trial)
+            ms = jnp.where(jnp.isfinite(ms), ms, jnp.inf)
+            ok = ms <= (1.0 - 1e-4 * a) * m
+            pick = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmin(ms))
+            better = ms[pick] < m
+            x = jnp.where(better, trial[pick], x)
+            r = jnp.where(better, rs[pick], r)
+            m = jnp.where(better, ms[pick], m)
+            return x, r, m, k + 1, ~better
+
+        r0, m0 = merit(x0)
+        x, r, _, k, _ = jax.lax.while_loop(cond, body, (x0, r0, m0, jnp.int32(0), False))
+        return x, (jnp.max(jnp.abs(r)), k)
+
+    u, (res, iters) = jax.lax.custom_root(
+        residual, u0, solve, _transposable(direct, direct_t or direct), has_aux=True
+    )
+    return u, jax.lax.stop_gradient(res), iters
+
+
+# --- functions of a profile ---
+
+
+def depth_mean_velocity(prof: ColumnProfile):
+    """Depth average of u over [0, H]: cell-width quadrature (continuum), row mean (lattice)."""
+    return jnp.sum(prof.weight * prof.u, axis=-1)
+
+
+def interpolate(prof: ColumnProfile, z_query):
+    """u at z_query, linear between entries, u(0) = 0, constant above the top entry.
+
+    Args:
+      prof: one profile (vmap this for a batch of profiles).
+      z_query: elevations, any shape [m].
+    """
+    if prof.u.ndim > 1:
+        return jax.vmap(lambda p: interpolate(p, z_query))(prof)
+    zero = jnp.zeros(1, prof.u.dtype)
+    return jnp.interp(jnp.asarray(z_query, prof.u.dtype), jnp.concatenate([zero, prof.z]),
+                      jnp.concatenate([zero, prof.u]))

@@ -1,0 +1,138 @@
+"""The continuum column: finite volumes for the steady uniform-flow equation (spec section 9).
+
+    0 = g_x + d/dz[(nu_0 + nu_t) du/dz] - C_d W_d(z) u|u| / (2 d_s),   u(0) = 0,  tau(H) = 0,
+
+nu_t = l_m^2 |du/dz| (Eqs. 8 to 10), (C_s d_p)^2 |du/dz| (Eq. 7) or 0, from the particle solver's
+own `eddy_viscosity`; W_d (Eq. 20) with the strip height d_p of the particle solver; the drag is
+Eqs. 11 and 12.
+
+Discretisation: n cells with faces z_f = H phi(xi), phi a fixed tanh stretching towards the bed
+(static, so the grid scales with the traced depth), unknowns u_i at the cell centres z_i. Cell i
+balances, per unit mass-area (Eq. 9 integrated over the cell),
+
+    F_i = g_x dz_i + q_{i+1/2} - q_{i-1/2} - C_d W_d(z_i) u_i |u_i| dz_i / (2 d_s) = 0,
+    q_f = (nu_0 + nu_t(z_f, |g_f|)) g_f,   g_f = (u_{i+1} - u_i) / (z_{i+1} - z_i),
+
+with the eddy viscosity evaluated at the faces, g_0 = u_1 / z_1 at the bed (u(0) = 0) and
+q = 0 at z = H. The face fluxes are then exact: q_f = g_x (H - z_f) minus the drag above z_f. The
+Jacobian is tridiagonal. Second order in 1 / n (`tests/test_columns.py` fits the order).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from jaxsph.columns import common
+from jaxsph.columns.common import ColumnConfig, ColumnProfile
+from jaxsph.physics import roughness
+from jaxsph.state import Params
+
+TRACES = {"count": 0}  # incremented each time `continuum_column` is traced (recompile checks)
+
+
+def grid(params: Params, cfg: ColumnConfig):
+    """Faces [n + 1], centres [n] and cell widths [n] [m] of the stretched grid."""
+    dtype = jnp.result_type(params.depth)
+    faces = params.depth * jnp.asarray(common.stretched_faces(cfg.n_cells, cfg.stretch), dtype)
+    return faces, 0.5 * (faces[1:] + faces[:-1]), jnp.diff(faces)
+
+
+def face_gradients(u, zc):
+    """g_f at faces 0..n-1 (the bed face from u(0) = 0); the top face carries no stress."""
+    return jnp.concatenate([u[:1] / zc[:1], jnp.diff(u) / jnp.diff(zc)])
+
+
+def centre_spacing(zc):
+    """dc_f = z_f+ - z_f-, the distance across face f = 0..n-1 (z = 0 below the bed face)."""
+    return jnp.concatenate([zc[:1], jnp.diff(zc)])
+
+
+def velocities(g, zc):
+    """u_i = sum_{f <= i} g_f dc_f: the centre velocities from the face gradients (u(0) = 0)."""
+    return jnp.cumsum(g * centre_spacing(zc))
+
+
+def drag(u, z, params: Params, cfg: ColumnConfig):
+    """-C_d W_d(z) u|u| / (2 d_s) [m/s^2] (Eqs. 11, 12), the particle solver's own function."""
+    if not cfg.drag:
+        return jnp.zeros_like(u)
+    vel = jnp.stack([u, jnp.zeros_like(u)], -1)
+    return roughness.drag_acceleration(
+        vel, z, rd=params.rd, ds=params.sphere_diameter, dp=cfg.dp, cd=params.cd
+    )[:, 0]
+
+
+def residual(g, params: Params, cfg: ColumnConfig):
+    """Scaled cell balances F_i / (|g_x| H) [n] (module docstring) as functions of the face gradients.
+
+    **Why the face gradients are the unknowns:** with the velocities as unknowns, g_f = du / dc
+    loses |u| / |du| of float32's precision to cancellation (about 1e-4 of the residual); with
+    g_f as unknowns the fluxes are exact and u = sum g dc is only summed.
+    """
+    faces, zc, dz = grid(params, cfg)
+    u = velocities(g, zc)
+    nu_t = common.eddy_viscosity(cfg, params, g, faces[:-1])
+    q = jnp.concatenate([(params.nu + nu_t) * g, jnp.zeros(1, g.dtype)])
+    force = common.gravity_x(params) * dz + q[1:] - q[:-1] + drag(u, zc, params, cfg) * dz
+    return force / common.residual_scale(params)
+
+
+def gradient_space_solve(dc):
+    """Linear solver for the Jacobian J_g of `residual` w.r.t. the face gradients g.
+
+    In the velocities u = L g the Jacobian J_u = J_g L^-1 is tridiagonal, so
+    J_g x = b  <=>  x = L^-1 J_u^-1 b = D (J_u^-1 b), with D = L^-1 the difference operator
+    (D v)_f = (v_f - v_(f-1)) / dc_f. Both Newton and the implicit tangent use it, and
+    custom_linear_solve needs the transposed solve too: J_g^T x = b  <=>  J_u^T x = D^T b, with
+    J_u^T = D^T J_g^T.
+    """
+
+    def diff(v):  # D v
+        return jnp.concatenate([v[:1], jnp.diff(v)]) / dc
+
+    def diff_t(v):  # D^T v
+        w = v / dc
+        return w - jnp.concatenate([w[1:], jnp.zeros(1, w.dtype)])
+
+    def solve(matvec, b):
+        return diff(common.tridiagonal_solve(lambda v: matvec(diff(v)), b))
+
+    def transpose_solve(vecmat, b):
+        return common.tridiagonal_solve(lambda v: diff_t(vecmat(v)), diff_t(b))
+
+    return solve, transpose_solve
+
+
+@functools.partial(jax.jit, static_argnames="cfg")
+def continuum_column(params: Params, cfg: ColumnConfig) -> ColumnProfile:
+    """Steady continuum column for one parameter set (vmap it for a batch).
+
+    Args:
+      params: scalar `Params` (length, mass and body_force[1] are not used).
+      cfg: static `ColumnConfig` (cfg.model is not consulted).
+
+    Returns:
+      `ColumnProfile` at the n cell centres, differentiable w.r.t. params by implicit
+      differentiation of the steady state.
+    """
+    TRACES["count"] += 1
+    dtype = jnp.result_type(params.depth)
+    faces, zc, dz = grid(params, cfg)
+    tol = cfg.tolerance(dtype)
+    g0 = face_gradients(common.initial_guess(zc, params, cfg), zc)
+    g, res, iters = common.newton_root(
+        lambda v: residual(v, params, cfg), g0, *gradient_space_solve(centre_spacing(zc)),
+        tol=tol, max_iter=cfg.max_iter,
+    )
+    u = velocities(g, zc)
+    g = jnp.concatenate([g, jnp.zeros(1, dtype)])
+    dudz = 0.5 * (g[1:] + g[:-1])  # centres are the face midpoints
+    tau = common.eddy_viscosity(cfg, params, dudz, zc) * dudz
+    return ColumnProfile(
+        z=zc, u=u, mask=jnp.ones(zc.shape, bool), weight=dz / params.depth, dudz=dudz, tau=tau,
+        depth=params.depth, residual=res, converged=jnp.isfinite(res) & (res <= tol),
+        iterations=iters,
+    )
