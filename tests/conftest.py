@@ -1,2 +1,24 @@
+"""Test-session setup: float64 everywhere, and the one small channel the suite shares.
+
+x64 is switched on at import time of this conftest, before any test module builds an array, so
+that invariant tests can use round-off tolerances. Scenes built with `dtype=None` then get float64.
+"""
+
 import jax
+
 jax.config.update("jax_enable_x64", True)
+
+import pytest  # noqa: E402
+
+# The shared small channel of the test suite: 40 x 10 fluid particles on a square lattice of
+# d_p = 4 mm over 3 bed rows, 520 particles. Reusing one size keeps the number of compiled shapes
+# (and so the run time on a busy machine) small.
+SMALL_CHANNEL = dict(depth=0.04, slope=0.004, rd=0.012, dp=0.004)
+
+
+@pytest.fixture(scope="session")
+def small_channel():
+    """The shared 520-particle channel, at rest (float64)."""
+    import jaxsph
+
+    return jaxsph.channel(**SMALL_CHANNEL)

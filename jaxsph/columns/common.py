@@ -30,7 +30,7 @@ from jaxsph.state import Params
 
 MODELS = ("continuum", "lattice")
 LINE_SEARCH = 2.0 ** -np.arange(10)  # step lengths tried by each Newton iteration
-DEFAULT_TOL = {4: 2e-6, 8: 1e-11}  # residual tolerance by float size (bytes), when cfg.tol is None
+DEFAULT_TOL = {4: 1e-5, 8: 1e-12}  # residual tolerance by float size (bytes), when cfg.tol is None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,7 +49,7 @@ class ColumnConfig:
         resolves the viscous layer at z = 0.
       max_rows: lattice rows held (padded), None: round(max_depth / dp).
       max_depth: deepest flow the padded lattice must hold when max_rows is None [m].
-      tol: residual tolerance (see module docstring); None: 2e-6 in float32, 1e-11 in float64.
+      tol: residual tolerance (see module docstring); None: 1e-5 in float32, 1e-12 in float64.
       max_iter: cap on Newton iterations.
       h_factor: h / d_p of the lattice kernel (the particle solver's Config.h_factor).
       eta2_factor: eta^2 / h^2 of the lattice's laminar term (Config.eta2_factor).
@@ -259,12 +259,13 @@ def newton_root(residual, u0, direct, direct_t=None, *, tol, max_iter):
 
         r0, m0 = merit(x0)
         x, r, _, k, _ = jax.lax.while_loop(cond, body, (x0, r0, m0, jnp.int32(0), False))
-        return x, (jnp.max(jnp.abs(r)), k)
+        # the count travels as a float: custom_root gives integer aux an int tangent, not float0
+        return x, (jnp.max(jnp.abs(r)), k.astype(x.dtype))
 
     u, (res, iters) = jax.lax.custom_root(
         residual, u0, solve, _transposable(direct, direct_t or direct), has_aux=True
     )
-    return u, jax.lax.stop_gradient(res), iters
+    return u, jax.lax.stop_gradient(res), jax.lax.stop_gradient(iters).astype(jnp.int32)
 
 
 # --- functions of a profile ---

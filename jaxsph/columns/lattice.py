@@ -1,0 +1,165 @@
+"""The SPH lattice column: the particle solver's own sums on a frozen lattice of a uniform flow.
+
+The particles sit as `scenes.channel` lays them out: fluid rows z_k = k dz, k = 1..n, n = round(H / d_p),
+dz = H / n; columns x_i = (i + 1/2) dx, dx = L / round(L / d_p) with L = 4 H (the channel's default
+length); three bed rows at z = 0, -dz, -2dz with u = 0; density rho_0 everywhere, so V = dx dz and
+the pressure term vanishes. With u = u(z) the x sums of Eq. 17 collapse into row-pair weights,
+for a row offset o (z_a - z_b = o dz) and F the kernel's gradient factor (grad_a W_ab = F r_ab,
+h = 1.2 d_p, periodic columns):
+
+    A_o = V sum_i F(r_io),   B_o = V sum_i F(r_io) r_io^2 / (r_io^2 + eta^2),   r_io = |(i dx, o dz)|,
+
+and the fluid rows' equations, signs exactly as in `physics/rates.py`, read
+
+    G_a   = sum_o A_o (o dz) (u_(a-o) - u_a)                      velocity gradient du/dz (sec. 3)
+    tau_a = nu_t(z_a, |G_a|) G_a                                  SPS shear stress / rho (Eq. 4)
+    0     = g_x + sum_o A_o (o dz) (tau_a + tau_(a-o))             SPS term of Eq. 17
+              + sum_o 2 nu_0 B_o (u_a - u_(a-o))                  laminar term of Eq. 17
+              - C_d W_d(z_a) u_a |u_a| / (2 d_s)                  drag (Eqs. 11, 12, 20),
+
+where the sums run over the rows that exist (bed rows carry tau = 0, the spec's **Choice**).
+The top rows keep the free surface's kernel deficiency, as the 2D solver does. The lattice's
+own moments are not those of the continuum: sum_b V (-F) (z_a - z_b)^2 = 0.991 and its laminar
+analogue 0.981 at h / d_p = 1.2 (`lattice_moments`), whatever d_p, so the lattice column tends to
+a continuum column with those factors on du/dz and nu_0, not to the exact one.
+
+The rows are padded to the static count `cfg.rows`; the depth is traced, so only the mask and the
+positions change with it and a batch of depths vmaps without recompiling. The unknowns are the
+row increments w_k = u_k - u_(k-1) (exact differences in float32); padded rows solve w = 0, so
+they repeat the top row. The dense Jacobian (rows <= ~100) is assembled by forward mode.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph import kernels
+from jaxsph.columns import common
+from jaxsph.columns.common import ColumnConfig, ColumnProfile
+from jaxsph.columns.continuum import drag
+from jaxsph.scenes import BED_ROWS
+from jaxsph.state import Params
+
+LENGTH_FACTOR = 4.0  # L / H of `scenes.channel`'s default domain
+ROW_REACH = 3  # row offsets summed; 2h = 2.4 d_p < 3 dz whenever n >= 3
+COLUMN_REACH = 4  # column offsets summed; 2h < 4 dx for any L / d_p >= 3
+TRACES = {"count": 0}  # incremented each time `lattice_column` is traced (recompile checks)
+
+
+def lattice_spacing(params: Params, cfg: ColumnConfig):
+    """(n, dz, dx): fluid rows (traced integer, as a float), row and column spacing [m]."""
+    n = jnp.maximum(jnp.round(params.depth / cfg.dp), 1.0)
+    length = LENGTH_FACTOR * params.depth
+    nx = jnp.maximum(jnp.round(length / cfg.dp), 1.0)
+    return n, params.depth / n, length / nx
+
+
+def row_weights(dx, dz, cfg: ColumnConfig):
+    """A_o and B_o for o = -ROW_REACH..ROW_REACH (module docstring), [2 ROW_REACH + 1] each."""
+    h = cfg.h
+    i = np.arange(-COLUMN_REACH, COLUMN_REACH + 1)[None, :]
+    o = np.arange(-ROW_REACH, ROW_REACH + 1)[:, None]
+    self_pair = (i == 0) & (o == 0)
+    r2 = (i * dx) ** 2 + (o * dz) ** 2
+    r = jnp.sqrt(jnp.where(self_pair, h * h, r2))  # guarded: the self pair sits at r = 0
+    f = jnp.where(self_pair, 0.0, kernels.grad_factor(r, h))
+    vol = dx * dz
+    eta2 = cfg.eta2_factor * h * h
+    return vol * jnp.sum(f, 1), vol * jnp.sum(f * r2 / (r2 + eta2), 1)
+
+
+def lattice_moments(cfg: ColumnConfig, dtype=np.float64):
+    """(M1, M2) = -sum_o A_o (o dz)^2 and -sum_o B_o (o dz)^2 on the square lattice dx = dz = d_p.
+
+    M1 is what the SPH gradient gives for du/dz = 1 (1 in the continuum), M2 the factor on the
+    laminar viscosity; both depend on h / d_p only.
+    """
+    dp = jnp.asarray(cfg.dp, dtype)
+    a, b = row_weights(dp, dp, cfg)
+    o2 = (np.arange(-ROW_REACH, ROW_REACH + 1) * cfg.dp) ** 2
+    return -jnp.sum(a * o2), -jnp.sum(b * o2)
+
+
+def _shifted(ext, o, m):
+    """Rows a - o of the extended row array, for the m rows a = 1..m."""
+    start = ROW_REACH + BED_ROWS - o
+    return jax.lax.slice_in_dim(ext, start, start + m)
+
+
+def _extend(fluid, bed_value):
+    """Row array with ROW_REACH empty rows below the bed rows and above the padded rows."""
+    pad = jnp.zeros(ROW_REACH, fluid.dtype)
+    return jnp.concatenate([pad, jnp.full(BED_ROWS, bed_value, fluid.dtype), fluid, pad])
+
+
+def row_terms(u, params: Params, cfg: ColumnConfig):
+    """(z, exists, G, tau, acceleration) of the m rows for velocities u [m] (module docstring)."""
+    m = u.shape[0]
+    dtype = u.dtype
+    n, dz, dx = lattice_spacing(params, cfg)
+    k = jnp.arange(1, m + 1, dtype=dtype)
+    z = k * dz
+    exists = k <= n
+    a_o, b_o = row_weights(dx, dz, cfg)
+    u_ext = _extend(u, 0.0)
+    e_ext = _extend(exists.astype(dtype), 1.0)
+
+    offsets = [o for o in range(-ROW_REACH, ROW_REACH + 1) if o != 0]
+    grad = sum(a_o[o + ROW_REACH] * (o * dz) * (_shifted(u_ext, o, m) - u)
+               * _shifted(e_ext, o, m) for o in offsets)
+    nu_t = jnp.where(exists, common.eddy_viscosity(cfg, params, grad, z), 0.0)
+    tau = nu_t * grad
+    t_ext = _extend(tau, 0.0)  # bed rows carry no SPS stress
+    sps = sum(a_o[o + ROW_REACH] * (o * dz) * (tau + _shifted(t_ext, o, m))
+              * _shifted(e_ext, o, m) for o in offsets)
+    lam = sum(2.0 * params.nu * b_o[o + ROW_REACH] * (u - _shifted(u_ext, o, m))
+              * _shifted(e_ext, o, m) for o in offsets)
+    acc = common.gravity_x(params) + sps + lam + drag(u, z, params, cfg)
+    return z, exists, grad, tau, acc
+
+
+def residual(w, params: Params, cfg: ColumnConfig):
+    """Scaled row balances acc_a dz / (|g_x| H) of the rows that exist, w_a on padded rows."""
+    u = jnp.cumsum(w)
+    _, exists, _, _, acc = row_terms(u, params, cfg)
+    _, dz, _ = lattice_spacing(params, cfg)
+    return jnp.where(exists, acc * dz / common.residual_scale(params), w)
+
+
+@functools.partial(jax.jit, static_argnames="cfg")
+def lattice_column(params: Params, cfg: ColumnConfig) -> ColumnProfile:
+    """Steady SPH lattice column for one parameter set (vmap it for a batch).
+
+    Args:
+      params: scalar `Params` (length, mass and body_force[1] are not used).
+      cfg: static `ColumnConfig` (cfg.model is not consulted); cfg.rows rows are held.
+
+    Returns:
+      `ColumnProfile` at the cfg.rows lattice rows, mask marking the n = round(H / d_p) real ones;
+      if n > cfg.rows the column is truncated and flagged (residual inf, converged False).
+    """
+    TRACES["count"] += 1
+    dtype = jnp.result_type(params.depth)
+    m = cfg.rows
+    n, dz, _ = lattice_spacing(params, cfg)
+    z = jnp.arange(1, m + 1, dtype=dtype) * dz
+    tol = cfg.tolerance(dtype)
+    u0 = common.initial_guess(z, params, cfg)  # constant above H: padded rows start at w = 0
+    w0 = jnp.diff(u0, prepend=jnp.zeros(1, dtype))
+    w, res, iters = common.newton_root(
+        lambda v: residual(v, params, cfg), w0, common.dense_solve,
+        tol=tol, max_iter=cfg.max_iter,
+    )
+    u = jnp.cumsum(w)
+    z, exists, grad, tau, _ = row_terms(u, params, cfg)
+    fits = n <= m
+    res = jnp.where(fits, res, jnp.inf)
+    return ColumnProfile(
+        z=z, u=u, mask=exists, weight=jnp.where(exists, 1.0 / n, 0.0), dudz=grad, tau=tau,
+        depth=params.depth, residual=res, converged=fits & jnp.isfinite(res) & (res <= tol),
+        iterations=iters,
+    )

@@ -1,0 +1,41 @@
+"""Gradients through the particle solver match finite differences (short rollouts, float64)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsph
+from jaxsph.integrate import init_carry, make_chunk
+from jaxsph.state import FLUID
+
+# R_d away from the kinks of W_d (where a strip edge z +- d_p/2 meets the crest)
+SMALL = dict(depth=0.04, slope=0.004, rd=0.011, dp=0.004)
+
+
+def _loss_fn(scene, n_blocks=1):
+    chunk = make_chunk(scene.cfg, n_blocks)
+    fluid = (scene.tags.kind == FLUID) & scene.tags.active
+
+    def loss(rd, slope):
+        params = scene.params._replace(rd=rd, slope=slope)
+        carry = init_carry(scene.state, scene.tags, params, 1.0)
+        out = chunk(carry, scene.tags, params)
+        u = out.state.vel[:, 0]
+        return jnp.sum(jnp.where(fluid, u, 0.0)) / jnp.sum(fluid)
+
+    return jax.jit(loss)
+
+
+@pytest.mark.parametrize("dt", [None, 5e-5], ids=["cfl-dt", "fixed-dt"])
+def test_gradient_of_rollout_loss_matches_central_differences(dt):
+    scene = jaxsph.channel(**SMALL, velocity=lambda z: 0.3 * np.ones_like(z), dt=dt)
+    loss = _loss_fn(scene)  # 30 predictor-corrector steps with one Shepard filter
+    rd, slope = scene.params.rd, scene.params.slope
+    g_rd, g_slope = jax.grad(loss, argnums=(0, 1))(rd, slope)
+    eps = 1e-6
+    fd_rd = (loss(rd + eps, slope) - loss(rd - eps, slope)) / (2 * eps)
+    fd_slope = (loss(rd, slope + eps) - loss(rd, slope - eps)) / (2 * eps)
+    assert abs(float(g_rd)) > 1e-3  # R_d matters through the drag
+    assert float(g_rd) == pytest.approx(float(fd_rd), rel=1e-5)
+    assert float(g_slope) == pytest.approx(float(fd_slope), rel=1e-5)
