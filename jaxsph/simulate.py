@@ -87,6 +87,7 @@ def simulate(
     max_regrowths: int = 8,
     carry: Carry | None = None,
     time_offset=0.0,
+    t_end=None,
 ) -> Result:
     """Advances a scene (or a batch) by `duration` seconds of simulated time.
 
@@ -100,6 +101,9 @@ def simulate(
       max_regrowths: give up after this many capacity regrowths.
       carry: resume from this carry (e.g. a checkpoint) instead of the scene's initial state.
       time_offset: simulated time already run before `carry` (float or per-scene array) [s].
+      t_end: absolute end time (overrides time_offset + duration; a resumed run passes the
+        original end time so that its chunks see exactly the same time left as an uninterrupted
+        run, and give the same result).
     """
     if duration <= 0:
         raise ValueError(f"duration = {duration} s must be positive")
@@ -115,7 +119,7 @@ def simulate(
         )
     shape = np.shape(params.rd)
     t_now = np.broadcast_to(np.asarray(time_offset, np.float64), shape).copy()
-    t_end = t_now + duration
+    t_end = t_now + duration if t_end is None else np.broadcast_to(np.asarray(t_end, float), shape)
     steps = np.zeros(shape, np.int64)
     flags_all = np.zeros(shape, np.int64)
     fail_time = np.full(shape, np.nan)

@@ -1,0 +1,60 @@
+"""The twelve flume tests of Kazemi et al. (2017), Table 1 (measurements: Nichols 2013).
+
+The table ships inside the package (`jaxsph/data/flume_cases.csv`, a copy of the project's
+shared data). The one public velocity figure per test is the bulk velocity U = Fr sqrt(g H).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+from importlib import resources
+
+import numpy as np
+
+from jaxsph.state import GRAVITY
+
+SPHERE_DIAMETER = 0.024  # d_s of the flume's bed spheres [m]
+
+
+@dataclasses.dataclass(frozen=True)
+class FlumeCase:
+    number: int
+    test_id: str
+    slope: float  # S0 [-]
+    depth: float  # H [m]
+    u_star: float  # shear velocity sqrt(g H S0) [m/s]
+    reynolds: float  # Re = U H / nu
+    froude: float  # Fr = U / sqrt(g H)
+    role: str  # "C" (calibration) or "V" (validation) in the original study
+
+    @property
+    def bulk_velocity(self) -> float:
+        """Measured depth-averaged velocity U = Fr sqrt(g H) [m/s]."""
+        return self.froude * float(np.sqrt(GRAVITY * self.depth))
+
+
+@functools.lru_cache(maxsize=1)
+def flume_cases() -> tuple[FlumeCase, ...]:
+    """All twelve tests, in the order of the table."""
+    text = resources.files("jaxsph").joinpath("data/flume_cases.csv").read_text()
+    rows = [line for line in text.splitlines() if line and not line.startswith("#")]
+    out = []
+    for r in csv.DictReader(rows):
+        out.append(FlumeCase(number=int(r["number"]), test_id=r["test_id"], slope=float(r["S0"]),
+                             depth=float(r["H"]), u_star=float(r["u_star"]),
+                             reynolds=float(r["Re"]), froude=float(r["Fr"]), role=r["role"]))
+    return tuple(out)
+
+
+def case_ids() -> tuple[str, ...]:
+    return tuple(c.test_id for c in flume_cases())
+
+
+def get_case(test_id: str) -> FlumeCase:
+    """The flume test with this id (e.g. "S004H50"); a clear error lists the valid ids."""
+    for c in flume_cases():
+        if c.test_id.upper() == str(test_id).upper():
+            return c
+    raise ValueError(f"unknown test id {test_id!r}; expected one of {', '.join(case_ids())}")

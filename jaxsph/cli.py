@@ -1,0 +1,205 @@
+"""Command line: `jaxsph run` and `jaxsph calibrate` (see the project's spec/cli.md).
+
+Exit codes: 0 success; 2 bad input (the message says what to change); 3 the run became unstable
+(the message says step, time and cause); 1 anything else.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+EXIT_OK, EXIT_ERROR, EXIT_BAD_INPUT, EXIT_UNSTABLE = 0, 1, 2, 3
+
+
+class BadInput(ValueError):
+    """An error in what the user asked for; reported without a traceback, exit code 2."""
+
+
+def _add_physics_options(p):
+    p.add_argument("--dp", type=float, default=None,
+                   help="particle spacing d_p in m (run default 0.004, the CPU-friendly coarse "
+                        "setting; the reference study used 0.002)")
+    p.add_argument("--sphere-diameter", type=float, default=0.024,
+                   help="bed sphere diameter d_s in m (default 0.024)")
+    p.add_argument("--turbulence", default="mixing-length",
+                   choices=["mixing-length", "smagorinsky", "none"],
+                   help="eddy-viscosity model (default mixing-length, Eq. 8)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="jaxsph", description=(
+        "Differentiable 2D SPH for turbulent open-channel flow over rough beds, and automatic "
+        "calibration of the roughness height R_d."))
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="run one flume test, any channel, or all twelve tests")
+    r.add_argument("test_id", nargs="?", help="flume test id, e.g. S004H50")
+    r.add_argument("--all", action="store_true", help="the twelve tests as one vmapped batch")
+    r.add_argument("--depth", type=float, help="flow depth H in m (with --slope, any channel)")
+    r.add_argument("--slope", type=float, help="bed slope S0 (dimensionless)")
+    r.add_argument("--rd", type=float, default=None,
+                   help="roughness height R_d in m (default: the calibrated value if "
+                        "calibration/calibrated.json has one for the test, else d_s / 2)")
+    _add_physics_options(r)
+    r.add_argument("--boundary", default="periodic", choices=["periodic", "inflow-outflow"],
+                   help="streamwise ends (default periodic, enough for a uniform flow)")
+    r.add_argument("--time", type=float, default=2.0, help="simulated time in s (default 2)")
+    r.add_argument("--average-from", type=float, default=None,
+                   help="start of the averaging window in s (default: half of --time)")
+    r.add_argument("--cfl", type=float, default=0.25, help="Courant number C (default 0.25)")
+    r.add_argument("--sound-speed", type=float, default=16.0,
+                   help="numerical sound speed c_0 in m/s (default 16)")
+    r.add_argument("--init", default="log-law", choices=["rest", "log-law", "column"],
+                   help="initial velocity: at rest, the log law, or the reduced column model's "
+                        "steady profile (default log-law)")
+    r.add_argument("--fidelity", default="sph", choices=["auto", "column", "lattice", "sph"],
+                   help="model level: 2D particles (sph, default) or a reduced 1D column model")
+    r.add_argument("--out", default=None, help="HDF5 file to write (default run_<id>.h5)")
+    r.add_argument("--resume", default=None, help="continue an interrupted run from its file")
+    r.add_argument("--dtype", default="float32", choices=["float32", "float64"],
+                   help="floating-point precision (default float32)")
+    r.add_argument("--no-figures", action="store_true", help="skip the figures")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    c = sub.add_parser("calibrate", help="fit R_d to measured profiles or bulk velocities")
+    c.add_argument("--tests", default=None, help="comma-separated test ids (default: all twelve)")
+    c.add_argument("--profile", default=None,
+                   help="a measured profile: CSV with header z,u (m above the zero-velocity "
+                        "plane, m/s) or HDF5 with datasets z and u")
+    c.add_argument("--depth", type=float, help="flow depth H in m (with --profile)")
+    c.add_argument("--slope", type=float, help="bed slope S0 (with --profile)")
+    c.add_argument("--datum-offset", type=float, default=0.0,
+                   help="added to the profile's z (m) when its datum is not the zero-velocity "
+                        "plane")
+    c.add_argument("--model", default=None, choices=["continuum", "column", "lattice", "sph"],
+                   help="model level (default lattice: the SPH sums on a frozen lattice)")
+    c.add_argument("--fidelity", default=None, choices=["auto"],
+                   help="auto: the cheapest model level meeting --tolerance")
+    c.add_argument("--method", default="sweep", choices=["sweep", "gradient"],
+                   help="vectorised sweep with refinement, or gradient descent (default sweep)")
+    c.add_argument("--loss", default="mae", choices=["mae", "bulk"],
+                   help="velocity MAE against the profile, or the bulk-velocity error")
+    _add_physics_options(c)
+    c.add_argument("--out", default="calibration_out", help="output folder (default "
+                                                            "calibration_out)")
+    c.add_argument("--quiet", action="store_true")
+    return parser
+
+
+def _run(args) -> int:
+    if args.dtype == "float64":
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    from jaxsph import cases
+    from jaxsph.runner import ChannelSpec, run_channels
+
+    if args.boundary != "periodic":
+        raise BadInput("--boundary inflow-outflow is not available yet in this version; use the"
+                       " default periodic ends (a uniform flow needs no buffers)")
+    if args.fidelity != "sph":
+        raise BadInput(f"--fidelity {args.fidelity} is not available in `run` yet; use "
+                       "`jaxsph calibrate --model lattice` for the reduced models")
+    chosen = [bool(args.all), args.test_id is not None, args.depth is not None]
+    if sum(chosen) != 1:
+        raise BadInput("give exactly one of: a TEST_ID (e.g. S004H50), --all, or --depth H "
+                       "--slope S0")
+    rd = args.rd
+    if args.all:
+        specs = [ChannelSpec.from_case(c.test_id, rd=_default_rd(c.test_id, rd, args))
+                 for c in cases.flume_cases()]
+        name = "all"
+    elif args.test_id is not None:
+        try:
+            cases.get_case(args.test_id)
+        except ValueError as e:
+            raise BadInput(str(e)) from None
+        specs = [ChannelSpec.from_case(args.test_id, rd=_default_rd(args.test_id, rd, args))]
+        name = specs[0].test_id
+    else:
+        if args.slope is None:
+            raise BadInput("--depth needs --slope too (e.g. --depth 0.05 --slope 0.004)")
+        specs = [ChannelSpec(depth=args.depth, slope=args.slope,
+                             rd=args.sphere_diameter / 2 if rd is None else rd)]
+        name = f"H{args.depth:g}_S{args.slope:g}"
+    dp = 0.004 if args.dp is None else args.dp
+    out = args.out or f"run_{name}.h5"
+    dtype = jnp.float64 if args.dtype == "float64" else jnp.float32
+    try:
+        res = run_channels(
+            specs, dp=dp, duration=args.time, average_from=args.average_from,
+            sphere_diameter=args.sphere_diameter, init=args.init, turbulence=args.turbulence,
+            cfg_kw={"cfl": args.cfl, "sound_speed": args.sound_speed}, out=out,
+            resume=args.resume, dtype=dtype, quiet=args.quiet,
+        )
+    except (ValueError, FileNotFoundError) as e:
+        raise BadInput(str(e)) from None
+    rows = res["summaries"]
+    print(f"{'test':>10} {'R_d [mm]':>9} {'U_model':>8} {'U_data':>8} {'steady':>6} "
+          f"{'uniform':>8}  status")
+    for s in rows:
+        ud = "-" if s["U_data"] is None else f"{s['U_data']:.4f}"
+        print(f"{s['test_id'] or name:>10} {1e3 * s['rd']:9.2f} {s['U_model']:8.4f} {ud:>8} "
+              f"{'yes' if s['steady'] else 'no':>6} {100 * s['uniformity']:7.2f}%  {s['status']}")
+    print(f"wrote {out}  ({res['wall']:.1f} s wall)")
+    if not args.no_figures:
+        from jaxsph import plots
+
+        figs = plots.run_figures(res, os.path.splitext(out)[0])
+        print("figures: " + ", ".join(figs))
+    from jaxsph import status
+
+    bad = [s for s in rows if s["flags"] & status.UNSTABLE]
+    if bad:
+        s = bad[0]
+        print(f"error: {s['test_id'] or name} became unstable at step {s['fail_step']}, "
+              f"t = {s['fail_time']:.4g} s: {s['status']}. Try a smaller --cfl or a larger "
+              f"--sound-speed; the state before the failure is in {out}.", file=sys.stderr)
+        return EXIT_UNSTABLE
+    return EXIT_OK
+
+
+def _default_rd(test_id, rd, args):
+    if rd is not None:
+        return rd
+    path = os.path.join(os.path.dirname(__file__), "data", "calibrated.json")
+    if os.path.exists(path):
+        with open(path) as f:
+            table = json.load(f)
+        if test_id in table:
+            return float(table[test_id])
+    return args.sphere_diameter / 2
+
+
+def _calibrate(args) -> int:
+    try:
+        from calibration.cli import calibrate_main
+    except ImportError as e:  # pragma: no cover - the calibration package ships with jaxsph
+        print(f"error: the calibration package is not installed ({e})", file=sys.stderr)
+        return EXIT_ERROR
+    return calibrate_main(args)
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "run":
+            return _run(args)
+        return _calibrate(args)
+    except BadInput as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("\ninterrupted; resume with --resume FILE (the last checkpoint is kept)",
+              file=sys.stderr)
+        return EXIT_ERROR
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,177 @@
+"""Diagnostics: time- and space-averaged profiles accumulated inside the compiled loop, the
+steady-state and uniformity tests, and the analytical references (spec section 7).
+
+    obs = ProfileObserver(n_bins=20, window=2.0)     # average over the last 2 s of the run
+    res = simulate(scene, duration=10.0, observer=obs)
+    prof = profiles(res.accum, scene.params)         # z, u, du/dz, tau_xz / rho, drag, ...
+
+The observer's static fields (bin count, extent) are part of the compiled program; its window is
+carried in the accumulator as data, so changing it does not recompile.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph.physics.turbulence import KAPPA
+from jaxsph.state import FLUID, GRAVITY
+
+STATIONS = (0.25, 0.5, 0.75)  # x / L of the uniformity check
+B_ROUGH = 8.5  # B_r of the rough-wall log law (Eq. 21)
+
+
+@dataclasses.dataclass(frozen=True)
+class ProfileObserver:
+    """Accumulates dt-weighted sums over the averaging window, binned in z.
+
+    Attributes:
+      n_bins: bins over 0 <= z < z_extent * H (static).
+      z_extent: extent of the bins in units of the depth H (static).
+      window: the averaging window is the last `window` seconds of the run (data, not static).
+    """
+
+    n_bins: int = 20
+    z_extent: float = 1.05
+    window: float = dataclasses.field(default=float("inf"), compare=False, hash=False)
+
+    def init(self, state, tags, params):
+        dt = state.rho.dtype
+        zb = jnp.zeros(self.n_bins, dt)
+        zs = jnp.zeros(len(STATIONS), dt)
+        return {
+            "window": jnp.asarray(min(self.window, 1e30), dt),
+            "weight": jnp.zeros((), dt),
+            "count": zb, "u": zb, "dudz": zb, "tau_xz": zb, "drag": zb, "nu_t": zb,
+            "station_u": zs, "station_n": zs,
+        }
+
+    def update(self, acc, state, tags, params, rates, dt, t_left):
+        w = jnp.where(t_left <= acc["window"], dt, 0.0)
+        fluid = (tags.kind == FLUID) & tags.active
+        z = state.pos[:, 1]
+        width = self.z_extent * params.depth / self.n_bins
+        b = jnp.floor(z / width).astype(jnp.int32)
+        ok = fluid & (b >= 0) & (b < self.n_bins)
+        b = jnp.where(ok, b, self.n_bins)
+        wt = jnp.where(ok, w, 0.0)
+
+        def binned(values):
+            return jax.ops.segment_sum(wt * values, b, num_segments=self.n_bins + 1)[:-1]
+
+        u = state.vel[:, 0]
+        new = dict(acc)
+        new["weight"] = acc["weight"] + w
+        new["count"] = acc["count"] + binned(jnp.ones_like(u))
+        new["u"] = acc["u"] + binned(u)
+        new["dudz"] = acc["dudz"] + binned(rates.grad_u[:, 1])
+        new["tau_xz"] = acc["tau_xz"] + binned(rates.tau[:, 1])
+        new["drag"] = acc["drag"] + binned(rates.drag[:, 0])
+        new["nu_t"] = acc["nu_t"] + binned(rates.nu_t)
+        xrel = jnp.mod(state.pos[:, 0] / params.length, 1.0)
+        centres = jnp.asarray(STATIONS, u.dtype)
+        near = (jnp.abs(xrel[None, :] - centres[:, None]) < 0.125) & fluid[None, :]
+        new["station_u"] = acc["station_u"] + w * jnp.sum(jnp.where(near, u, 0.0), 1)
+        new["station_n"] = acc["station_n"] + w * jnp.sum(near, 1)
+        return new
+
+
+def profiles(accum, params, observer: ProfileObserver | None = None) -> dict:
+    """Averaged profiles from an accumulator (numpy; works for a batch with a leading axis).
+
+    Returns a dict with z (bin centres) [m] and the bin means of u [m/s], du/dz [1/s],
+    tau_xz / rho [m^2/s^2] (SPS shear stress), drag [m/s^2] and nu_t [m^2/s]; `station_u`, the
+    time-averaged mean velocity at x = 0.25 L, 0.5 L, 0.75 L; and `weight`, the averaged time [s].
+    """
+    obs = observer or ProfileObserver(n_bins=int(np.shape(accum["count"])[-1]))
+    acc = {k: np.asarray(v, np.float64) for k, v in accum.items()}
+    depth = np.asarray(params.depth, np.float64)
+    width = obs.z_extent * depth / obs.n_bins
+    centres = (np.arange(obs.n_bins) + 0.5) * np.asarray(width)[..., None]
+    count = acc["count"]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = {k: np.where(count > 0, acc[k] / count, np.nan)
+               for k in ("u", "dudz", "tau_xz", "drag", "nu_t")}
+        out["station_u"] = acc["station_u"] / acc["station_n"]
+    out["z"] = centres
+    out["count"] = count / np.maximum(acc["weight"], 1e-300)[..., None]
+    out["weight"] = acc["weight"]
+    return out
+
+
+def depth_mean_velocity(state, tags):
+    """Mean streamwise velocity of the active fluid particles (the depth mean of a uniform flow,
+    since the particles fill the depth evenly) [m/s]. Works on a batch too."""
+    fluid = (tags.kind == FLUID) & tags.active
+    u = state.vel[..., 0]
+    return jnp.sum(jnp.where(fluid, u, 0.0), -1) / jnp.sum(fluid, -1)
+
+
+def steady_state(times, values, window: float, tol: float = 0.02):
+    """The 2 % steady-state test of spec section 7 on a time series.
+
+    The series is cut into successive windows of `window` seconds; the flow is steady once the
+    window means differ by less than `tol` (relative). Returns (steady, t_steady, changes), with
+    t_steady the end of the first window that passed (nan if none did).
+    """
+    t = np.asarray(times, float)
+    v = np.asarray(values, float)
+    if t.size == 0:
+        return False, float("nan"), np.array([])
+    edges = np.arange(t[0], t[-1] + 1e-12, window)
+    means = []
+    for a, b in zip(edges[:-1], edges[1:], strict=False):
+        sel = (t > a) & (t <= b)
+        if sel.any():
+            means.append(v[sel].mean())
+    means = np.asarray(means)
+    if means.size < 2:
+        return False, float("nan"), np.array([])
+    changes = np.abs(np.diff(means)) / np.maximum(np.abs(means[1:]), 1e-30)
+    ok = np.flatnonzero(changes < tol)
+    t_steady = float(edges[ok[0] + 2]) if ok.size else float("nan")
+    return bool(changes[-1] < tol), t_steady, changes
+
+
+def uniformity(station_u) -> float:
+    """Largest relative difference of the station means (the 0.5 % uniformity test)."""
+    s = np.asarray(station_u, float)
+    return float((s.max(-1) - s.min(-1)) / np.abs(s.mean(-1)))
+
+
+def log_law(z, u_star, ks, b_r: float = B_ROUGH):
+    """Rough-wall log law u = u* ((1/kappa) ln(z / k_s) + B_r) (Eq. 21)."""
+    return u_star * (np.log(np.asarray(z) / ks) / KAPPA + b_r)
+
+
+def linear_stress(z, *, depth, slope, g: float = GRAVITY):
+    """tau / rho = g H S0 (1 - z / H) (Eq. 22) [m^2/s^2]."""
+    return g * depth * slope * (1.0 - np.asarray(z) / depth)
+
+
+def log_law_reconstruction(*, depth, u_star, bulk_velocity, n: int = 2000):
+    """k_s of the rough-wall log law (Eq. 21) whose depth mean over (0, H] equals U.
+
+    Without clipping, (1/H) int_0^H ln(z/k_s) dz = ln(H/k_s) - 1, so
+    k_s = H exp(-1 - kappa (U/u* - B_r)); the profile is then clipped at u >= 0 near the bed and
+    k_s refined by bisection so that the clipped profile's mean is U to 1e-10. Returns k_s [m].
+    """
+    ks0 = depth * np.exp(-1.0 - KAPPA * (bulk_velocity / u_star - B_ROUGH))
+    z = (np.arange(n) + 0.5) * depth / n
+
+    def mean_u(ks):
+        return np.mean(np.maximum(log_law(z, u_star, ks), 0.0))
+
+    lo, hi = ks0 * 1e-3, ks0 * 1e3  # mean_u decreases with k_s
+    for _ in range(200):
+        mid = np.sqrt(lo * hi)
+        if mean_u(mid) > bulk_velocity:
+            lo = mid
+        else:
+            hi = mid
+        if hi / lo - 1 < 1e-12:
+            break
+    return float(np.sqrt(lo * hi))

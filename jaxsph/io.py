@@ -1,0 +1,118 @@
+"""HDF5 output and checkpoints.
+
+One file per run: `inputs` (attributes: every option and the Config), `state` (final positions,
+velocities, densities, kinds, active), `profiles` (the averaged profiles), `series` (time series of
+the diagnostics, one row per chunk), `versions`, and `checkpoint` (the full loop carry, so that
+`--resume FILE` continues bit-for-bit where the run stopped).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph.integrate import Carry
+from jaxsph.state import Config, State
+
+
+def versions() -> dict:
+    import jaxsph
+
+    return {"jaxsph": jaxsph.__version__, "jax": jax.__version__, "numpy": np.__version__,
+            "h5py": h5py.__version__, "python": platform.python_version(),
+            "backend": jax.default_backend()}
+
+
+def _write_tree(group, tree: dict):
+    for k, v in tree.items():
+        if v is None:
+            continue
+        if isinstance(v, dict):
+            _write_tree(group.require_group(k), v)
+        else:
+            if k in group:
+                del group[k]
+            group.create_dataset(k, data=np.asarray(v))
+
+
+def _read_tree(group) -> dict:
+    out = {}
+    for k, v in group.items():
+        out[k] = _read_tree(v) if isinstance(v, h5py.Group) else v[()]
+    return out
+
+
+def carry_to_dict(carry: Carry) -> dict:
+    d = {f: getattr(carry, f) for f in Carry._fields if f not in ("state", "accum")}
+    d["state"] = carry.state._asdict()
+    if carry.accum is not None:
+        d["accum"] = dict(carry.accum)
+    return d
+
+
+def carry_from_dict(d: dict, dtype) -> Carry:
+    cast = lambda a: jnp.asarray(a, dtype) if np.issubdtype(np.asarray(a).dtype, np.floating) \
+        else jnp.asarray(a)  # noqa: E731
+    fields = {f: cast(d[f]) for f in Carry._fields if f not in ("state", "accum")}
+    state = State(**{k: cast(v) for k, v in d["state"].items()})
+    accum = {k: cast(v) for k, v in d["accum"].items()} if "accum" in d else None
+    return Carry(state=state, accum=accum, **fields)
+
+
+def write_checkpoint(path: str, *, carry: Carry, time, steps, flags, cfg: Config, inputs: dict,
+                     series: dict):
+    """Atomically (write then rename) saves everything needed to resume a run."""
+    tmp = path + ".tmp"
+    with h5py.File(tmp, "w") as f:
+        f.attrs["inputs"] = json.dumps(inputs)
+        f.attrs["config"] = json.dumps(dataclasses.asdict(cfg))
+        g = f.create_group("checkpoint")
+        _write_tree(g, carry_to_dict(carry))
+        g.attrs["time"] = json.dumps(np.asarray(time, float).tolist())
+        g.attrs["steps"] = json.dumps(np.asarray(steps).tolist())
+        g.attrs["flags"] = json.dumps(np.asarray(flags).tolist())
+        _write_tree(f.create_group("series"), series)
+        f.attrs["versions"] = json.dumps(versions())
+    os.replace(tmp, path)
+
+
+def read_checkpoint(path: str) -> dict:
+    """Reads a checkpoint (or a finished run's file): inputs, config, carry dict, time, series."""
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no checkpoint at {path!r}; pass the --out file of an earlier run")
+    with h5py.File(path, "r") as f:
+        if "checkpoint" not in f:
+            raise ValueError(f"{path!r} holds no checkpoint group; it is not a jaxsph run file")
+        g = f["checkpoint"]
+        return {
+            "inputs": json.loads(f.attrs["inputs"]),
+            "config": json.loads(f.attrs["config"]),
+            "carry": _read_tree(g),
+            "time": np.asarray(json.loads(g.attrs["time"])),
+            "steps": np.asarray(json.loads(g.attrs["steps"])),
+            "flags": np.asarray(json.loads(g.attrs["flags"])),
+            "series": _read_tree(f["series"]) if "series" in f else {},
+        }
+
+
+def write_results(path: str, *, state: State, kind, active, profiles: dict, series: dict,
+                  inputs: dict, cfg: Config, summary: dict):
+    """Adds the final results to the run file (keeping its checkpoint group)."""
+    mode = "a" if os.path.exists(path) else "w"
+    with h5py.File(path, mode) as f:
+        f.attrs["inputs"] = json.dumps(inputs)
+        f.attrs["config"] = json.dumps(dataclasses.asdict(cfg))
+        f.attrs["versions"] = json.dumps(versions())
+        f.attrs["summary"] = json.dumps(summary)
+        st = {"pos": state.pos, "vel": state.vel, "rho": state.rho, "kind": kind,
+              "active": active}
+        _write_tree(f.require_group("state"), st)
+        _write_tree(f.require_group("profiles"), profiles)
+        _write_tree(f.require_group("series"), series)

@@ -1,0 +1,239 @@
+"""Running channel scenes end to end: build, initialise, simulate with diagnostics, checkpoint,
+write the HDF5 file. The command line (`jaxsph run`) and notebooks both call `run_channels`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph import diagnostics, io, status
+from jaxsph.batch import stack
+from jaxsph.cases import SPHERE_DIAMETER, get_case
+from jaxsph.diagnostics import ProfileObserver
+from jaxsph.scenes import channel, check_channel
+from jaxsph.simulate import simulate
+from jaxsph.state import GRAVITY
+
+INITS = ("rest", "log-law", "column")
+
+
+@dataclasses.dataclass(frozen=True)
+class ChannelSpec:
+    """One channel to run: a flume test (test_id) or any depth and slope."""
+
+    depth: float
+    slope: float
+    rd: float
+    test_id: str | None = None
+    bulk_velocity: float | None = None  # measured U, when known [m/s]
+
+    @classmethod
+    def from_case(cls, test_id: str, rd: float | None = None) -> ChannelSpec:
+        c = get_case(test_id)
+        return cls(depth=c.depth, slope=c.slope, rd=SPHERE_DIAMETER / 2 if rd is None else rd,
+                   test_id=c.test_id, bulk_velocity=c.bulk_velocity)
+
+
+def initial_velocity(spec: ChannelSpec, init: str, *, dp, sphere_diameter, turbulence):
+    """u(z) for the chosen start: None (rest), the log law, or the column model's steady profile.
+
+    The log-law start uses u* = sqrt(g H S0) and, for a flume test, the k_s reconstructed from its
+    measured bulk velocity; for any other channel k_s = d_s.
+    """
+    if init == "rest":
+        return None
+    if init == "log-law":
+        u_star = float(np.sqrt(GRAVITY * spec.depth * spec.slope))
+        if spec.bulk_velocity is not None:
+            ks = diagnostics.log_law_reconstruction(depth=spec.depth, u_star=u_star,
+                                                    bulk_velocity=spec.bulk_velocity)
+        else:
+            ks = sphere_diameter
+        return lambda z: np.maximum(diagnostics.log_law(np.maximum(z, 1e-9), u_star, ks), 0.0)
+    if init == "column":
+        from jaxsph import columns  # the reduced models (issue 3)
+        from jaxsph.state import make_params
+
+        params = make_params(rd=spec.rd, slope=spec.slope, depth=spec.depth, length=4 * spec.depth,
+                             mass=1.0, sphere_diameter=sphere_diameter)
+        cfg = columns.ColumnConfig(model="lattice", dp=dp, turbulence=turbulence)
+        return columns.profile_for_scene(params, cfg)
+    raise ValueError(f"unknown --init {init!r}; expected one of {INITS}")
+
+
+class Progress:
+    """A one-line progress display on stderr (simulated time, steps/s, depth-mean velocity)."""
+
+    def __init__(self, t_end: float, quiet: bool = False):
+        self.t_end, self.quiet, self.last = t_end, quiet, 0.0
+
+    def __call__(self, t, steps, wall, ubar):
+        if self.quiet:
+            return
+        frac = float(np.min(t)) / self.t_end
+        bar = "#" * int(30 * frac)
+        rate = float(np.sum(steps)) / max(wall, 1e-9)
+        msg = (f"\r[{bar:<30}] t = {float(np.min(t)):8.3f} / {self.t_end:g} s  "
+               f"{rate:9.1f} steps/s  U = {np.array2string(np.atleast_1d(ubar)[:4], precision=4)}")
+        print(msg, end="", file=sys.stderr, flush=True)
+
+    def close(self):
+        if not self.quiet:
+            print(file=sys.stderr)
+
+
+def build_scenes(specs, *, dp, sphere_diameter, init, turbulence, cfg_kw, dtype):
+    for s in specs:
+        check_channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
+                      sphere_diameter=sphere_diameter, length=4 * s.depth)
+    lmax = max(4 * s.depth for s in specs)
+    hmax = max(s.depth for s in specs)
+    scenes = []
+    for s in specs:
+        vel = initial_velocity(s, init, dp=dp, sphere_diameter=sphere_diameter,
+                               turbulence=turbulence)
+        scenes.append(channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
+                              sphere_diameter=sphere_diameter, velocity=vel, length_max=lmax,
+                              depth_max=hmax, turbulence=turbulence, dtype=dtype, **cfg_kw))
+    return scenes
+
+
+def run_channels(
+    specs,
+    *,
+    dp: float = 0.004,
+    duration: float = 2.0,
+    average_from: float | None = None,
+    sphere_diameter: float = SPHERE_DIAMETER,
+    init: str = "log-law",
+    turbulence: str = "mixing-length",
+    cfg_kw: dict | None = None,
+    out: str | None = None,
+    resume: str | None = None,
+    checkpoint_every: float = 60.0,
+    n_bins: int | None = None,
+    steady_window: float = 1.0,
+    blocks_per_chunk: int = 4,
+    dtype=None,
+    quiet: bool = False,
+) -> dict:
+    """Runs one or several channels (several: one vmapped batch) and returns the results.
+
+    Args:
+      specs: list of ChannelSpec.
+      dp, duration, average_from: particle spacing [m], simulated time [s], start of the
+        averaging window [s] (default: the second half of the run).
+      init: "rest", "log-law" or "column".
+      cfg_kw: further Config options (sound_speed, cfl, dt, ...).
+      out: HDF5 file to write (checkpoints go there too, every `checkpoint_every` wall seconds).
+      resume: an earlier run's file to continue from.
+      n_bins: profile bins over 1.05 H (default: one per particle row of the shallowest channel).
+      steady_window: length of the successive windows of the 2 % steady-state test [s].
+
+    Returns:
+      dict with the final state, profiles, time series, summary per channel and the Result.
+    """
+    cfg_kw = dict(cfg_kw or {})
+    if n_bins is None:  # bins no thinner than a particle row of the shallowest channel
+        n_bins = max(5, int(1.05 * min(s.depth for s in specs) / dp))
+    average_from = 0.5 * duration if average_from is None else average_from
+    if not 0 <= average_from < duration:
+        raise ValueError(f"the averaging window starts at {average_from} s, which is not inside"
+                         f" the run of {duration} s; choose --average-from below --time")
+    if init not in INITS:
+        raise ValueError(f"unknown --init {init!r}; expected one of {INITS}")
+    inputs = {"specs": [dataclasses.asdict(s) for s in specs], "dp": dp, "duration": duration,
+              "average_from": average_from, "sphere_diameter": sphere_diameter, "init": init,
+              "turbulence": turbulence, "cfg_kw": cfg_kw, "n_bins": n_bins,
+              "dtype": str(jnp.dtype(dtype or jnp.zeros(()).dtype))}
+    scenes = build_scenes(specs, dp=dp, sphere_diameter=sphere_diameter, init=init,
+                          turbulence=turbulence, cfg_kw=cfg_kw, dtype=dtype)
+    scene = scenes[0] if len(scenes) == 1 else stack(scenes)
+    observer = ProfileObserver(n_bins=n_bins, window=duration - average_from)
+
+    carry, t0, steps0 = None, 0.0, np.zeros(len(specs), np.int64) if len(specs) > 1 else 0
+    series = {"time": [], "depth_mean_u": [], "max_density_dev": []}
+    if resume is not None:
+        ck = io.read_checkpoint(resume)
+        if ck["inputs"] != json_roundtrip(inputs):
+            raise ValueError(f"{resume!r} was written by a run with other inputs; resume it with"
+                             " the same options, or start a new run")
+        scene = dataclasses.replace(scene, cfg=scene.cfg.replace(**{
+            k: v for k, v in ck["config"].items() if k in ("cell_capacity", "max_neighbors",
+                                                           "rebuild_every", "skin")}))
+        carry = io.carry_from_dict(ck["carry"], scene.state.rho.dtype)
+        t0, steps0 = ck["time"], ck["steps"]
+        series = {k: list(np.asarray(v)) for k, v in ck["series"].items()}
+
+    progress = Progress(duration, quiet)
+    last_ck = [time.perf_counter()]
+
+    def on_chunk(info):
+        c = info["carry"]
+        ubar = np.asarray(diagnostics.depth_mean_velocity(c.state, scene.tags))
+        dev = np.asarray(jnp.max(jnp.abs(c.state.rho / 1000.0 - 1.0), axis=-1))
+        series["time"].append(info["time"].copy())
+        series["depth_mean_u"].append(ubar)
+        series["max_density_dev"].append(dev)
+        progress(info["time"], info["steps"], info["wall"], ubar)
+        if out is not None and time.perf_counter() - last_ck[0] > checkpoint_every:
+            io.write_checkpoint(out, carry=c, time=info["time"], steps=info["steps"] + steps0,
+                                flags=info["flags"], cfg=info["cfg"], inputs=inputs,
+                                series=series)
+            last_ck[0] = time.perf_counter()
+
+    res = simulate(scene, duration=duration, observer=observer, callback=on_chunk, carry=carry,
+                   time_offset=t0, t_end=duration, blocks_per_chunk=blocks_per_chunk)
+    progress.close()
+    prof = diagnostics.profiles(res.accum, scene.params, observer)
+    series_np = {k: np.asarray(v) for k, v in series.items()}
+    summaries = []
+    for i, s in enumerate(specs):
+        pick = (lambda a: np.asarray(a)[i]) if len(specs) > 1 else np.asarray  # noqa: E731
+        flags = int(pick(res.flags))
+        ts = series_np["time"][:, i] if len(specs) > 1 else series_np["time"]
+        us = series_np["depth_mean_u"][:, i] if len(specs) > 1 else series_np["depth_mean_u"]
+        steady, t_steady, _ = diagnostics.steady_state(ts, us, steady_window)
+        st_u = pick(prof["station_u"])
+        summaries.append({
+            "test_id": s.test_id, "depth": s.depth, "slope": s.slope, "rd": s.rd,
+            "U_model": float(np.nansum(pick(prof["u"]) * pick(prof["count"]))
+                             / max(float(np.sum(pick(prof["count"]))), 1e-30)),
+            "U_data": s.bulk_velocity, "steady": steady, "t_steady": t_steady,
+            "uniformity": diagnostics.uniformity(st_u), "flags": flags,
+            "status": status.describe(flags), "steps": int(pick(res.steps) + pick(steps0)),
+            "fail_step": int(pick(res.fail_step)), "fail_time": float(pick(res.fail_time)),
+        })
+    result = {"result": res, "profiles": prof, "series": series_np, "summaries": summaries,
+              "scene": scene, "inputs": inputs, "wall": res.wall}
+    if out is not None:
+        io.write_checkpoint(out, carry=_final_carry(res), time=res.time, steps=res.steps + steps0,
+                            flags=res.flags, cfg=res.cfg, inputs=inputs, series=series)
+        io.write_results(out, state=res.state, kind=scene.tags.kind, active=scene.tags.active,
+                         profiles=prof, series=series_np, inputs=inputs, cfg=res.cfg,
+                         summary={"channels": summaries, "wall": res.wall})
+    return result
+
+
+def _final_carry(res):
+    from jaxsph.integrate import Carry
+
+    shape = np.shape(res.flags)
+    zi = jnp.zeros(shape, jnp.int32)
+    dt = res.state.rho.dtype
+    return Carry(state=res.state, t_left=jnp.zeros(shape, dt), elapsed=jnp.zeros(shape, dt),
+                 flags=jnp.asarray(res.flags, jnp.int32), steps=zi,
+                 fail_elapsed=jnp.full(shape, -1.0, dt), max_count=zi, max_cell=zi,
+                 accum=res.accum)
+
+
+def json_roundtrip(d):
+    import json
+
+    return json.loads(json.dumps(d))
+
