@@ -57,7 +57,7 @@ def sweep_params(dtype=None):
 
 
 def member(params, i):
-    return jax.tree.map(lambda x: x[i] if x.ndim and x.shape[0] > 2 else x, params)
+    return params._replace(**{k: getattr(params, k)[i] for k in ("rd", "slope", "depth", "length")})
 
 
 @pytest.fixture(scope="module")

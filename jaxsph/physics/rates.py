@@ -141,7 +141,7 @@ def shepard_density(state: State, tags: Tags, nbrs: NeighborList, params: Params
     pairs = pair_geometry(pos, nbrs, params.length, cfg)
     h = cfg.h
     wab = jnp.where(pairs.valid, kernels.w(jnp.sqrt(jnp.where(pairs.valid, pairs.r2, 0.0)), h), 0.0)
-    w0 = kernels.w(jnp.zeros(()), h)
+    w0 = kernels.w(jnp.zeros((), rho.dtype), h)
     num = w0 + jnp.sum(wab, 0)  # uniform mass: m cancels
     den = w0 / rho + jnp.sum(wab / rho[pairs.j], 0)
     apply = tags.active & ((tags.kind == FLUID) | (tags.kind == BED))

@@ -1,0 +1,99 @@
+"""End-to-end runs: the command line, bad input, checkpoint/resume, the twelve-test batch."""
+
+import h5py
+import numpy as np
+import pytest
+
+import jaxsph.runner as runner
+from jaxsph.cli import main
+from jaxsph.runner import ChannelSpec, run_channels
+
+COARSE = dict(dp=0.004, init="log-law", quiet=True, blocks_per_chunk=1)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["run", "--depth", "-0.05", "--slope", "0.004"], "depth H = -0.05 m must be positive"),
+        (["run", "S004H50", "--rd", "0.03"], "outside (0, d_s]"),
+        (["run", "S004H40", "--dp", "0.005"], "at least 10 are needed"),
+        (["run", "S004H41"], "unknown test id 'S004H41'"),
+        (["run", "S004H50", "--time", "1", "--average-from", "2"], "not inside the run"),
+        (["run", "S004H50", "--all"], "exactly one of"),
+    ],
+)
+def test_bad_input_exits_2_with_a_message_before_compiling(argv, message, capsys, monkeypatch):
+    def no_compile(*a, **k):  # any simulation would mean the input was not checked first
+        raise AssertionError("simulate() was reached")
+
+    monkeypatch.setattr(runner, "simulate", no_compile)
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_run_command_writes_hdf5_and_figures(tmp_path):
+    out = tmp_path / "run.h5"
+    rc = main(["run", "S004H40", "--time", "0.004", "--out", str(out), "--quiet"])
+    assert rc == 0
+    with h5py.File(out) as f:
+        assert {"state", "profiles", "series", "checkpoint"} <= set(f)
+        assert f["state/vel"].shape[1] == 2
+        u = f["profiles/u"][()]
+        assert np.nanmax(u) > 0.1  # the log-law start is moving
+        assert "jax" in f.attrs["versions"]
+    assert (tmp_path / "run_fields.png").stat().st_size > 10_000
+    assert (tmp_path / "run_profiles.png").stat().st_size > 10_000
+
+
+def test_resumed_run_equals_uninterrupted_run(tmp_path, monkeypatch):
+    spec = [ChannelSpec.from_case("S004H40")]
+    full = run_channels(spec, duration=0.006, **COARSE)  # three chunks of 30 steps
+
+    class Interrupt(Exception):
+        pass
+
+    calls = {"n": 0}
+    original = runner.Progress.__call__
+
+    def interrupting(self, *a):
+        original(self, *a)
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise Interrupt
+
+    out = str(tmp_path / "ck.h5")
+    monkeypatch.setattr(runner.Progress, "__call__", interrupting)
+    with pytest.raises(Interrupt):
+        run_channels(spec, duration=0.006, out=out, checkpoint_every=0.0, **COARSE)
+    monkeypatch.setattr(runner.Progress, "__call__", original)
+    resumed = run_channels(spec, duration=0.006, out=out, resume=out, **COARSE)
+    a, b = full["result"], resumed["result"]
+    assert b.time == pytest.approx(a.time, abs=0)
+    np.testing.assert_array_equal(np.asarray(a.state.vel), np.asarray(b.state.vel))
+    np.testing.assert_array_equal(full["profiles"]["u"], resumed["profiles"]["u"])
+    assert resumed["summaries"][0]["steps"] == full["summaries"][0]["steps"]
+
+
+def test_resume_refuses_a_file_from_other_inputs(tmp_path):
+    spec = [ChannelSpec.from_case("S004H40")]
+    out = str(tmp_path / "a.h5")
+    run_channels(spec, duration=0.002, out=out, **COARSE)
+    with pytest.raises(ValueError, match="other inputs"):
+        run_channels(spec, duration=0.004, out=str(tmp_path / "b.h5"), resume=out, **COARSE)
+
+
+def test_all_twelve_tests_in_one_batch_equal_separate_runs():
+    from jaxsph.cases import flume_cases
+
+    specs = [ChannelSpec.from_case(c.test_id) for c in flume_cases()]
+    batch = run_channels(specs, duration=0.002, **COARSE)
+    assert len(batch["summaries"]) == 12
+    assert all(s["flags"] == 0 for s in batch["summaries"])
+    for i in (0, 4):  # the shallowest and the deepest test
+        single = run_channels([specs[i]], duration=0.002, **COARSE)
+        n = single["scene"].n_particles
+        np.testing.assert_allclose(np.asarray(batch["result"].state.vel[i][:n]),
+                                   np.asarray(single["result"].state.vel), rtol=0, atol=1e-11)
+        assert batch["summaries"][i]["U_model"] == pytest.approx(
+            single["summaries"][0]["U_model"], rel=1e-10)
