@@ -30,6 +30,8 @@ class Carry(NamedTuple):
     """What a chunk carries from step to step (per scene)."""
 
     state: State
+    tags: Tags  # kinds and active mask (they change only at open boundaries)
+    placed: jax.Array  # bool [N], slots placed anew since the last list rebuild
     t_left: jax.Array  # simulated time left until the end of the run at the chunk's start [s]
     elapsed: jax.Array  # simulated time since the chunk's start [s]
     flags: jax.Array  # int32 status bits
@@ -114,37 +116,56 @@ class Observer(NamedTuple):
     init(state, tags, params) -> accum;
     update(accum, state, tags, params, rates, dt, t_left) -> accum, called after every step with the
     new state, the rates of the step's corrector evaluation, the step's dt and the time left before it.
+    Any hashable object with these two methods will do (see diagnostics.ProfileObserver).
     """
 
     init: Any
     update: Any
 
 
-def make_chunk(cfg: Config, n_blocks: int, observer: Observer | None = None):
-    """Returns chunk(carry, tags, params) -> carry: n_blocks * shepard_every steps, one jit-able body.
+def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None):
+    """Returns chunk(carry, params) -> carry: n_blocks * shepard_every steps, one jit-able body.
 
-    Not jitted here, so that callers can vmap it first; see `make_runner`.
+    Args:
+      cfg: static configuration.
+      n_blocks: blocks of cfg.shepard_every steps per chunk.
+      observer: diagnostics hook (see `Observer`), or None.
+      boundary: open-boundary hook, or None for periodic ends: a hashable object with
+        apply(state, tags, params, dt) -> (state, tags, flags, moved), called after every step to
+        move buffer particles and change particles' roles; `moved` marks slots that were placed
+        anew (spawned), which the skin check ignores (they are placed where no fluid particle can
+        need them before the next rebuild).
+
+    Not jitted here, so that callers can vmap it first; see `simulate.compiled_chunk`.
     """
     step = make_step(cfg)
     m = cfg.rebuild_every
     subs = cfg.shepard_every // m
 
-    def one_step(nbrs, tags, params):
+    def one_step(nbrs, params):
         def body(c: Carry, _):
+            tags = c.tags
             alive = (c.flags & status.UNSTABLE) == 0
             t_left = jnp.where(alive, c.t_left - c.elapsed, 0.0)
             new, dt, rates = step(c.state, tags, nbrs, params, t_left)
-            bad = unstable_flags(new, tags, cfg)
+            new_tags, bflags, placed = tags, jnp.zeros((), jnp.int32), c.placed
+            if boundary is not None:
+                new, new_tags, bflags, moved = boundary.apply(new, tags, params, dt)
+                placed = placed | moved
+            bad = unstable_flags(new, new_tags, cfg)
             failed_now = alive & (bad != 0)
             new = jax.tree.map(lambda a, b: jnp.where(failed_now, a, b), c.state, new)
+            new_tags = jax.tree.map(lambda a, b: jnp.where(failed_now, a, b), tags, new_tags)
             dt = jnp.where(failed_now, 0.0, dt)
             accum = c.accum
             if observer is not None:
-                accum = observer.update(accum, new, tags, params, rates, dt, t_left)
+                accum = observer.update(accum, new, new_tags, params, rates, dt, t_left)
             return c._replace(
                 state=new,
+                tags=new_tags,
+                placed=placed,
                 elapsed=c.elapsed + dt,
-                flags=c.flags | jnp.where(failed_now, bad, 0),
+                flags=c.flags | jnp.where(failed_now, bad, 0) | bflags,
                 steps=c.steps + (dt > 0).astype(jnp.int32),
                 fail_elapsed=jnp.where(failed_now, c.elapsed, c.fail_elapsed),
                 accum=accum,
@@ -152,13 +173,16 @@ def make_chunk(cfg: Config, n_blocks: int, observer: Observer | None = None):
 
         return body
 
-    def sub_block(c: Carry, sub_index, tags, params):
-        nbrs = neighbors.build(c.state.pos, tags.active, params.length, cfg)
-        c, _ = lax.scan(one_step(nbrs, tags, params), c, None, length=m)
-        flags = c.flags | nbrs.flags | neighbors.skin_flag(c.state.pos, nbrs, tags.active, params.length, cfg)
+    def sub_block(c: Carry, sub_index, params):
+        nbrs = neighbors.build(c.state.pos, c.tags.active, params.length, cfg)
+        c = c._replace(placed=jnp.zeros_like(c.placed))
+        c, _ = lax.scan(one_step(nbrs, params), c, None, length=m)
+        keep = c.tags.active & ~c.placed
+        flags = c.flags | nbrs.flags | neighbors.skin_flag(c.state.pos, nbrs, keep, params.length,
+                                                           cfg)
         # Shepard filter with this (still valid) list at the end of each block; computed every
         # sub-block and selected, so that the body has no data-dependent branch under vmap.
-        rho_f = shepard_density(c.state, tags, nbrs, params, cfg)
+        rho_f = shepard_density(c.state, c.tags, nbrs, params, cfg)
         alive = (c.flags & status.UNSTABLE) == 0
         rho = jnp.where((sub_index == subs - 1) & alive, rho_f, c.state.rho)
         return c._replace(
@@ -168,9 +192,9 @@ def make_chunk(cfg: Config, n_blocks: int, observer: Observer | None = None):
             max_cell=jnp.maximum(c.max_cell, nbrs.max_cell),
         )
 
-    def chunk(c: Carry, tags: Tags, params: Params) -> Carry:
+    def chunk(c: Carry, params: Params) -> Carry:
         def body(c, k):
-            return sub_block(c, k % subs, tags, params), None
+            return sub_block(c, k % subs, params), None
 
         zero_i = jnp.zeros((), jnp.int32)
         c = c._replace(
@@ -182,12 +206,14 @@ def make_chunk(cfg: Config, n_blocks: int, observer: Observer | None = None):
     return chunk
 
 
-def init_carry(state: State, tags: Tags, params: Params, t_left, observer: Observer | None = None):
+def init_carry(state: State, tags: Tags, params: Params, t_left, observer=None):
     """The carry of a single scene at the start of a run (vmap it for a batch)."""
     dtype = state.rho.dtype
     zero_i = jnp.zeros((), jnp.int32)
     return Carry(
         state=state,
+        tags=tags,
+        placed=jnp.zeros(tags.active.shape, bool),
         t_left=jnp.asarray(t_left, dtype),
         elapsed=jnp.zeros((), dtype),
         flags=zero_i,

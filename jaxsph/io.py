@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph.integrate import Carry
-from jaxsph.state import Config, State
+from jaxsph.state import Config, State, Tags
 
 
 def versions() -> dict:
@@ -50,8 +50,9 @@ def _read_tree(group) -> dict:
 
 
 def carry_to_dict(carry: Carry) -> dict:
-    d = {f: getattr(carry, f) for f in Carry._fields if f not in ("state", "accum")}
+    d = {f: getattr(carry, f) for f in Carry._fields if f not in ("state", "tags", "accum")}
     d["state"] = carry.state._asdict()
+    d["tags"] = carry.tags._asdict()
     if carry.accum is not None:
         d["accum"] = dict(carry.accum)
     return d
@@ -60,10 +61,11 @@ def carry_to_dict(carry: Carry) -> dict:
 def carry_from_dict(d: dict, dtype) -> Carry:
     cast = lambda a: jnp.asarray(a, dtype) if np.issubdtype(np.asarray(a).dtype, np.floating) \
         else jnp.asarray(a)  # noqa: E731
-    fields = {f: cast(d[f]) for f in Carry._fields if f not in ("state", "accum")}
+    fields = {f: cast(d[f]) for f in Carry._fields if f not in ("state", "tags", "accum")}
     state = State(**{k: cast(v) for k, v in d["state"].items()})
+    tags = Tags(**{k: jnp.asarray(v) for k, v in d["tags"].items()})
     accum = {k: cast(v) for k, v in d["accum"].items()} if "accum" in d else None
-    return Carry(state=state, accum=accum, **fields)
+    return Carry(state=state, tags=tags, accum=accum, **fields)
 
 
 def write_checkpoint(path: str, *, carry: Carry, time, steps, flags, cfg: Config, inputs: dict,

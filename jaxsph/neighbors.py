@@ -49,7 +49,10 @@ def minimum_image(dx, length, periodic: bool):
 
 
 def cells_along_x(length, cfg: Config):
-    """Number of cells used along x for a traced length (at least 3, at most cfg.nx_cells)."""
+    """Number of cells used along x: for a periodic traced length L, floor(L / cutoff) (at least
+    3, at most cfg.nx_cells), so that the cells tile the period; otherwise all cfg.nx_cells."""
+    if not cfg.periodic:
+        return jnp.asarray(cfg.nx_cells, jnp.int32)
     n = jnp.floor(length / cfg.cutoff).astype(jnp.int32)
     return jnp.clip(n, 3, cfg.nx_cells)
 
@@ -63,6 +66,7 @@ def cell_coordinates(pos, length, cfg: Config):
         x = jnp.mod(x, length)
     else:
         csx = cfg.cutoff
+        x = x - cfg.x_min
     ix = jnp.clip(jnp.floor(x / csx).astype(jnp.int32), 0, nxu - 1)
     iz = jnp.floor((pos[:, 1] - cfg.z_min) / cfg.cutoff).astype(jnp.int32)
     iz = jnp.clip(iz, 0, cfg.nz_cells - 1)

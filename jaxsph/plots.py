@@ -29,8 +29,9 @@ def run_figures(res: dict, prefix: str) -> list[str]:
     pos = _member(st.pos, 0, batched)
     vel = _member(st.vel, 0, batched)
     rho = _member(st.rho, 0, batched)
-    kind = _member(scene.tags.kind, 0, batched)
-    act = _member(scene.tags.active, 0, batched)
+    tags = res["result"].tags
+    kind = _member(tags.kind, 0, batched)
+    act = _member(tags.active, 0, batched)
     fl = (kind == FLUID) & act
     fig, axes = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
     for ax, val, lab in ((axes[0], vel[:, 0], "u [m/s]"),

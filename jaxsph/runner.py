@@ -175,7 +175,7 @@ def run_channels(
 
     def on_chunk(info):
         c = info["carry"]
-        ubar = np.asarray(diagnostics.depth_mean_velocity(c.state, scene.tags))
+        ubar = np.asarray(diagnostics.depth_mean_velocity(c.state, c.tags))
         dev = np.asarray(jnp.max(jnp.abs(c.state.rho / 1000.0 - 1.0), axis=-1))
         series["time"].append(info["time"].copy())
         series["depth_mean_u"].append(ubar)
@@ -214,7 +214,7 @@ def run_channels(
     if out is not None:
         io.write_checkpoint(out, carry=_final_carry(res), time=res.time, steps=res.steps + steps0,
                             flags=res.flags, cfg=res.cfg, inputs=inputs, series=series)
-        io.write_results(out, state=res.state, kind=scene.tags.kind, active=scene.tags.active,
+        io.write_results(out, state=res.state, kind=res.tags.kind, active=res.tags.active,
                          profiles=prof, series=series_np, inputs=inputs, cfg=res.cfg,
                          summary={"channels": summaries, "wall": res.wall})
     return result
@@ -226,7 +226,8 @@ def _final_carry(res):
     shape = np.shape(res.flags)
     zi = jnp.zeros(shape, jnp.int32)
     dt = res.state.rho.dtype
-    return Carry(state=res.state, t_left=jnp.zeros(shape, dt), elapsed=jnp.zeros(shape, dt),
+    return Carry(state=res.state, tags=res.tags, placed=jnp.zeros(res.tags.active.shape, bool),
+                 t_left=jnp.zeros(shape, dt), elapsed=jnp.zeros(shape, dt),
                  flags=jnp.asarray(res.flags, jnp.int32), steps=zi,
                  fail_elapsed=jnp.full(shape, -1.0, dt), max_count=zi, max_cell=zi,
                  accum=res.accum)

@@ -37,6 +37,7 @@ class Result(NamedTuple):
     """Outcome of `simulate` (arrays have a leading batch axis for a batch)."""
 
     state: State
+    tags: Tags  # final kinds and active mask
     time: np.ndarray  # simulated time reached [s], float64
     steps: np.ndarray  # steps taken
     flags: np.ndarray  # status bits (0 = ok)
@@ -49,9 +50,9 @@ class Result(NamedTuple):
 
 
 @functools.lru_cache(maxsize=64)
-def compiled_chunk(cfg: Config, n_blocks: int, observer: Observer | None, batched: bool):
+def compiled_chunk(cfg: Config, n_blocks: int, observer, batched: bool, boundary=None):
     """The jitted (and, for a batch, vmapped) chunk; cached per static configuration."""
-    fn = make_chunk(cfg, n_blocks, observer)
+    fn = make_chunk(cfg, n_blocks, observer, boundary)
     if batched:
         fn = jax.vmap(fn)
     return jax.jit(fn, donate_argnums=())
@@ -88,6 +89,7 @@ def simulate(
     carry: Carry | None = None,
     time_offset=0.0,
     t_end=None,
+    boundary=None,
 ) -> Result:
     """Advances a scene (or a batch) by `duration` seconds of simulated time.
 
@@ -101,6 +103,7 @@ def simulate(
       max_regrowths: give up after this many capacity regrowths.
       carry: resume from this carry (e.g. a checkpoint) instead of the scene's initial state.
       time_offset: simulated time already run before `carry` (float or per-scene array) [s].
+      boundary: open-boundary hook (None: the scene's own, if it has one, else periodic ends).
       t_end: absolute end time (overrides time_offset + duration; a resumed run passes the
         original end time so that its chunks see exactly the same time left as an uninterrupted
         run, and give the same result).
@@ -111,6 +114,7 @@ def simulate(
     tags: Tags = scene.tags
     params: Params = scene.params
     batched = np.ndim(params.rd) > 0
+    boundary = boundary if boundary is not None else getattr(scene, "boundary", None)
     start = time.perf_counter()
     if carry is None:
         init = functools.partial(init_carry, observer=observer)
@@ -133,8 +137,8 @@ def simulate(
             break
         t_left = np.where(running, t_end - t_now, 0.0)
         carry = carry._replace(t_left=jax.numpy.asarray(t_left, carry.t_left.dtype))
-        fn = compiled_chunk(cfg, blocks_per_chunk, observer, batched)
-        new = fn(carry, tags, params)
+        fn = compiled_chunk(cfg, blocks_per_chunk, observer, batched, boundary)
+        new = fn(carry, params)
         flags = np.asarray(new.flags)
         cap = int(np.bitwise_or.reduce(flags.ravel() & status.CAPACITY)) if flags.size else 0
         if cap:
@@ -158,7 +162,7 @@ def simulate(
             callback({"time": t_now.copy(), "steps": steps.copy(), "flags": flags_all.copy(),
                       "wall": time.perf_counter() - start, "carry": carry, "cfg": cfg})
     jax.block_until_ready(carry.state)
-    return Result(state=carry.state, time=t_now, steps=steps, flags=flags_all,
+    return Result(state=carry.state, tags=carry.tags, time=t_now, steps=steps, flags=flags_all,
                   fail_time=fail_time, fail_step=fail_step, accum=carry.accum, cfg=cfg,
                   wall=time.perf_counter() - start, regrowths=regrowths)
 

@@ -142,6 +142,7 @@ class Config:
       nz_cells: cells along z.
       z_min: lower edge of the grid [m]; its upper edge is z_min + nz_cells * cutoff.
       periodic: periodic ends in x (period Params.length); False for inflow/outflow scenes.
+      x_min: left edge of the grid along a non-periodic x [m] (periodic grids start at 0).
       cell_capacity: particles one cell may hold; overflow is flagged and grown by the host.
       max_neighbors: neighbour-list width K; overflow is flagged and grown by the host.
       skin: neighbour-list skin in units of d_p; pairs within 2h + skin are listed.
@@ -165,6 +166,7 @@ class Config:
     nz_cells: int
     z_min: float
     periodic: bool = True
+    x_min: float = 0.0
     cell_capacity: int = 12
     max_neighbors: int = 28
     skin: float = 0.5
@@ -187,6 +189,8 @@ class Config:
                 f"rebuild_every = {self.rebuild_every} must divide shepard_every = "
                 f"{self.shepard_every}; choose one of its divisors"
             )
+        if self.periodic and self.x_min != 0.0:
+            raise ValueError("a periodic grid starts at x = 0; x_min is for non-periodic scenes")
         if self.nx_cells < 3:
             raise ValueError(
                 f"the neighbour grid needs at least 3 cells along a periodic x (got {self.nx_cells});"

@@ -57,7 +57,7 @@ def test_changing_rd_slope_or_depth_does_not_recompile():
     for scene in (a, b):
         for params in (scene.params, scene.params._replace(rd=scene.params.rd * 0.5),
                        scene.params._replace(slope=scene.params.slope * 2)):
-            out = fn(init_carry(scene.state, scene.tags, params, 1e-3), scene.tags, params)
+            out = fn(init_carry(scene.state, scene.tags, params, 1e-3), params)
             jax.block_until_ready(out)
     assert fn._cache_size() - before <= 1  # at most the first call compiles
     assert fn._cache_size() == 1

@@ -128,7 +128,7 @@ def test_step_advances_time_exactly_to_the_end():
     scene = jaxsph.channel(**SMALL)
     fn = compiled_chunk(scene.cfg, 1, None, False)
     carry = init_carry(scene.state, scene.tags, scene.params, 1e-3)
-    out = fn(carry, scene.tags, scene.params)
+    out = fn(carry, scene.params)
     # a 30-step chunk is longer than 1 ms: the last step is clipped and then dt = 0
     assert float(out.elapsed) == pytest.approx(1e-3, rel=1e-12)
     assert int(out.steps) < 30

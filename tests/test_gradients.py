@@ -20,7 +20,7 @@ def _loss_fn(scene, n_blocks=1):
     def loss(rd, slope):
         params = scene.params._replace(rd=rd, slope=slope)
         carry = init_carry(scene.state, scene.tags, params, 1.0)
-        out = chunk(carry, scene.tags, params)
+        out = chunk(carry, params)
         u = out.state.vel[:, 0]
         return jnp.sum(jnp.where(fluid, u, 0.0)) / jnp.sum(fluid)
 

@@ -80,7 +80,7 @@ def test_shape_function_is_accurate_where_a_strip_edge_meets_the_crest(z, rd):
     # half the digits: asin(1 - eps) = pi/2 - sqrt(2 eps). Measured error up to 2.2e-8 in float64
     # (vs ~1e-14 elsewhere); in float32 it is ~5e-4 and W_d can go negative (next test). The
     # quadrature is good to 1e-13, so 1e-10 separates the two cleanly. Rounding decides which
-    # cases hit s = r (1 - O(eps)): measured, the 2nd and 4th fail, the 1st and 3rd pass.
+    # cases hit s = r (1 - O(eps)): measured, the 3rd and 4th fail, the 1st and 2nd pass.
     assert _w(z, rd) == pytest.approx(_w_quad(z, rd), abs=1e-10)
 
 

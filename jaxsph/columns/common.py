@@ -9,11 +9,11 @@ with nu_t from `physics.turbulence.eddy_viscosity` (Eqs. 7 to 10, |S| = |du/dz|)
 damped Newton method and differentiated implicitly (`jax.lax.custom_root`): the tangent of the
 solution is -(dr/du)^-1 dr/dparams at the root, so the iterations are never differentiated.
 
-Residual scaling (what `ColumnProfile.residual` reports): every equation is the out-of-balance
-force on one cell or row, r_i = R_i dz_i / (|g_x| H), with R_i the acceleration [m/s^2] and dz_i the
-thickness of the cell or row: the fraction of the column's weight along the slope that is not
-balanced in the worst cell. It is independent of grid stretching and of float32 cancellation in
-thin cells.
+Residual scaling (what `ColumnProfile.residual` reports): each equation is an out-of-balance force
+per unit bed area divided by the column's weight along the slope, |g_x| H, so 1e-6 means a
+millionth of the driving force is unbalanced. Lattice: the force on the worst row,
+acc_a dz / (|g_x| H). Continuum: the force on the worst water column above a face (the sum of the
+cell balances above it), i.e. the shear-stress imbalance at that face relative to the bed stress.
 """
 
 from __future__ import annotations

@@ -15,7 +15,10 @@ balances, per unit mass-area (Eq. 9 integrated over the cell),
 
 with the eddy viscosity evaluated at the faces, g_0 = u_1 / z_1 at the bed (u(0) = 0) and
 q = 0 at z = H. The face fluxes are then exact: q_f = g_x (H - z_f) minus the drag above z_f. The
-Jacobian is tridiagonal. Second order in 1 / n (`tests/test_columns.py` fits the order).
+Jacobian of the F_i w.r.t. the u_i is tridiagonal. The solver works with the face gradients g_f
+as unknowns and the stress balances E_f = -sum_(i >= f) F_i as equations (float32 accuracy, see
+`residual`), whose Jacobian is that tridiagonal one up to two triangular factors. Second order in
+1 / n (`tests/test_columns.py` fits the order).
 """
 
 from __future__ import annotations
@@ -66,7 +69,11 @@ def drag(u, z, params: Params, cfg: ColumnConfig):
 
 
 def residual(g, params: Params, cfg: ColumnConfig):
-    """Scaled cell balances F_i / (|g_x| H) [n] (module docstring) as functions of the face gradients.
+    """Scaled stress balances E_f / (|g_x| H) at the faces f = 0..n-1, given the face gradients g.
+
+    E_f = q_f - sum_(i >= f) (g_x - C_d W_d u_i |u_i| / (2 d_s)) dz_i is the sum of the cell
+    balances F_i above face f (module docstring): the same roots, but each E_f is computed to
+    round-off in float32 while the F_i of 400 cells would add up their round-off.
 
     **Why the face gradients are the unknowns:** with the velocities as unknowns, g_f = du / dc
     loses |u| / |du| of float32's precision to cancellation (about 1e-4 of the residual); with
@@ -75,33 +82,39 @@ def residual(g, params: Params, cfg: ColumnConfig):
     faces, zc, dz = grid(params, cfg)
     u = velocities(g, zc)
     nu_t = common.eddy_viscosity(cfg, params, g, faces[:-1])
-    q = jnp.concatenate([(params.nu + nu_t) * g, jnp.zeros(1, g.dtype)])
-    force = common.gravity_x(params) * dz + q[1:] - q[:-1] + drag(u, zc, params, cfg) * dz
-    return force / common.residual_scale(params)
+    load = (common.gravity_x(params) + drag(u, zc, params, cfg)) * dz
+    above = jnp.cumsum(load[::-1])[::-1]
+    return ((params.nu + nu_t) * g - above) / common.residual_scale(params)
 
 
 def gradient_space_solve(dc):
-    """Linear solver for the Jacobian J_g of `residual` w.r.t. the face gradients g.
+    """Linear solvers for the Jacobian J of `residual` w.r.t. the face gradients g, and for J^T.
 
-    In the velocities u = L g the Jacobian J_u = J_g L^-1 is tridiagonal, so
-    J_g x = b  <=>  x = L^-1 J_u^-1 b = D (J_u^-1 b), with D = L^-1 the difference operator
-    (D v)_f = (v_f - v_(f-1)) / dc_f. Both Newton and the implicit tangent use it, and
-    custom_linear_solve needs the transposed solve too: J_g^T x = b  <=>  J_u^T x = D^T b, with
-    J_u^T = D^T J_g^T.
+    J = S M D^-1 with S the sum over the cells above a face, (S F)_f = sum_(i >= f) F_i, D the
+    difference operator (D v)_f = (v_f - v_(f-1)) / dc_f (g = D u), and M = S^-1 J D the
+    Jacobian of the cell balances w.r.t. the velocities, which is tridiagonal. So
+    J x = b <=> x = D M^-1 S^-1 b, and J^T x = b <=> x = S^-T M^-T D^T b with M^T = D^T J^T S^-T;
+    custom_linear_solve needs both (the transposed one for reverse mode).
     """
 
-    def diff(v):  # D v
+    def d_op(v):  # D v
         return jnp.concatenate([v[:1], jnp.diff(v)]) / dc
 
-    def diff_t(v):  # D^T v
+    def d_op_t(v):  # D^T v
         w = v / dc
         return w - jnp.concatenate([w[1:], jnp.zeros(1, w.dtype)])
 
+    def s_inv(v):  # S^-1 v
+        return v - jnp.concatenate([v[1:], jnp.zeros(1, v.dtype)])
+
+    def s_inv_t(v):  # S^-T v
+        return v - jnp.concatenate([jnp.zeros(1, v.dtype), v[:-1]])
+
     def solve(matvec, b):
-        return diff(common.tridiagonal_solve(lambda v: matvec(diff(v)), b))
+        return d_op(common.tridiagonal_solve(lambda v: s_inv(matvec(d_op(v))), s_inv(b)))
 
     def transpose_solve(vecmat, b):
-        return common.tridiagonal_solve(lambda v: diff_t(vecmat(v)), diff_t(b))
+        return s_inv_t(common.tridiagonal_solve(lambda v: d_op_t(vecmat(s_inv_t(v))), d_op_t(b)))
 
     return solve, transpose_solve
 

@@ -1,0 +1,182 @@
+"""Step throughput of the particle solver: particle-steps per second against the particle count.
+
+Run by hand (not part of the test suite):
+
+    python benchmarks/step_throughput.py
+    python benchmarks/step_throughput.py --sizes 2000 10000 40000 --repeats 5 --blocks 2
+
+One step is one full predictor-corrector step, i.e. two evaluations of the rates (Eqs. 16, 17),
+plus its share of the neighbour-list rebuilds (every `rebuild_every` steps) and Shepard filters
+(every `shepard_every` steps). The scenes are periodic open channels at d_p = 2 mm (the spec's
+resolution) with the mixing-length closure and the roughness drag on, in JAX's default float32,
+started from a uniform 0.5 m/s so that particles move and the lists change. The depth is fixed
+(H = 50 mm, 25 fluid rows over 3 bed rows) and the length L is chosen to hit each size, so every
+size has the same work per particle and the fitted exponent measures the scaling alone.
+
+Compilation is excluded: each size is compiled once (`compiled_chunk`) and run once as a warm-up;
+then `--chunks` chunks are timed, `--repeats` times, and the median is reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxsph
+from jaxsph import neighbors, status
+from jaxsph.integrate import init_carry
+from jaxsph.physics.rates import compute_rates
+from jaxsph.simulate import compiled_chunk, grow
+
+DP = 0.002  # m
+DEPTH = 0.05  # m
+ROWS = int(round(DEPTH / DP)) + 3  # fluid rows + bed rows per lattice column
+U0 = 0.5  # m/s, initial uniform streamwise velocity
+
+
+def make_scene(target: int):
+    """A periodic channel with about `target` particles (columns of ROWS particles)."""
+    columns = max(int(round(target / ROWS)), 10)
+    return jaxsph.channel(
+        depth=DEPTH, slope=0.004, rd=0.012, dp=DP, length=columns * DP,
+        velocity=lambda z: U0 * np.ones_like(z), turbulence="mixing-length", drag=True,
+    )
+
+
+def _ready(carry):
+    jax.block_until_ready(carry.state)
+    return carry
+
+
+def time_steps(scene, *, blocks: int, chunks: int, repeats: int):
+    """Median seconds per step of `chunks` chunks of `blocks` blocks, and the config used."""
+    cfg = scene.cfg
+    tags, params = scene.tags, scene.params
+    carry0 = init_carry(scene.state, tags, params, 1.0e6)  # t_left: never the limiting factor
+    while True:
+        fn = compiled_chunk(cfg, blocks, None, False)
+        t0 = time.perf_counter()
+        warm = _ready(fn(carry0, params))  # compile + first run, not timed
+        compile_s = time.perf_counter() - t0
+        flags = int(warm.flags)
+        if flags & status.CAPACITY:  # resize outside the timing, as simulate() would
+            cfg = grow(cfg, warm, flags)
+            continue
+        if flags:
+            raise RuntimeError(f"benchmark scene became unstable: {status.describe(flags)}")
+        break
+    steps_per_chunk = blocks * cfg.shepard_every
+    times = []
+    for _ in range(repeats):
+        carry = warm
+        t0 = time.perf_counter()
+        for _ in range(chunks):
+            carry = fn(carry, params)
+        _ready(carry)
+        times.append(time.perf_counter() - t0)
+        if int(carry.flags) or int(carry.steps) != steps_per_chunk:
+            raise RuntimeError(f"timed chunk was not clean: {status.describe(int(carry.flags))}, "
+                               f"{int(carry.steps)} of {steps_per_chunk} steps")
+    per_step = np.median(times) / (chunks * steps_per_chunk)
+    return per_step, np.array(times) / (chunks * steps_per_chunk), cfg, compile_s
+
+
+def time_pieces(scene, cfg, repeats: int):
+    """Median seconds of one neighbour build and one compute_rates evaluation."""
+    build = jax.jit(neighbors.build, static_argnums=3)
+    rates = jax.jit(compute_rates, static_argnums=4)
+    st, tags, params = scene.state, scene.tags, scene.params
+    nbrs = jax.block_until_ready(build(st.pos, tags.active, params.length, cfg))
+    jax.block_until_ready(rates(st, tags, nbrs, params, cfg))
+    calls = 10
+
+    def med(f):
+        out = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                r = f()
+            jax.block_until_ready(r)
+            out.append((time.perf_counter() - t0) / calls)
+        return float(np.median(out))
+
+    t_build = med(lambda: build(st.pos, tags.active, params.length, cfg))
+    t_rates = med(lambda: rates(st, tags, nbrs, params, cfg))
+    return t_build, t_rates, int(nbrs.max_count)
+
+
+def machine() -> str:
+    dev = jax.devices()[0]
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:
+        usable = os.cpu_count()
+    load = ", ".join(f"{x:.2f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
+    return "\n".join([
+        f"platform : {platform.platform()} ({platform.machine()}), "
+        f"python {platform.python_version()}",
+        f"cpus     : {os.cpu_count()} (usable {usable}), load average {load}",
+        f"jax      : {jax.__version__}, backend {jax.default_backend()}, device {dev.device_kind}"
+        f" ({dev}), default float {jnp.zeros(()).dtype}",
+    ])
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[2000, 10000, 40000],
+                    help="target particle counts (default: 2000 10000 40000)")
+    ap.add_argument("--repeats", type=int, default=3, help="timed repetitions, median reported")
+    ap.add_argument("--blocks", type=int, default=1,
+                    help="blocks of shepard_every (30) steps per compiled chunk")
+    ap.add_argument("--chunks", type=int, default=2, help="chunks per timed repetition")
+    ap.add_argument("--pieces-size", type=int, default=10000,
+                    help="size at which the neighbour build and one rates evaluation are timed")
+    args = ap.parse_args(argv)
+
+    print(machine())
+    print(f"scene    : periodic channel, H = {DEPTH} m, d_p = {DP} m, {ROWS} rows (3 bed), "
+          f"mixing length + drag, u0 = {U0} m/s")
+    print(f"timing   : {args.chunks} chunks x {args.blocks} x 30 steps, median of "
+          f"{args.repeats}; compile excluded")
+    print()
+    print(f"{'N':>7} {'L [m]':>7} {'K':>4} {'compile s':>9} {'ms/step':>9} {'spread':>13} "
+          f"{'particle-steps/s':>17}")
+    ns, per_steps = [], []
+    for target in args.sizes:
+        scene = make_scene(target)
+        n = scene.n_particles
+        per_step, all_t, cfg, compile_s = time_steps(
+            scene, blocks=args.blocks, chunks=args.chunks, repeats=args.repeats
+        )
+        ns.append(n)
+        per_steps.append(per_step)
+        spread = f"{1e3 * all_t.min():.2f}-{1e3 * all_t.max():.2f}"
+        print(f"{n:>7d} {float(scene.params.length):>7.3f} {cfg.max_neighbors:>4d} "
+              f"{compile_s:>9.1f} {1e3 * per_step:>9.3f} {spread:>13} {n / per_step:>17.3e}",
+              flush=True)
+    if len(ns) >= 2:
+        slope, _ = np.polyfit(np.log(ns), np.log(per_steps), 1)
+        print(f"\ncost per step ~ N^{slope:.3f} (log-log least squares over {len(ns)} sizes; "
+              "1 = linear)")
+
+    scene = make_scene(args.pieces_size)
+    t_build, t_rates, kmax = time_pieces(scene, scene.cfg, args.repeats)
+    cfg = scene.cfg
+    print(f"\npieces at N = {scene.n_particles} (median of {args.repeats} x 10 calls, jitted "
+          "alone):")
+    print(f"  neighbour build      : {1e3 * t_build:8.3f} ms  (largest count {kmax}, K = "
+          f"{cfg.max_neighbors}, cell capacity {cfg.cell_capacity})")
+    print(f"  compute_rates (once) : {1e3 * t_rates:8.3f} ms")
+    est = 2 * t_rates + t_build / cfg.rebuild_every
+    print(f"  2 x rates + build / {cfg.rebuild_every} = {1e3 * est:.3f} ms per step "
+          "(the rest of a step is the update, checks and the Shepard filter)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,158 @@
+"""The sub-particle-scale closure (jaxsph.physics.turbulence): mixing length (Eqs. 9, 10),
+strain-rate magnitude, the three eddy-viscosity models (Eqs. 7, 8), the SPS stress (Eqs. 4 to 6),
+and finite gradients at zero strain. Pointwise functions, float64 (conftest).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import Config
+from jaxsph.physics.turbulence import (
+    KAPPA,
+    TURBULENCE_MODELS,
+    check_turbulence_model,
+    eddy_viscosity,
+    mixing_length,
+    sps_stress_over_rho,
+    strain_rate_magnitude,
+)
+
+DEPTH = 0.05  # H [m]
+DP = 0.002  # d_p [m]
+Z_IN = np.linspace(0.0, DEPTH, 501)[1:-1]  # strictly inside (0, H)
+# near the surface sqrt(1 - z/H) amplifies the round-off of 1 - z/H by H / (2 (H - z)): 250 x eps
+# (5.6e-14) at the last point z = 0.998 H (measured 1.3e-14), hence 1e-13, not a few eps
+RTOL_LM = 1e-13
+
+
+def test_mixing_length_without_wake_is_eq_10():
+    lm = np.asarray(mixing_length(jnp.asarray(Z_IN), DEPTH, 0.0))
+    want = KAPPA * Z_IN * np.sqrt(1.0 - Z_IN / DEPTH)
+    np.testing.assert_allclose(lm, want, rtol=RTOL_LM, atol=0)
+    assert KAPPA == 0.41
+
+
+def test_mixing_length_with_wake_is_eq_9():
+    pi_wake = 0.2
+    xi = Z_IN / DEPTH
+    want = DEPTH * KAPPA * np.sqrt(1.0 - xi) / (1.0 / xi + np.pi * pi_wake * np.sin(np.pi * xi))
+    lm = np.asarray(mixing_length(jnp.asarray(Z_IN), DEPTH, pi_wake))
+    np.testing.assert_allclose(lm, want, rtol=RTOL_LM, atol=0)
+    # the wake shortens l_m in the outer flow: Eq. 9 lies below Eq. 10 inside (0, H)
+    assert np.all(lm < KAPPA * Z_IN * np.sqrt(1.0 - xi))
+
+
+@pytest.mark.parametrize("wake", [0.0, 0.2])
+def test_mixing_length_is_zero_outside_the_flow_depth(wake):
+    z = np.array([-0.01, -1e-9, 0.0, DEPTH, DEPTH + 1e-9, 2.0 * DEPTH])
+    assert np.all(np.asarray(mixing_length(jnp.asarray(z), DEPTH, wake)) == 0.0)  # exactly
+
+
+@pytest.mark.parametrize("shear", [-37.0, -0.5, 1e-3, 2.5, 80.0])
+def test_strain_rate_magnitude_is_abs_shear_in_simple_shear(shear):
+    s = float(strain_rate_magnitude(0.0, shear, 0.0, 0.0))
+    assert s == pytest.approx(abs(shear), rel=1e-14)  # the eps = 1e-30 guard is invisible here
+
+
+def test_strain_rate_magnitude_is_sqrt_two_s_ij_s_ij_in_general():
+    rng = np.random.default_rng(5)
+    grads = rng.normal(0.0, 10.0, (200, 2, 2))  # [[du/dx, du/dz], [dw/dx, dw/dz]]
+    sym = 0.5 * (grads + np.swapaxes(grads, 1, 2))
+    want = np.sqrt(2.0 * np.einsum("nij,nij->n", sym, sym))
+    args = (grads[:, 0, 0], grads[:, 0, 1], grads[:, 1, 0], grads[:, 1, 1])
+    got = np.asarray(strain_rate_magnitude(*map(jnp.asarray, args)))
+    np.testing.assert_allclose(got, want, rtol=1e-13, atol=0)
+    # rotation (antisymmetric gradient) carries no strain
+    assert float(strain_rate_magnitude(0.0, 3.0, -3.0, 0.0)) == pytest.approx(0.0, abs=1e-14)
+
+
+def test_mixing_length_eddy_viscosity_is_lm_squared_times_strain():
+    strain = np.linspace(0.1, 50.0, Z_IN.size)
+    for wake in (0.0, 0.2):
+        got = np.asarray(eddy_viscosity("mixing-length", jnp.asarray(strain), jnp.asarray(Z_IN),
+                                        depth=DEPTH, dp=DP, wake=wake))
+        lm = np.asarray(mixing_length(jnp.asarray(Z_IN), DEPTH, wake))
+        np.testing.assert_allclose(got, lm**2 * strain, rtol=1e-14, atol=0)  # Eq. 8, same l_m
+
+
+def test_smagorinsky_eddy_viscosity_is_cs_dp_squared_times_strain():
+    strain = np.linspace(0.1, 50.0, Z_IN.size)
+    got = np.asarray(eddy_viscosity("smagorinsky", jnp.asarray(strain), jnp.asarray(Z_IN),
+                                    depth=DEPTH, dp=DP))
+    np.testing.assert_allclose(got, (0.15 * DP) ** 2 * strain, rtol=1e-14, atol=0)  # Eq. 7
+    # independent of z, and far smaller than the mixing length's in the bulk of the flow: the
+    # paper's reported failure of this model for these flows starts here
+    lm_mid = float(mixing_length(jnp.asarray(0.5 * DEPTH), DEPTH))
+    assert (0.15 * DP) ** 2 < 1e-2 * lm_mid**2
+
+
+def test_no_turbulence_model_gives_zero_eddy_viscosity():
+    strain = jnp.linspace(0.0, 50.0, 7)
+    got = np.asarray(eddy_viscosity("none", strain, jnp.full(7, 0.01), depth=DEPTH, dp=DP))
+    assert got.shape == (7,) and np.all(got == 0.0)
+
+
+def test_unknown_turbulence_model_raises_naming_the_choices():
+    with pytest.raises(ValueError, match="k-epsilon") as info:
+        eddy_viscosity("k-epsilon", jnp.ones(3), jnp.ones(3), depth=DEPTH, dp=DP)
+    for name in TURBULENCE_MODELS:
+        assert name in str(info.value)
+    with pytest.raises(ValueError, match="smagorinsky"):
+        check_turbulence_model("Smagorinsky")  # names are exact, not case-folded
+
+
+def test_config_rejects_an_unknown_turbulence_model_eagerly():
+    with pytest.raises(ValueError, match="mixing-length"):
+        Config(dp=DP, capacity=10, nx_cells=3, nz_cells=1, z_min=0.0, turbulence="mixing_length")
+
+
+def test_sps_stress_in_pure_shear_is_nu_t_times_shear_with_no_isotropic_part():
+    nu_t, shear = 3.7e-4, 12.5
+    txx, txz, tzz = (float(t) for t in sps_stress_over_rho(nu_t, 0.0, shear, 0.0, 0.0))
+    assert txz == pytest.approx(nu_t * shear, rel=1e-15)  # tau_xz / rho = nu_t du/dz
+    assert txx == 0.0 and tzz == 0.0  # div u = 0, so k = 0 (Eq. 6) and S_xx = S_zz = 0
+
+
+def test_sps_isotropic_part_follows_eq_6_as_printed():
+    # the spec's Choice: k = nu_t (du_i/dx_i + du_j/dx_j) = 2 nu_t div u, so for a pure
+    # dilatation du/dx = dw/dz = d the trace of tau / rho is 2 nu_t (2 d) - 2 (2/3) 2 nu_t (2 d)
+    nu_t, d = 2.0e-4, 0.3
+    txx, txz, tzz = (float(t) for t in sps_stress_over_rho(nu_t, d, 0.0, 0.0, d))
+    k = 2.0 * nu_t * (2.0 * d)
+    assert txx == pytest.approx(2.0 * nu_t * d - (2.0 / 3.0) * k, rel=1e-14)
+    assert tzz == pytest.approx(txx, rel=1e-15) and txz == 0.0
+
+
+def _nu_t_of_gradient(model, z):
+    def fn(g):  # g = (du/dx, du/dz, dw/dx, dw/dz)
+        strain = strain_rate_magnitude(*g)
+        return eddy_viscosity(model, strain, z, depth=DEPTH, dp=DP)
+
+    return fn
+
+
+@pytest.mark.parametrize("model", TURBULENCE_MODELS)
+def test_eddy_viscosity_gradient_is_finite_at_zero_strain(model):
+    grad = jax.jit(jax.grad(_nu_t_of_gradient(model, jnp.asarray(0.01))))(jnp.zeros(4))
+    assert np.all(np.isfinite(np.asarray(grad)))
+    # |S| = sqrt(2 S:S + 1e-30) is flat at zero strain, so the gradient is 0, not NaN
+    np.testing.assert_allclose(np.asarray(grad), 0.0, rtol=0, atol=1e-12)
+
+
+def test_sps_stress_gradient_is_finite_at_zero_strain():
+    def txz_of_gradient(g):
+        nu_t = _nu_t_of_gradient("mixing-length", jnp.asarray(0.01))(g)
+        return sps_stress_over_rho(nu_t, *g)[1]
+
+    grad_fn = jax.jit(jax.grad(txz_of_gradient))
+    assert np.all(np.isfinite(np.asarray(grad_fn(jnp.zeros(4)))))
+    # away from zero it matches central differences (the closure is smooth there); step 1e-6 on
+    # entries of order 1 to 10: truncation ~1e-12 and round-off ~1e-10 relative
+    g0 = jnp.asarray([0.1, 7.0, -0.4, -0.1])
+    eps = 1e-6
+    shifts = eps * jnp.eye(4)
+    values = jax.jit(jax.vmap(txz_of_gradient))(jnp.concatenate([g0 + shifts, g0 - shifts]))
+    fd = (values[:4] - values[4:]) / (2 * eps)
+    np.testing.assert_allclose(np.asarray(grad_fn(g0)), np.asarray(fd), rtol=1e-7, atol=1e-12)
