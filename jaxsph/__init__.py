@@ -38,5 +38,6 @@ __all__ = [
     "Config", "NeighborList", "Observer", "Params", "Result", "Scene", "State", "Tags",
     "UnstableRunError", "build_neighbors", "channel", "check_stable", "compute_rates",
     "drag_acceleration", "eddy_viscosity", "kernels", "make_chunk", "make_params", "make_step",
-    "mixing_length", "poiseuille", "shape_function", "shepard_density", "simulate", "slab", "status",
+    "mixing_length", "poiseuille", "shape_function", "shepard_density", "simulate", "slab",
+    "status",
 ]

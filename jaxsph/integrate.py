@@ -43,7 +43,7 @@ class Carry(NamedTuple):
 
 
 def cfl_time_step(state: State, tags: Tags, rates: Rates, params: Params, cfg: Config):
-    """dt = C min(h / (c0 + max|u|), sqrt(h / max|a|), h^2 / max(nu_0 + nu_t)) over fluid particles."""
+    """dt = C min(h / (c0 + max|u|), sqrt(h / max|a|), h^2 / max(nu_0 + nu_t)), fluid particles."""
     fluid = (tags.kind == FLUID) & tags.active
     h = cfg.h
     umax = jnp.sqrt(jnp.max(jnp.where(fluid, jnp.sum(state.vel**2, -1), 0.0)))
@@ -115,7 +115,8 @@ class Observer(NamedTuple):
 
     init(state, tags, params) -> accum;
     update(accum, state, tags, params, rates, dt, t_left) -> accum, called after every step with the
-    new state, the rates of the step's corrector evaluation, the step's dt and the time left before it.
+    new state, the rates of the step's corrector evaluation, the step's dt and the time left
+    before it.
     Any hashable object with these two methods will do (see diagnostics.ProfileObserver).
     """
 

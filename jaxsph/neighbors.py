@@ -4,7 +4,7 @@ The grid covers a fixed box with cells of side >= the list cutoff (2h + skin). A
 the cell side is L / floor(L / cutoff), so the cells tile the period exactly and L may be a traced
 parameter (changing the depth or length of a scene does not recompile). Each cell holds at most
 `cell_capacity` particles; the list holds at most `max_neighbors` per particle. Both overflows are
-returned as bit flags (jax-md's `did_buffer_overflow` idea), never silently truncated without a flag.
+returned as bit flags (jax-md's `did_buffer_overflow` idea), never truncated without a flag.
 
 Construction: sort the particles by cell id, find each cell's slice from the cell counts, read the
 3 x 3 cells around each particle into a candidate block, keep those within the cutoff, and compact

@@ -194,7 +194,7 @@ def run_channels(
     series_np = {k: np.asarray(v) for k, v in series.items()}
     summaries = []
     for i, s in enumerate(specs):
-        pick = (lambda a: np.asarray(a)[i]) if len(specs) > 1 else np.asarray  # noqa: E731
+        pick = (lambda a, i=i: np.asarray(a)[i]) if len(specs) > 1 else np.asarray  # noqa: E731
         flags = int(pick(res.flags))
         ts = series_np["time"][:, i] if len(specs) > 1 else series_np["time"]
         us = series_np["depth_mean_u"][:, i] if len(specs) > 1 else series_np["depth_mean_u"]

@@ -90,7 +90,7 @@ class Params(NamedTuple):
 
     @property
     def gravity(self):
-        """Gravity on the tilted axes, g (sin theta, -cos theta) with tan theta = S0, plus body_force."""
+        """Gravity on the tilted axes, g (sin theta, -cos theta), tan theta = S0, + body_force."""
         theta = jnp.arctan(self.slope)
         gvec = jnp.stack([self.g * jnp.sin(theta), -self.g * jnp.cos(theta)], axis=-1)
         return gvec + self.body_force
@@ -193,8 +193,8 @@ class Config:
             raise ValueError("a periodic grid starts at x = 0; x_min is for non-periodic scenes")
         if self.nx_cells < 3:
             raise ValueError(
-                f"the neighbour grid needs at least 3 cells along a periodic x (got {self.nx_cells});"
-                " make the domain at least 3 * (2h + skin) long"
+                f"the neighbour grid needs at least 3 cells along a periodic x (got"
+                f" {self.nx_cells}); make the domain at least 3 * (2h + skin) long"
             )
 
     @property

@@ -8,9 +8,10 @@ cross-section, a circle of radius r = d_s / 2 whose crest is at z = R_d.
 **Choice (differs from the spec's wording, on purpose):** the spec says particles with
 0 < z <= R_d feel the drag. Applying that as a hard mask makes the total drag jump whenever R_d
 crosses a particle row (the particle at z = R_d has half its strip in the sphere), so the loss is
-discontinuous in R_d and its gradient misses the jumps. We apply the drag wherever the strip overlaps
-the sphere (W_d > 0), which is the same set of particles when R_d is a multiple of d_p (W_d vanishes
-for z >= R_d + d_p / 2) and continuous in R_d otherwise. `tests/test_roughness.py` shows both.
+discontinuous in R_d and its gradient misses the jumps. We apply the drag wherever the strip
+overlaps the sphere (W_d > 0), which is the same set of particles when R_d is a multiple of d_p
+(W_d vanishes for z >= R_d + d_p / 2) and continuous in R_d otherwise.
+`tests/test_roughness.py` shows both.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ def _segment_primitive_jvp(primals, tangents):
     sc = jnp.clip(s, -r, r)
     dg_ds = jnp.where(inside, 2.0 * jnp.sqrt(jnp.maximum(r * r - sc * sc, 0.0)), 0.0)
     dg_dr = 2.0 * r * jnp.arcsin(sc / r)
-    # outside the circle G = +-pi r^2 / 2, whose r-derivative is +-pi r = 2 r asin(+-1): same formula
+    # outside the circle G = +-pi r^2 / 2, whose r-derivative +-pi r = 2 r asin(+-1): same formula
     return _segment_primitive(s, r), dg_ds * ds + dg_dr * dr
 
 

@@ -71,10 +71,11 @@ def eddy_viscosity(model: str, strain, z, *, depth, dp, wake=0.0, cs=0.15):
 
 
 def sps_stress_over_rho(nu_t, dudx, dudz, dwdx, dwdz):
-    """tau_ij / rho = 2 nu_t S_ij - (2/3) k delta_ij (Eq. 4), k = nu_t (du_i/dx_i + du_j/dx_j) (Eq. 6).
+    """tau_ij / rho = 2 nu_t S_ij - (2/3) k delta_ij (Eq. 4), k = nu_t (du_i/dx_i + du_j/dx_j)
+    (Eq. 6).
 
-    Eq. 6 is implemented as printed (the spec's **Choice**): k = 2 nu_t div(u), which is near zero in
-    nearly incompressible flow (`tests/test_turbulence.py` checks that it stays negligible).
+    Eq. 6 is implemented as printed (the spec's **Choice**): k = 2 nu_t div(u), which is near
+    zero in nearly incompressible flow (`tests/test_turbulence.py` checks that it stays negligible).
 
     Returns:
       (txx, txz, tzz): the three independent components of tau / rho [m^2/s^2].
