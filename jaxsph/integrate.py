@@ -124,7 +124,7 @@ class Observer(NamedTuple):
     update: Any
 
 
-def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None):
+def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: bool = False):
     """Returns chunk(carry, params) -> carry: n_blocks * shepard_every steps, one jit-able body.
 
     Args:
@@ -136,6 +136,9 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None):
         move buffer particles and change particles' roles; `moved` marks slots that were placed
         anew (spawned), which the skin check ignores (they are placed where no fluid particle can
         need them before the next rebuild).
+      remat: wrap each sub-block (one list rebuild and its steps) in `jax.checkpoint`, so that a
+        reverse-mode gradient through the chunk stores one carry per sub-block instead of every
+        intermediate of every step (memory O(sub-blocks), one extra forward pass).
 
     Not jitted here, so that callers can vmap it first; see `simulate.compiled_chunk`.
     """
@@ -193,9 +196,11 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None):
             max_cell=jnp.maximum(c.max_cell, nbrs.max_cell),
         )
 
+    block_fn = jax.checkpoint(sub_block) if remat else sub_block
+
     def chunk(c: Carry, params: Params) -> Carry:
         def body(c, k):
-            return sub_block(c, k % subs, params), None
+            return block_fn(c, k % subs, params), None
 
         zero_i = jnp.zeros((), jnp.int32)
         c = c._replace(

@@ -64,7 +64,8 @@ def grow(cfg: Config, carry: Carry, flags: int) -> Config:
     if flags & status.CELL_OVERFLOW:
         need = int(np.max(np.asarray(carry.max_cell)))
         changes["cell_capacity"] = max(need + 2, cfg.cell_capacity + 2)
-    if flags & status.NEIGHBOR_OVERFLOW:
+    if flags & status.NEIGHBOR_OVERFLOW and not flags & status.CELL_OVERFLOW:
+        # (after a cell overflow the counts come from truncated cells: grow the cells first)
         need = int(np.max(np.asarray(carry.max_count)))
         changes["max_neighbors"] = max(need + 4, cfg.max_neighbors + 4)
     if flags & status.SKIN_EXCEEDED:

@@ -17,7 +17,8 @@ _build = jax.jit(neighbors.build, static_argnames="cfg")
 _skin = jax.jit(neighbors.skin_flag, static_argnames="cfg")
 
 # Room for a jittered lattice: a cell of side 2h + skin = 2.9 d_p holds about 8.4 particles on
-# average and the list about 26; jitter pushes the fullest above the defaults (12, 28).
+# average and the list about 26; jitter pushes the fullest above the defaults (12, 28):
+# measured 13 and 29 for seed 0.
 ROOMY = dict(cell_capacity=24, max_neighbors=48)
 
 
@@ -65,8 +66,8 @@ def test_periodic_list_finds_the_pairs_across_the_seam(small_channel):
     want = _brute_pairs(pos, sc.tags.active, sc.params.length, cfg.cutoff, periodic=True)
     x = np.asarray(pos[:, 0])
     seam = {(a, b) for a, b in want if abs(x[a] - x[b]) > 0.5 * float(sc.params.length)}
-    # 13 rows (10 fluid + 3 bed) see about 3 columns across the seam each: hundreds of pairs
-    assert len(seam) > 200
+    # 13 rows (10 fluid + 3 bed) reach 2-3 columns across the seam: hundreds of pairs
+    assert len(seam) > 200  # measured 386 (ordered pairs, each seam pair seen from both ends)
     assert seam <= found
 
 
@@ -180,9 +181,11 @@ def _displaced(scene, shift):
     return jax.numpy.asarray(pos)
 
 
-def test_skin_flag_flags_one_particle_outrunning_half_the_skin(small_channel):
+def test_skin_flag_flags_one_particle_moved_beyond_the_skin_against_resting_others(small_channel):
     # the check measures displacements from their midrange: one particle moved by d against
-    # resting others is d / 2 from the midrange, so it is flagged once d / 2 > skin / 2
+    # resting others is d / 2 from the midrange, so it is flagged once d / 2 > skin / 2, i.e.
+    # d > skin. That is exact, not lax: a pair with one end resting closes by at most d, so the
+    # list (built out to 2h + skin) stays complete for d < skin (checked below)
     sc = small_channel
     cfg = sc.cfg
     nbrs = _build(sc.state.pos, sc.tags.active, sc.params.length, cfg)

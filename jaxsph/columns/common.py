@@ -19,6 +19,7 @@ cell balances above it), i.e. the shear-stress imbalance at that face relative t
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -29,8 +30,7 @@ from jaxsph.physics import turbulence
 from jaxsph.state import Params
 
 MODELS = ("continuum", "lattice")
-LINE_SEARCH = 2.0 ** -np.arange(10)  # step lengths tried by each Newton iteration
-DEFAULT_TOL = {4: 1e-5, 8: 1e-12}  # residual tolerance by float size (bytes), when cfg.tol is None
+DEFAULT_TOL = {4: 3e-5, 8: 1e-12}  # residual tolerance by float size (bytes), when cfg.tol is None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,7 +49,7 @@ class ColumnConfig:
         resolves the viscous layer at z = 0.
       max_rows: lattice rows held (padded), None: round(max_depth / dp).
       max_depth: deepest flow the padded lattice must hold when max_rows is None [m].
-      tol: residual tolerance (see module docstring); None: 1e-5 in float32, 1e-12 in float64.
+      tol: residual tolerance (see module docstring); None: 3e-5 in float32, 1e-12 in float64.
       max_iter: cap on Newton iterations.
       h_factor: h / d_p of the lattice kernel (the particle solver's Config.h_factor).
       eta2_factor: eta^2 / h^2 of the lattice's laminar term (Config.eta2_factor).
@@ -182,89 +182,100 @@ def initial_guess(z, params: Params, cfg: ColumnConfig):
     return jnp.sign(gx) * jnp.interp(z, zf, uf)
 
 
-# --- linear solves of the Jacobian, from its matvec (so they serve Newton and custom_root) ---
+# --- the Jacobian's linear algebra, assembled from matvecs: Newton and custom_root share it ---
 
 
-def tridiagonal_solve(matvec, b):
-    """Solves A x = b for a tridiagonal A known only through x -> A x (three probe products)."""
-    n = b.shape[0]
+class Linear(NamedTuple):
+    """How to assemble and solve a model's Jacobian J (and J^T) from matvecs.
+
+    assemble(matvec) -> A and solve(A, b) -> J^-1 b; assemble_t(vecmat) -> A_t and
+    solve_t(A_t, b) -> J^-T b. A may be any array (bands of a tridiagonal factor, a dense matrix).
+    """
+
+    assemble: Callable
+    solve: Callable
+    assemble_t: Callable
+    solve_t: Callable
+
+
+def tridiagonal_bands(matvec, n: int, dtype):
+    """(dl, d, du) [3, n] of a tridiagonal A known only through x -> A x (three probe products)."""
     idx = np.arange(n)
-    probes = jnp.asarray(idx[None, :] % 3 == np.arange(3)[:, None], b.dtype)
+    probes = jnp.asarray(idx[None, :] % 3 == np.arange(3)[:, None], dtype)
     cols = jax.vmap(matvec)(probes)  # cols[c, i] = sum_j A_ij [j % 3 == c]
     d = cols[idx % 3, idx]
     dl = jnp.where(idx > 0, cols[(idx - 1) % 3, idx], 0.0)
     du = jnp.where(idx < n - 1, cols[(idx + 1) % 3, idx], 0.0)
-    return jax.lax.linalg.tridiagonal_solve(dl, d, du, b[:, None])[:, 0]
+    return jnp.stack([dl, d, du])
 
 
-def dense_solve(matvec, b):
-    """Solves A x = b with A assembled column by column from x -> A x (small systems)."""
-    a = jax.vmap(matvec)(jnp.eye(b.shape[0], dtype=b.dtype)).T
-    return jnp.linalg.solve(a, b)
+def tridiagonal_solve(bands, b):
+    return jax.lax.linalg.tridiagonal_solve(bands[0], bands[1], bands[2], b[:, None])[:, 0]
 
 
-def _transposable(direct, direct_t):
-    """A tangent solve for custom_root that reverse mode can transpose (custom_linear_solve)."""
+def dense_linear(n: int, dtype) -> Linear:
+    """Dense J assembled column by column (for systems of up to a few hundred unknowns)."""
 
-    def tangent_solve(matvec, b):
-        return jax.lax.custom_linear_solve(matvec, b, solve=direct, transpose_solve=direct_t)
+    def assemble(matvec):
+        return jax.vmap(matvec)(jnp.eye(n, dtype=dtype)).T
 
-    return tangent_solve
+    return Linear(assemble, jnp.linalg.solve, assemble, jnp.linalg.solve)
 
 
-def newton_root(residual, u0, direct, direct_t=None, *, tol, max_iter):
+def newton_root(residual, u0, linear: Linear, *, tol, max_iter):
     """Root of residual(u) = 0 by damped Newton, differentiable by the implicit function theorem.
 
-    Each iteration solves J delta = r, tries the step lengths LINE_SEARCH together and keeps the
-    first that lowers |r|^2 by the Armijo factor (else the best one); it stops at max |r| <= tol,
-    at max_iter, or when no step lowers |r|^2 (round-off floor). A while_loop with a cap, so it
-    vmaps (members that finish early idle).
+    Each iteration evaluates the residual and its Jacobian once, at the trial point
+    u - alpha J^-1 r: the trial is taken if it lowers |r|^2 by the Armijo factor (and alpha
+    doubles again, up to 1), else alpha halves. It stops at max |r| <= tol, at max_iter, or
+    when alpha falls below 2^-12 (the round-off floor). A while_loop with a cap, so it vmaps
+    (members that finish early idle).
 
     Args:
       residual: u [M] -> r [M], closing over the traced parameters.
       u0: initial guess [M].
-      direct: linear solver (matvec, b) -> x of the Jacobian of residual.
-      direct_t: the same for the transposed Jacobian, given its matvec (default: direct, which
-        suits solvers that only assume the structure, such as `dense_solve`).
+      linear: the Jacobian's `Linear` algebra.
 
     Returns:
       (u, max |r|, iterations); u carries the implicit gradient w.r.t. the closed-over values.
     """
-    alphas = LINE_SEARCH
 
     def solve(f, x0):
-        def merit(x):
-            r = f(x)
-            return r, jnp.sum(r * r)
+        def evaluate(x):
+            r, lin = jax.linearize(f, x)
+            return r, jnp.sum(r * r), linear.assemble(lin)
 
         def cond(carry):
-            _, r, _, k, stalled = carry
-            return (k < max_iter) & (jnp.max(jnp.abs(r)) > tol) & ~stalled
+            _, r, _, _, k, alpha = carry
+            going = (k < max_iter) & (jnp.max(jnp.abs(r)) > tol) & (alpha >= 2.0**-12)
+            return going | (k < 0)
 
         def body(carry):
-            x, r, m, k, _ = carry
-            _, lin = jax.linearize(f, x)
-            delta = direct(lin, r)
-            a = jnp.asarray(alphas, x.dtype)
-            trial = x[None, :] - a[:, None] * delta[None, :]
-            rs, ms = jax.vmap(merit)(trial)
-            ms = jnp.where(jnp.isfinite(ms), ms, jnp.inf)
-            ok = ms <= (1.0 - 1e-4 * a) * m
-            pick = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmin(ms))
-            better = ms[pick] < m
-            x = jnp.where(better, trial[pick], x)
-            r = jnp.where(better, rs[pick], r)
-            m = jnp.where(better, ms[pick], m)
-            return x, r, m, k + 1, ~better
+            x, r, m, jac, k, alpha = carry
+            trial = jnp.where(k < 0, x, x - alpha * linear.solve(jac, r))
+            r_t, m_t, jac_t = evaluate(trial)
+            ok = jnp.isfinite(m_t) & (m_t <= (1.0 - 1e-4 * alpha) * m)
+            pick = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
+            alpha = jnp.where(ok, jnp.minimum(2.0 * alpha, 1.0), 0.5 * alpha)
+            return pick(trial, x), pick(r_t, r), pick(m_t, m), pick(jac_t, jac), k + 1, alpha
 
-        r0, m0 = merit(x0)
-        x, r, _, k, _ = jax.lax.while_loop(cond, body, (x0, r0, m0, jnp.int32(0), False))
+        # the first pass (k = -1) evaluates x0 itself, which m = inf accepts
+        dtype = x0.dtype
+        jac0 = jax.eval_shape(evaluate, x0)[2]
+        carry = (x0, jnp.zeros_like(x0), jnp.asarray(jnp.inf, dtype), jnp.zeros(jac0.shape, dtype),
+                 jnp.int32(-1), jnp.asarray(1.0, dtype))
+        x, r, _, _, k, _ = jax.lax.while_loop(cond, body, carry)
         # the count travels as a float: custom_root gives integer aux an int tangent, not float0
-        return x, (jnp.max(jnp.abs(r)), k.astype(x.dtype))
+        return x, (jnp.max(jnp.abs(r)), k.astype(dtype))
 
-    u, (res, iters) = jax.lax.custom_root(
-        residual, u0, solve, _transposable(direct, direct_t or direct), has_aux=True
-    )
+    def tangent_solve(matvec, b):  # transposable, so reverse mode works
+        return jax.lax.custom_linear_solve(
+            matvec, b,
+            solve=lambda mv, v: linear.solve(linear.assemble(mv), v),
+            transpose_solve=lambda vm, v: linear.solve_t(linear.assemble_t(vm), v),
+        )
+
+    u, (res, iters) = jax.lax.custom_root(residual, u0, solve, tangent_solve, has_aux=True)
     return u, jax.lax.stop_gradient(res), jax.lax.stop_gradient(iters).astype(jnp.int32)
 
 

@@ -87,8 +87,8 @@ def residual(g, params: Params, cfg: ColumnConfig):
     return ((params.nu + nu_t) * g - above) / common.residual_scale(params)
 
 
-def gradient_space_solve(dc):
-    """Linear solvers for the Jacobian J of `residual` w.r.t. the face gradients g, and for J^T.
+def gradient_space_linear(dc) -> common.Linear:
+    """Linear algebra of the Jacobian J of `residual` w.r.t. the face gradients g, and of J^T.
 
     J = S M D^-1 with S the sum over the cells above a face, (S F)_f = sum_(i >= f) F_i, D the
     difference operator (D v)_f = (v_f - v_(f-1)) / dc_f (g = D u), and M = S^-1 J D the
@@ -96,6 +96,7 @@ def gradient_space_solve(dc):
     J x = b <=> x = D M^-1 S^-1 b, and J^T x = b <=> x = S^-T M^-T D^T b with M^T = D^T J^T S^-T;
     custom_linear_solve needs both (the transposed one for reverse mode).
     """
+    n, dtype = dc.shape[0], dc.dtype
 
     def d_op(v):  # D v
         return jnp.concatenate([v[:1], jnp.diff(v)]) / dc
@@ -110,13 +111,12 @@ def gradient_space_solve(dc):
     def s_inv_t(v):  # S^-T v
         return v - jnp.concatenate([jnp.zeros(1, v.dtype), v[:-1]])
 
-    def solve(matvec, b):
-        return d_op(common.tridiagonal_solve(lambda v: s_inv(matvec(d_op(v))), s_inv(b)))
-
-    def transpose_solve(vecmat, b):
-        return s_inv_t(common.tridiagonal_solve(lambda v: d_op_t(vecmat(s_inv_t(v))), d_op_t(b)))
-
-    return solve, transpose_solve
+    return common.Linear(
+        assemble=lambda mv: common.tridiagonal_bands(lambda v: s_inv(mv(d_op(v))), n, dtype),
+        solve=lambda bands, b: d_op(common.tridiagonal_solve(bands, s_inv(b))),
+        assemble_t=lambda vm: common.tridiagonal_bands(lambda v: d_op_t(vm(s_inv_t(v))), n, dtype),
+        solve_t=lambda bands, b: s_inv_t(common.tridiagonal_solve(bands, d_op_t(b))),
+    )
 
 
 @functools.partial(jax.jit, static_argnames="cfg")
@@ -137,7 +137,7 @@ def continuum_column(params: Params, cfg: ColumnConfig) -> ColumnProfile:
     tol = cfg.tolerance(dtype)
     g0 = face_gradients(common.initial_guess(zc, params, cfg), zc)
     g, res, iters = common.newton_root(
-        lambda v: residual(v, params, cfg), g0, *gradient_space_solve(centre_spacing(zc)),
+        lambda v: residual(v, params, cfg), g0, gradient_space_linear(centre_spacing(zc)),
         tol=tol, max_iter=cfg.max_iter,
     )
     u = velocities(g, zc)

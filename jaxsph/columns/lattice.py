@@ -1,13 +1,14 @@
 """The SPH lattice column: the particle solver's own sums on a frozen lattice of a uniform flow.
 
-The particles sit as `scenes.channel` lays them out: fluid rows z_k = k dz, k = 1..n, n = round(H / d_p),
-dz = H / n; columns x_i = (i + 1/2) dx, dx = L / round(L / d_p) with L = 4 H (the channel's default
-length); three bed rows at z = 0, -dz, -2dz with u = 0; density rho_0 everywhere, so V = dx dz and
-the pressure term vanishes. With u = u(z) the x sums of Eq. 17 collapse into row-pair weights,
-for a row offset o (z_a - z_b = o dz) and F the kernel's gradient factor (grad_a W_ab = F r_ab,
-h = 1.2 d_p, periodic columns):
+The particles sit as `scenes.channel` lays them out: fluid rows z_k = k dz, k = 1..n,
+n = round(H / d_p), dz = H / n; columns x_i = (i + 1/2) dx, dx = L / round(L / d_p) with L = 4 H
+(the channel's default length); three bed rows at z = 0, -dz, -2dz with u = 0; density rho_0
+everywhere, so V = dx dz and the pressure term vanishes. With u = u(z) the x sums of Eq. 17
+collapse into row-pair weights, for a row offset o (z_a - z_b = o dz) and F the kernel's gradient
+factor (grad_a W_ab = F r_ab, h = 1.2 d_p, periodic columns):
 
-    A_o = V sum_i F(r_io),   B_o = V sum_i F(r_io) r_io^2 / (r_io^2 + eta^2),   r_io = |(i dx, o dz)|,
+    A_o = V sum_i F(r_io),   B_o = V sum_i F(r_io) r_io^2 / (r_io^2 + eta^2),
+    r_io = |(i dx, o dz)|,
 
 and the fluid rows' equations, signs exactly as in `physics/rates.py`, read
 
@@ -72,13 +73,13 @@ def row_weights(dx, dz, cfg: ColumnConfig):
     return vol * jnp.sum(f, 1), vol * jnp.sum(f * r2 / (r2 + eta2), 1)
 
 
-def lattice_moments(cfg: ColumnConfig, dtype=np.float64):
+def lattice_moments(cfg: ColumnConfig, dtype=None):
     """(M1, M2) = -sum_o A_o (o dz)^2 and -sum_o B_o (o dz)^2 on the square lattice dx = dz = d_p.
 
     M1 is what the SPH gradient gives for du/dz = 1 (1 in the continuum), M2 the factor on the
     laminar viscosity; both depend on h / d_p only.
     """
-    dp = jnp.asarray(cfg.dp, dtype)
+    dp = jnp.asarray(cfg.dp, dtype or jnp.zeros(()).dtype)
     a, b = row_weights(dp, dp, cfg)
     o2 = (np.arange(-ROW_REACH, ROW_REACH + 1) * cfg.dp) ** 2
     return -jnp.sum(a * o2), -jnp.sum(b * o2)
@@ -151,7 +152,7 @@ def lattice_column(params: Params, cfg: ColumnConfig) -> ColumnProfile:
     u0 = common.initial_guess(z, params, cfg)  # constant above H: padded rows start at w = 0
     w0 = jnp.diff(u0, prepend=jnp.zeros(1, dtype))
     w, res, iters = common.newton_root(
-        lambda v: residual(v, params, cfg), w0, common.dense_solve,
+        lambda v: residual(v, params, cfg), w0, common.dense_linear(m, dtype),
         tol=tol, max_iter=cfg.max_iter,
     )
     u = jnp.cumsum(w)

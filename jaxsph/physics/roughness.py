@@ -21,34 +21,42 @@ import jax.numpy as jnp
 
 
 @jax.custom_jvp
-def _segment_primitive(s, r):
-    """G(s) = integral_0^s 2 sqrt(r^2 - t^2) dt = s sqrt(r^2 - s^2) + r^2 asin(s / r), |s| <= r.
+def _cap_area(a, r):
+    """Area of the cap of a circle of radius r cut at depth a below its crest, 0 <= a <= 2r.
 
-    The chord-length primitive of a circle. Its derivatives, dG/ds = 2 sqrt(r^2 - s^2) and
-    dG/dr = 2 r asin(s / r), are finite up to the circle's edge, where those of the printed formula
-    are not (asin' and sqrt' blow up at s = +-r); the custom JVP uses them so gradients stay finite.
+    cap(a) = 2 r^2 asin(sqrt(a / 2r)) - (r - a) sqrt(a (2r - a)).
+
+    Measuring down from the crest keeps the formula well conditioned where a strip edge meets the
+    crest (a = 0 exactly there, instead of an arcsine of 1 - eps, which loses half the digits and
+    in float32 even gave a negative area). Its derivatives, d cap / da = 2 sqrt(a (2r - a)) (the
+    chord) and d cap / dr = 4 r asin(sqrt(a / 2r)) - 2 sqrt(a (2r - a)), are finite on [0, 2r],
+    where those of the printed formula are not; the custom JVP uses them.
     """
-    s = jnp.clip(s, -r, r)
-    return s * jnp.sqrt(jnp.maximum(r * r - s * s, 0.0)) + r * r * jnp.arcsin(s / r)
+    a = jnp.clip(a, 0.0, 2.0 * r)
+    root = jnp.sqrt(jnp.maximum(a * (2.0 * r - a), 0.0))
+    return 2.0 * r * r * jnp.arcsin(jnp.sqrt(a / (2.0 * r))) - (r - a) * root
 
 
-@_segment_primitive.defjvp
-def _segment_primitive_jvp(primals, tangents):
-    s, r = primals
-    ds, dr = tangents
-    inside = jnp.abs(s) < r
-    sc = jnp.clip(s, -r, r)
-    dg_ds = jnp.where(inside, 2.0 * jnp.sqrt(jnp.maximum(r * r - sc * sc, 0.0)), 0.0)
-    dg_dr = 2.0 * r * jnp.arcsin(sc / r)
-    # outside the circle G = +-pi r^2 / 2, whose r-derivative +-pi r = 2 r asin(+-1): same formula
-    return _segment_primitive(s, r), dg_ds * ds + dg_dr * dr
+@_cap_area.defjvp
+def _cap_area_jvp(primals, tangents):
+    a, r = primals
+    da, dr = tangents
+    inside = (a > 0.0) & (a < 2.0 * r)
+    ac = jnp.clip(a, 0.0, 2.0 * r)
+    chord = 2.0 * jnp.sqrt(jnp.maximum(ac * (2.0 * r - ac), 0.0))
+    dcap_da = jnp.where(inside, chord, 0.0)
+    # beyond the bottom (a clipped to 2r) the cap is the whole circle, pi r^2, with r-derivative
+    # 2 pi r = 4 r asin(1): the same formula
+    dcap_dr = 4.0 * r * jnp.arcsin(jnp.sqrt(ac / (2.0 * r))) - chord
+    return _cap_area(a, r), dcap_da * da + dcap_dr * dr
 
 
 def shape_function(z, rd, ds, dp):
     """Closed-form W_d(z) of Eq. 20.
 
     W_d(z) = 1 / (d_s d_p) * integral_{max(z - d_p/2, 0)}^{min(z + d_p/2, R_d)} c(zeta) d zeta,
-    with c the chord of the sphere's circle (centre z_c = R_d - d_s / 2, radius d_s / 2).
+    with c the chord of the sphere's circle (radius d_s / 2, crest at z = R_d); the integral is the
+    difference of two cap areas measured down from the crest.
 
     Args:
       z: elevations above the numerical bed, any shape [m].
@@ -60,10 +68,9 @@ def shape_function(z, rd, ds, dp):
       W_d(z), same shape as z, in [0, 1].
     """
     r = 0.5 * ds
-    zc = rd - r
     lo = jnp.maximum(z - 0.5 * dp, 0.0)
     hi = jnp.minimum(z + 0.5 * dp, rd)
-    area = _segment_primitive(hi - zc, r) - _segment_primitive(lo - zc, r)
+    area = _cap_area(rd - lo, r) - _cap_area(rd - hi, r)
     area = jnp.where(hi > lo, area, 0.0)
     return area / (ds * dp)
 

@@ -1,0 +1,83 @@
+"""Stability map of the explicit scheme over the Courant number C and the sound speed c_0.
+
+    python benchmarks/stability_map.py --test S004H40 --dp 0.004 --time 0.5
+
+For each (C, c_0) the channel runs from the log-law start. Each run is classed as
+  stable        no flag, max |rho/rho0 - 1| <= 1 %,
+  compressible  no blow-up, but the density deviation exceeded 1 % (weak compressibility broken),
+  blow-up       the in-loop guard stopped it (non-finite values, particles leaving the domain, or
+                |rho/rho0 - 1| beyond 50 %), with the step, time and cause it reported.
+Writes stability_map.csv and stability_map.png under --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import time
+
+import numpy as np
+
+from jaxsph import status
+from jaxsph.runner import ChannelSpec, run_channels
+
+
+def classify(summary, max_dev):
+    if summary["flags"] & status.UNSTABLE:
+        return "blow-up"
+    return "compressible" if max_dev > 0.01 else "stable"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--test", default="S004H40")
+    ap.add_argument("--dp", type=float, default=0.004)
+    ap.add_argument("--time", type=float, default=0.5)
+    ap.add_argument("--cfl", default="0.1,0.25,0.4,0.6,0.8,1.0,1.5")
+    ap.add_argument("--c0", default="4,8,16,32")
+    ap.add_argument("--out", default="benchmarks/results")
+    args = ap.parse_args(argv)
+    os.makedirs(args.out, exist_ok=True)
+    spec = ChannelSpec.from_case(args.test)
+    rows = []
+    for c0 in [float(v) for v in args.c0.split(",")]:
+        for cfl in [float(v) for v in args.cfl.split(",")]:
+            t0 = time.perf_counter()
+            res = run_channels([spec], dp=args.dp, duration=args.time, init="log-law",
+                               quiet=True, blocks_per_chunk=2,
+                               cfg_kw={"cfl": cfl, "sound_speed": c0, "density_bound": 0.5})
+            s = res["summaries"][0]
+            dev = float(np.max(res["series"]["max_density_dev"]))
+            row = {"c0": c0, "cfl": cfl, "class": classify(s, dev), "max_density_dev": dev,
+                   "steps": s["steps"], "fail_step": s["fail_step"], "fail_time": s["fail_time"],
+                   "cause": s["status"], "U_end": float(res["series"]["depth_mean_u"][-1]),
+                   "wall_s": time.perf_counter() - t0}
+            rows.append(row)
+            print(row, flush=True)
+    path = os.path.join(args.out, "stability_map.csv")
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colours = {"stable": "tab:green", "compressible": "tab:orange", "blow-up": "tab:red"}
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for cls, col in colours.items():
+        sel = [r for r in rows if r["class"] == cls]
+        ax.scatter([r["cfl"] for r in sel], [r["c0"] for r in sel], c=col, s=80, label=cls)
+    ax.set_xlabel("Courant number C")
+    ax.set_ylabel("sound speed c_0 [m/s]")
+    ax.set_yscale("log", base=2)
+    ax.set_title(f"{args.test}, d_p = {args.dp * 1e3:g} mm, {args.time:g} s from the log law")
+    ax.legend()
+    fig.savefig(os.path.join(args.out, "stability_map.png"), dpi=120, bbox_inches="tight")
+    print("wrote", path)
+
+
+if __name__ == "__main__":
+    main()

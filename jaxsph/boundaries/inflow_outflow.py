@@ -1,0 +1,471 @@
+"""Inflow/outflow buffer boundaries with fixed-size arrays (spec section 5; the paper's 2.3.1).
+
+    scene = open_channel(depth=0.04, slope=0.004, rd=0.012, dp=0.004, velocity=u_of_z)
+    res = simulate(scene, duration=1.0, observer=FluxObserver())   # picks up scene.boundary
+    flux_balance(res)                                               # volume flux in vs out
+
+Layout along x (dx the lattice spacing, L the fluid length, Params.length):
+
+    bed ... | inflow x3 | fluid 0 <= x < L | outflow x3 | ... bed
+            -3dx        0 (inlet line)     L (outlet)   L + 3dx (outlet threshold)
+            (inlet threshold)
+
+The governing equations are not solved for buffer particles (compute_rates gives them no rates
+and the step does not move them), but they are neighbours of the fluid and the bed. The hook
+`InflowOutflow.apply`, called after every predictor-corrector step, does the rest:
+
+- Inlet: each INFLOW particle takes the Shepard-normalised kernel average of the FLUID velocity and
+  density at a probe point at its elevation, d_p/2 inside the inlet line, and moves with that
+  velocity. One that reaches x >= 0 becomes FLUID, and a new INFLOW particle with the same velocity
+  and density appears at x - 3 dx (the threshold line plus the overshoot), in a recycled inactive
+  slot. Nothing prescribes a velocity: the inlet copies what the fluid just inside it does.
+- Outlet: a FLUID particle that reaches x >= L becomes OUTFLOW; its velocity and density are then
+  frozen and it moves with them; once at x >= L + 3 dx its slot is freed (active = False).
+
+Slots are recycled by rank: the k-th inflow particle to cross in a step takes the k-th slot that
+was inactive when the step began (a cumulative sum over the crossings, `jnp.nonzero` with a static
+size over the free slots). Slots freed in a step are reused from the next step on, so a slot never
+changes role twice in one step (which keeps the flux bookkeeping of `FluxObserver` exact).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph import kernels, status
+from jaxsph.physics.pressure import hydrostatic_density
+from jaxsph.scenes import BED_ROWS, Scene, check_channel
+from jaxsph.state import (
+    BED,
+    FLUID,
+    GRAVITY,
+    INFLOW,
+    NU0,
+    OUTFLOW,
+    RHO0,
+    Config,
+    State,
+    Tags,
+    make_params,
+)
+
+LAYERS = 3  # buffer layers at each end (spec section 5)
+# Shepard denominators below this (a probe above the free surface, with almost no fluid in its
+# support) leave an inflow particle's velocity and density as they were.
+MIN_COVERAGE = 0.05
+# The probe pre-selection holds up to this many times the lattice number density of fluid
+# particles in its strip; more is impossible without breaking weak compressibility.
+CANDIDATE_MARGIN = 1.3
+
+
+@dataclasses.dataclass(frozen=True)
+class InflowOutflow:
+    """The open-boundary hook of `integrate.make_chunk` (frozen, hashable, static).
+
+    Attributes:
+      dx: buffer layer spacing along x [m]; the threshold lines are LAYERS * dx beyond the
+        inlet (x = 0) and outlet (x = Params.length) lines.
+      h: smoothing length of the probe kernel [m] (Config.h).
+      probe_offset: the probe points sit at x = probe_offset, d_p / 2 inside the inlet line [m].
+      n_inflow: static size of the inflow set (LAYERS * rows); one spawn per crossing keeps it.
+      n_candidates: static size of the fluid pre-selection near the probes.
+      vertical: whether inflow particles also move along z with their probed w (see below).
+      bed_rows: elevations of the bed rows [m] (static), for `bed_ends`.
+      bed_ends: copy the bed density into the bed under and beyond the buffers (see below).
+
+    **Choice (inflow motion):** by default the inflow particles take the full probed velocity
+    (u, w), which the fluid sees through the pair terms, but move only along x, so each inflow
+    row keeps its lattice elevation and the inlet keeps injecting rows at the lattice elevations
+    ("a new inflow particle ... appears at the inlet threshold line at that elevation"). With
+    vertical=True they move with (u, w); their elevations then wander over a long run.
+
+    **Choice (bed under the buffers):** the bed particles at x < 0 and x >= L take, every step,
+    the density of the bed just inside the fluid domain (the Shepard-normalised kernel average of
+    the bed particles with 0 <= x < L onto the bed row's point at x = d_p/2, respectively
+    x = L - d_p/2): a zero-gradient condition, as the inflow particles get for the fluid. Left to
+    Eq. 16, their densities drift without bound, because the continuity equation does not see
+    particles appear (at the inlet threshold) or disappear (at the outlet threshold): measured on
+    the 4 mm test channel after 0.3 s, the bed density was 15 kg/m^3 low under the inlet end and
+    15 kg/m^3 high under the outlet end, and the high bed pressure near the outlet (up to 2.5 rho g
+    H) lifted the free surface there by 1 mm and slowed the outlet flow by 7 %. Bed particles with
+    0 <= x < L never see a spawn or a removal (both happen 3 dx > 2h beyond the ends), so they
+    keep Eq. 16.
+    """
+
+    dx: float
+    h: float
+    probe_offset: float
+    n_inflow: int
+    n_candidates: int
+    vertical: bool = False
+    bed_rows: tuple[float, ...] = ()
+    bed_ends: bool = True
+    outlet: str = "frozen"
+    n_outflow: int = 0
+
+    def probe(self, state: State, tags: Tags, params, probe_z):
+        """Kernel average of the FLUID at the inflow probes (see `kernel_average`)."""
+        fluid = tags.active & (tags.kind == FLUID)
+        return self.kernel_average(state, params, fluid, self.probe_offset, probe_z,
+                                   self.n_candidates)
+
+    def kernel_average(self, state: State, params, select, x0, probe_z, size):
+        """Shepard-normalised kernel average of the FLUID velocity and density at the probes.
+
+        u(r) = sum_b V_b u_b W(r - r_b) / sum_b V_b W(r - r_b), V_b = m / rho_b, and
+        rho(r) = sum_b m W(r - r_b) / sum_b V_b W(r - r_b) (the Shepard density filter's form),
+        with the spec's kernel and h, at r = (x0, probe_z), over the particles in `select`.
+
+        Only the selected particles within 2h of the probe line are gathered, into `size` slots,
+        so the sum is [n_probe, size] instead of [n_probe, N].
+
+        Args:
+          select: bool [N], the particles averaged over.
+          x0: abscissa of the probe line [m] (scalar, may be traced).
+          probe_z: elevations [P] of the probes.
+          size: static bound on the selected particles within 2h of the line.
+
+        Returns:
+          vel [P, 2], rho [P], coverage [P] (the Shepard denominator), and an overflow flag
+          (True if the pre-selection was too small, so some fluid was left out).
+        """
+        n = state.rho.shape[0]
+        pos, vel, rho = state
+        reach = kernels.SUPPORT * self.h
+        near = select & (jnp.abs(pos[:, 0] - x0) < reach)
+        cand = jnp.nonzero(near, size=size, fill_value=n)[0]
+        overflow = jnp.sum(near) > size
+        ok = cand < n
+        c = jnp.minimum(cand, n - 1)
+        rx = x0 - pos[c, 0]  # [M]
+        rz = probe_z[:, None] - pos[c, 1][None, :]  # [P, M]
+        r = jnp.sqrt(rx[None, :] ** 2 + rz**2)
+        wgt = jnp.where(ok[None, :], kernels.w(r, self.h), 0.0)
+        vol = params.mass / rho[c]
+        den = wgt @ vol
+        safe = jnp.where(den > 0, den, 1.0)
+        u = (wgt @ (vol[:, None] * vel[c])) / safe[:, None]
+        rho_p = params.mass * jnp.sum(wgt, -1) / safe
+        return u, rho_p, den, overflow
+
+    def apply(self, state: State, tags: Tags, params, dt):
+        """Moves the buffer particles and changes particles' roles after one step.
+
+        Args:
+          state: the state after the step (fluid at t + dt, buffer particles still at t).
+          tags: the tags before the hook (kind int32 [N], active bool [N]).
+          params: traced parameters (Params.length is the outlet line).
+          dt: the step's time step (0 once a scene has finished: then nothing moves or changes).
+
+        Returns:
+          (state, tags, flags, moved): flags int32 (status.BUFFER_EXHAUSTED if a spawn found no
+          free slot or the probe pre-selection overflowed), moved bool [N] the spawned slots.
+        """
+        n = state.rho.shape[0]
+        pos, vel, rho = state
+        kind, active = tags
+        length = params.length
+
+        # --- inlet: probe, move, convert, spawn
+        inflow = active & (kind == INFLOW)
+        ii = jnp.nonzero(inflow, size=self.n_inflow, fill_value=n)[0]
+        has = ii < n
+        i = jnp.minimum(ii, n - 1)
+        p_in = pos[i]
+        u_p, rho_p, cover, overflow = self.probe(state, tags, params, p_in[:, 1])
+        good = cover > MIN_COVERAGE
+        v_in = jnp.where(good[:, None], u_p, vel[i])
+        r_in = jnp.where(good, rho_p, rho[i])
+        step = v_in if self.vertical else v_in * jnp.array([1.0, 0.0], v_in.dtype)
+        p_in = p_in + dt * step
+        crossed = has & (p_in[:, 0] >= 0.0)
+
+        # each crossing takes the next slot that was free when the step began
+        rank = jnp.cumsum(crossed) - 1
+        free = jnp.nonzero(~active, size=self.n_inflow, fill_value=n)[0]
+        target = jnp.where(crossed, free[jnp.clip(rank, 0, self.n_inflow - 1)], n)
+        exhausted = jnp.any(crossed & (target >= n))
+        spawn_pos = p_in - jnp.array([LAYERS * self.dx, 0.0], p_in.dtype)
+
+        # --- outlet: convert, move the old buffer with frozen velocity, remove past the threshold
+        x = pos[:, 0]
+        outflow = active & (kind == OUTFLOW)
+        leaving = active & (kind == FLUID) & (x >= length)
+        if self.outlet == "probe":
+            oi = jnp.nonzero(outflow, size=self.n_outflow, fill_value=n)[0]
+            o = jnp.minimum(oi, n - 1)
+            fluid_now = active & (kind == FLUID)
+            u_o, rho_o, cov_o, ovf_o = self.kernel_average(
+                state, params, fluid_now, length - self.probe_offset, pos[o, 1], self.n_candidates)
+            good_o = cov_o > MIN_COVERAGE
+            vel = vel.at[oi].set(jnp.where(good_o[:, None], u_o, vel[o]), mode="drop")
+            rho = rho.at[oi].set(jnp.where(good_o, rho_o, rho[o]), mode="drop")
+            overflow = overflow | ovf_o | (jnp.sum(outflow) > self.n_outflow)
+            mv = vel if self.vertical else vel * jnp.array([1.0, 0.0], vel.dtype)
+        else:
+            mv = vel
+        pos = jnp.where(outflow[:, None], pos + dt * mv, pos)
+        kind = jnp.where(leaving, OUTFLOW, kind)
+        gone = (outflow | leaving) & (pos[:, 0] >= length + LAYERS * self.dx)
+        active = active & ~gone
+
+        # --- write the inlet back (disjoint slots: ii were inflow, targets were inactive)
+        pos = pos.at[ii].set(p_in, mode="drop")
+        vel = vel.at[ii].set(v_in, mode="drop")
+        rho = rho.at[ii].set(r_in, mode="drop")
+        kind = kind.at[ii].set(jnp.where(crossed, FLUID, INFLOW).astype(kind.dtype), mode="drop")
+        pos = pos.at[target].set(spawn_pos, mode="drop")
+        vel = vel.at[target].set(v_in, mode="drop")
+        rho = rho.at[target].set(r_in, mode="drop")
+        kind = kind.at[target].set(INFLOW, mode="drop")
+        active = active.at[target].set(True, mode="drop")
+        moved = jnp.zeros(n, bool).at[target].set(True, mode="drop")
+
+        if self.bed_ends and self.bed_rows:
+            rho = self.bed_end_density(State(pos, vel, rho), Tags(kind, active), params)
+
+        flags = jnp.where(exhausted | overflow, status.BUFFER_EXHAUSTED, 0).astype(jnp.int32)
+        return State(pos, vel, rho), Tags(kind, active), flags, moved
+
+    def bed_end_density(self, state: State, tags: Tags, params):
+        """rho [N] with the bed at x < 0 (x >= L) set to the bed's density at x = d_p/2
+        (L - d_p/2), row by row (the **Choice** in the class docstring)."""
+        pos, rho = state.pos, state.rho
+        length = params.length
+        x = pos[:, 0]
+        bed = tags.active & (tags.kind == BED)
+        inside = bed & (x >= 0.0) & (x < length)
+        rows = jnp.asarray(self.bed_rows, rho.dtype)
+        # bed particles within 2h of a probe line: 4h / dx + 1 columns of len(rows) rows
+        size = (int(np.ceil(2.0 * kernels.SUPPORT * self.h / self.dx)) + 1) * len(self.bed_rows)
+        half = self.probe_offset  # d_p / 2
+        _, rho_in, _, _ = self.kernel_average(state, params, inside, half, rows, size)
+        _, rho_out, _, _ = self.kernel_average(state, params, inside, length - half, rows, size)
+        row = jnp.argmin(jnp.abs(pos[:, 1:2] - rows[None, :]), axis=1)
+        rho = jnp.where(bed & (x < 0.0), rho_in[row], rho)
+        return jnp.where(bed & (x >= length), rho_out[row], rho)
+
+
+@dataclasses.dataclass(frozen=True)
+class OpenChannel(Scene):
+    """A `Scene` with inflow/outflow ends; `simulate` picks up its `boundary`."""
+
+    boundary: InflowOutflow
+    n_fluid: int  # fluid particles at the start
+    spare: int  # inactive slots at the start
+
+
+def default_spare(*, rows: int, n_fluid: int) -> int:
+    """Spare (inactive) slots of an open channel.
+
+    The active count is constant except for the fluid and outflow particles (each inflow
+    crossing spawns exactly one new inflow particle, and spawns use only slots free before the
+    step). Over a run the fluid count can grow by what a rising free surface or denser fluid
+    holds, bounded here by 5 % of it (Config.density_bound stops a run whose density drifts more),
+    and the outflow buffer, normally LAYERS * rows particles, can hold twice as many if the
+    outlet flow is half as fast as where the particles crossed the outlet line. So
+    LAYERS * rows + 5 % of the fluid + one column for the spawns of one step suffices for any
+    run that stays within the density bound; more is flagged (status.BUFFER_EXHAUSTED).
+    """
+    return LAYERS * rows + int(np.ceil(0.05 * n_fluid)) + rows
+
+
+def open_channel(
+    *,
+    depth: float,
+    slope: float,
+    rd: float,
+    dp: float,
+    length: float | None = None,
+    sphere_diameter: float = 0.024,
+    cd: float = 1.0,
+    nu: float = NU0,
+    wake: float = 0.0,
+    velocity: Callable[[np.ndarray], np.ndarray] | None = None,
+    spare: int | None = None,
+    vertical: bool = False,
+    bed_ends: bool = True,
+    outlet: str = "frozen",
+    dtype=None,
+    **cfg_kw,
+) -> OpenChannel:
+    """A uniform open channel with inflow/outflow buffer ends (spec section 5).
+
+    The fluid fills 0 <= x < L on the lattice of `scenes.channel` (n_x = round(L / d_p) columns
+    at x = (i + 1/2) dx, rows at z = k dz). Three INFLOW columns sit at x = -dx/2, -3dx/2,
+    -5dx/2 and three OUTFLOW columns at L + dx/2, L + 3dx/2, L + 5dx/2, on the fluid rows. The
+    three bed rows run LAYERS + ceil(2h / dx) columns beyond each end, so that every buffer
+    particle has full bed support.
+
+    Args:
+      depth, slope, rd, dp: H [m], S0 [-], R_d [m], d_p [m].
+      length: fluid length L [m], default 4 H (Params.length; not a period here).
+      sphere_diameter, cd, nu, wake: d_s [m], C_d, nu_0 [m^2/s], Coles' Pi.
+      velocity: initial streamwise velocity u(z) [m/s] of fluid and buffer (None: at rest).
+      spare: inactive slots for spawns (default: `default_spare`).
+      vertical: inflow particles also move along z (see `InflowOutflow`).
+      bed_ends: the bed under the buffers copies the bed density just inside (see
+        `InflowOutflow`; False leaves it to Eq. 16, which drifts).
+      dtype: float dtype of the arrays (default: JAX's default float).
+      **cfg_kw: further `Config` fields (turbulence, sound_speed, cfl, dt, ...).
+    """
+    length = 4.0 * depth if length is None else length
+    check_channel(depth=depth, slope=slope, rd=rd, dp=dp, sphere_diameter=sphere_diameter,
+                  length=length)
+    if "periodic" in cfg_kw or "x_min" in cfg_kw:
+        raise ValueError("open_channel sets periodic=False and x_min itself")
+    nx, nzf = int(round(length / dp)), int(round(depth / dp))
+    dx, dz = length / nx, depth / nzf
+    rows = dz * np.arange(1, nzf + 1)
+    probe_cfg = Config(dp=dp, capacity=1, nx_cells=3, nz_cells=1, z_min=0.0, periodic=False,
+                       **cfg_kw)
+    h, cut = probe_cfg.h, probe_cfg.cutoff
+    ext = LAYERS + int(np.ceil(kernels.SUPPORT * h / dx))
+
+    def columns(i0, i1, zs):
+        xs = (np.arange(i0, i1) + 0.5) * dx
+        xx, zz = np.meshgrid(xs, np.asarray(zs), indexing="xy")
+        return np.stack([xx.ravel(), zz.ravel()], -1)
+
+    fluid = columns(0, nx, rows)
+    inflow = columns(-LAYERS, 0, rows)
+    outflow = columns(nx, nx + LAYERS, rows)
+    bed = columns(-ext, nx + ext, -dz * np.arange(BED_ROWS))
+    moving = np.concatenate([fluid, inflow, outflow])
+    n_fluid = len(fluid)
+    n = len(moving) + len(bed)
+    spare = default_spare(rows=nzf, n_fluid=n_fluid) if spare is None else int(spare)
+    if spare < nzf:
+        raise ValueError(f"spare = {spare} slots is fewer than one column ({nzf} rows) of spawns")
+    capacity = n + spare
+
+    # the grid box: the bed's extent in x, the channel's in z (as scenes._grid_box)
+    x_min = -ext * dx
+    x_max = (nx + ext) * dx
+    nx_cells = int(np.ceil((x_max - x_min) / cut))
+    z_lo, z_hi = -dz * (BED_ROWS - 1), 1.5 * depth
+    z_min = z_lo - cut
+    nz_cells = int(np.ceil((z_hi + cut - z_min) / cut))
+    cfg = Config(dp=dp, capacity=capacity, nx_cells=nx_cells, nz_cells=nz_cells, z_min=z_min,
+                 periodic=False, x_min=x_min, **cfg_kw)
+
+    pos = np.zeros((capacity, 2))
+    pos[:, 0], pos[:, 1] = x_min, z_min  # parked inactive slots
+    pos[: len(moving)] = moving
+    pos[len(moving) : n] = bed
+    vel = np.zeros((capacity, 2))
+    if velocity is not None:
+        vel[: len(moving), 0] = np.asarray(velocity(moving[:, 1]), float)
+    g_normal = GRAVITY * np.cos(np.arctan(slope))
+    rho = np.full(capacity, cfg.rho0)
+    rho[:n] = hydrostatic_density(pos[:n, 1], depth=depth, g_normal=g_normal, rho0=cfg.rho0,
+                                  c0=cfg.sound_speed)
+    kind = np.full(capacity, OUTFLOW, np.int32)  # inactive slots: the kind is irrelevant
+    kind[:n_fluid] = FLUID
+    kind[n_fluid : n_fluid + len(inflow)] = INFLOW
+    kind[n_fluid + len(inflow) : len(moving)] = OUTFLOW
+    kind[len(moving) : n] = BED
+    active = np.arange(capacity) < n
+
+    dtype = dtype or jnp.zeros(()).dtype
+    state = State(jnp.asarray(pos, dtype), jnp.asarray(vel, dtype), jnp.asarray(rho, dtype))
+    tags = Tags(jnp.asarray(kind), jnp.asarray(active))
+    params = make_params(rd=rd, slope=slope, depth=depth, length=length, mass=RHO0 * dx * dz,
+                         cd=cd, sphere_diameter=sphere_diameter, nu=nu, wake=wake, dtype=dtype)
+    # fluid within 2h of the probe line, at CANDIDATE_MARGIN times the lattice number density,
+    # up to the grid's top
+    strip = 2.0 * kernels.SUPPORT * h * (cfg.z_max - 0.0)
+    n_cand = int(np.ceil(CANDIDATE_MARGIN * strip / (dx * dz)))
+    boundary = InflowOutflow(dx=dx, h=h, probe_offset=0.5 * dp, n_inflow=len(inflow),
+                             n_candidates=n_cand, vertical=vertical,
+                             bed_rows=tuple(float(-dz * k) for k in range(BED_ROWS)),
+                             bed_ends=bed_ends, outlet=outlet, n_outflow=2 * len(outflow))
+    return OpenChannel(state=state, tags=tags, params=params, cfg=cfg, n_particles=n,
+                       boundary=boundary, n_fluid=n_fluid, spare=spare)
+
+
+@dataclasses.dataclass(frozen=True)
+class FluxObserver:
+    """Counts the particles through the inlet (INFLOW -> FLUID) and outlet (FLUID -> OUTFLOW).
+
+    It keeps the previous step's tags in its accumulator and compares: a slot that was an active
+    INFLOW particle and is now FLUID came in; one that was an active FLUID particle and is now
+    OUTFLOW went out. Each carries the volume m / rho it had then. Also tracks the range of the
+    active and fluid counts. An optional inner observer (e.g. diagnostics.ProfileObserver) runs
+    beside it, its accumulator under "inner".
+
+    Attributes:
+      inner: another observer, or None (static).
+      window: count only the last `window` seconds of the run (data, not static).
+    """
+
+    inner: object = None
+    window: float = dataclasses.field(default=float("inf"), compare=False, hash=False)
+
+    def init(self, state, tags, params):
+        dt = state.rho.dtype
+        zf, zi = jnp.zeros((), dt), jnp.zeros((), jnp.int32)
+        n_act = jnp.sum(tags.active).astype(jnp.int32)
+        n_fl = jnp.sum(tags.active & (tags.kind == FLUID)).astype(jnp.int32)
+        return {
+            "window": jnp.asarray(min(self.window, 1e30), dt),
+            "kind": tags.kind, "active": tags.active,
+            "time": zf, "vol_in": zf, "vol_out": zf, "n_in": zi, "n_out": zi,
+            "n_active_min": n_act, "n_active_max": n_act,
+            "n_fluid_min": n_fl, "n_fluid_max": n_fl,
+            "inner": None if self.inner is None else self.inner.init(state, tags, params),
+        }
+
+    def update(self, acc, state, tags, params, rates, dt, t_left):
+        on = t_left <= acc["window"]
+        was_in = acc["active"] & (acc["kind"] == INFLOW)
+        was_fluid = acc["active"] & (acc["kind"] == FLUID)
+        came = was_in & tags.active & (tags.kind == FLUID) & on
+        went = was_fluid & (tags.kind == OUTFLOW) & on  # removed in the same step counts too
+        vol = params.mass / state.rho
+        n_act = jnp.sum(tags.active).astype(jnp.int32)
+        n_fl = jnp.sum(tags.active & (tags.kind == FLUID)).astype(jnp.int32)
+        new = dict(acc)
+        new["kind"], new["active"] = tags.kind, tags.active
+        new["time"] = acc["time"] + jnp.where(on, dt, 0.0)
+        new["vol_in"] = acc["vol_in"] + jnp.sum(jnp.where(came, vol, 0.0))
+        new["vol_out"] = acc["vol_out"] + jnp.sum(jnp.where(went, vol, 0.0))
+        new["n_in"] = acc["n_in"] + jnp.sum(came).astype(jnp.int32)
+        new["n_out"] = acc["n_out"] + jnp.sum(went).astype(jnp.int32)
+        new["n_active_min"] = jnp.minimum(acc["n_active_min"], n_act)
+        new["n_active_max"] = jnp.maximum(acc["n_active_max"], n_act)
+        new["n_fluid_min"] = jnp.minimum(acc["n_fluid_min"], n_fl)
+        new["n_fluid_max"] = jnp.maximum(acc["n_fluid_max"], n_fl)
+        if self.inner is not None:
+            new["inner"] = self.inner.update(acc["inner"], state, tags, params, rates, dt, t_left)
+        return new
+
+
+def flux_balance(result_or_accum) -> dict:
+    """Volume fluxes through the inlet and outlet from a `FluxObserver` accumulator (numpy).
+
+    Args:
+      result_or_accum: a `simulate` Result run with a FluxObserver, or its accumulator.
+
+    Returns:
+      dict with q_in, q_out (volume flux per unit width [m^2/s]), imbalance
+      (q_in - q_out) / ((q_in + q_out) / 2), the particle counts n_in and n_out, the counted
+      time [s], and the ranges of the active and fluid counts.
+    """
+    acc = getattr(result_or_accum, "accum", result_or_accum)
+    get = lambda k: np.asarray(acc[k], np.float64)  # noqa: E731
+    t = get("time")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q_in, q_out = get("vol_in") / t, get("vol_out") / t
+        imbalance = (q_in - q_out) / (0.5 * (q_in + q_out))
+    return {
+        "q_in": q_in, "q_out": q_out, "imbalance": imbalance,
+        "n_in": np.asarray(acc["n_in"]), "n_out": np.asarray(acc["n_out"]), "time": t,
+        "n_active": (np.asarray(acc["n_active_min"]), np.asarray(acc["n_active_max"])),
+        "n_fluid": (np.asarray(acc["n_fluid_min"]), np.asarray(acc["n_fluid_max"])),
+    }
+
