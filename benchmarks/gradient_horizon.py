@@ -23,7 +23,6 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
 
 from jaxsph.integrate import init_carry, make_chunk  # noqa: E402
 from jaxsph.runner import ChannelSpec, initial_velocity  # noqa: E402

@@ -75,7 +75,8 @@ def sps_stress_over_rho(nu_t, dudx, dudz, dwdx, dwdz):
     (Eq. 6).
 
     Eq. 6 is implemented as printed (the spec's **Choice**): k = 2 nu_t div(u), which is near
-    zero in nearly incompressible flow (`tests/test_dynamics.py` checks that it stays negligible in a shear flow).
+    zero in nearly incompressible flow (`tests/test_dynamics.py` checks that it stays negligible
+    in a shear flow).
 
     Returns:
       (txx, txz, tzz): the three independent components of tau / rho [m^2/s^2].
