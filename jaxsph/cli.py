@@ -185,9 +185,19 @@ def _calibrate(args) -> int:
     return calibrate_main(args)
 
 
+def _maybe_distributed():
+    """Joins a multi-host run when the standard JAX coordinator variables are set, so that
+    batches shard across every host's devices (see jaxsph/sharding.py)."""
+    if os.environ.get("JAX_COORDINATOR_ADDRESS"):
+        import jax
+
+        jax.distributed.initialize()
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    _maybe_distributed()
     try:
         if args.command == "run":
             return _run(args)

@@ -20,7 +20,7 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
-from jaxsph import status
+from jaxsph import sharding, status
 from jaxsph.integrate import Carry, Observer, init_carry, make_chunk
 from jaxsph.state import Config, Params, State, Tags
 
@@ -91,6 +91,7 @@ def simulate(
     time_offset=0.0,
     t_end=None,
     boundary=None,
+    shard: bool | None = None,
 ) -> Result:
     """Advances a scene (or a batch) by `duration` seconds of simulated time.
 
@@ -105,6 +106,8 @@ def simulate(
       carry: resume from this carry (e.g. a checkpoint) instead of the scene's initial state.
       time_offset: simulated time already run before `carry` (float or per-scene array) [s].
       boundary: open-boundary hook (None: the scene's own, if it has one, else periodic ends).
+      shard: split a batch over all visible devices (None: whenever there are several; see
+        sharding.py). The results are the same as on one device.
       t_end: absolute end time (overrides time_offset + duration; a resumed run passes the
         original end time so that its chunks see exactly the same time left as an uninterrupted
         run, and give the same result).
@@ -122,6 +125,18 @@ def simulate(
         carry = (jax.vmap(init, in_axes=(0, 0, 0, None)) if batched else init)(
             scene.state, tags, params, duration
         )
+    size = int(np.shape(params.rd)[0]) if batched else 1
+    mesh = sharding.batch_mesh(shard) if batched else None
+    target = sharding.padded_size(size, mesh)
+    if mesh is not None:
+        carry = sharding.shard(sharding.pad_batch(carry, size, target), mesh)
+        tags = sharding.shard(sharding.pad_batch(tags, size, target), mesh)
+        params = sharding.shard(sharding.pad_batch(params, size, target), mesh)
+        time_offset = np.broadcast_to(np.asarray(time_offset, float), (size,))
+        time_offset = np.concatenate([time_offset, np.repeat(time_offset[:1], target - size)])
+        if t_end is not None:
+            t_end = np.broadcast_to(np.asarray(t_end, float), (size,))
+            t_end = np.concatenate([t_end, np.repeat(t_end[:1], target - size)])
     shape = np.shape(params.rd)
     t_now = np.broadcast_to(np.asarray(time_offset, np.float64), shape).copy()
     t_end = t_now + duration if t_end is None else np.broadcast_to(np.asarray(t_end, float), shape)
@@ -160,9 +175,16 @@ def simulate(
         flags_all |= flags
         carry = new
         if callback is not None:
-            callback({"time": t_now.copy(), "steps": steps.copy(), "flags": flags_all.copy(),
-                      "wall": time.perf_counter() - start, "carry": carry, "cfg": cfg})
+            cut = (lambda a: a[:size]) if batched else (lambda a: a)  # noqa: E731
+            callback({"time": cut(t_now.copy()), "steps": cut(steps.copy()),
+                      "flags": cut(flags_all.copy()), "wall": time.perf_counter() - start,
+                      "carry": sharding.unpad_batch(carry, size) if batched else carry,
+                      "cfg": cfg})
     jax.block_until_ready(carry.state)
+    if batched and target != size:
+        carry = sharding.unpad_batch(carry, size)
+        t_now, steps, flags_all = t_now[:size], steps[:size], flags_all[:size]
+        fail_time, fail_step = fail_time[:size], fail_step[:size]
     return Result(state=carry.state, tags=carry.tags, time=t_now, steps=steps, flags=flags_all,
                   fail_time=fail_time, fail_step=fail_step, accum=carry.accum, cfg=cfg,
                   wall=time.perf_counter() - start, regrowths=regrowths)
