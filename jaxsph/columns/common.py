@@ -26,11 +26,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph.physics import turbulence
+from jaxsph.physics import roughness, turbulence
 from jaxsph.state import Params
 
 MODELS = ("continuum", "lattice")
 DEFAULT_TOL = {4: 3e-5, 8: 1e-12}  # residual tolerance by float size (bytes), when cfg.tol is None
+DRAG_EPS = 1e-12  # the |u| guard of roughness.drag_acceleration
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,6 +134,24 @@ class ColumnProfile(NamedTuple):
     iterations: jax.Array
 
 
+def split_static(cfg: ColumnConfig, dtype):
+    """(the config that is compiled, d_p and the drag switch as traced values of `dtype`).
+
+    Neither d_p nor the drag switch fixes a shape (the lattice holds cfg.rows rows whatever d_p),
+    so they travel as values (drag off multiplies k = C_d W_d / (2 d_s) by 0), and the compiled
+    config carries placeholders for them and for what the model does not read: configurations
+    that differ only there share one compilation (a d_p sweep does not recompile).
+    """
+    keep = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+    if cfg.model == "lattice":
+        keep.update(max_rows=cfg.rows, n_cells=ColumnConfig.n_cells, stretch=ColumnConfig.stretch)
+    else:
+        keep.update(max_rows=None, h_factor=ColumnConfig.h_factor,
+                    eta2_factor=ColumnConfig.eta2_factor)
+    keep.update(dp=ColumnConfig.dp, max_depth=ColumnConfig.max_depth, drag=True)
+    return ColumnConfig(**keep), jnp.asarray(cfg.dp, dtype), jnp.asarray(float(cfg.drag), dtype)
+
+
 def gravity_x(params: Params):
     """g_x = g sin(arctan S0) + body_force[0] [m/s^2]."""
     return params.gravity[..., 0]
@@ -154,26 +173,43 @@ def stretched_faces(n: int, stretch: float) -> np.ndarray:
     return phi
 
 
-def eddy_viscosity(cfg: ColumnConfig, params: Params, dudz, z):
+def eddy_viscosity(cfg: ColumnConfig, params: Params, dudz, z, dp):
     """nu_t at elevations z, from the particle solver's closure with |S| = |du/dz|."""
     strain = turbulence.strain_rate_magnitude(0.0, dudz, 0.0, 0.0)
     return turbulence.eddy_viscosity(
-        cfg.turbulence, strain, z, depth=params.depth, dp=cfg.dp, wake=params.wake, cs=params.cs
+        cfg.turbulence, strain, z, depth=params.depth, dp=dp, wake=params.wake, cs=params.cs
     )
 
 
-def initial_guess(z, params: Params, cfg: ColumnConfig):
+def drag_coefficient(z, params: Params, cfg: ColumnConfig, dp):
+    """k(z) = C_d W_d(z) / (2 d_s) [1/m] (Eqs. 11, 12, 20), zero with the drag off.
+
+    W_d does not depend on u, so a solve evaluates it once, before the Newton loop, which keeps
+    the shape function's closed form out of the loop's residual and Jacobian.
+    """
+    if not cfg.drag:
+        return jnp.zeros_like(z)
+    ds = params.sphere_diameter
+    return params.cd * roughness.shape_function(z, params.rd, ds, dp) / (2.0 * ds)
+
+
+def drag(u, coef):
+    """-k u |u| [m/s^2]: `roughness.drag_acceleration` for a velocity (u, 0), same |u| guard."""
+    return -coef * jnp.sqrt(u * u + DRAG_EPS * DRAG_EPS) * u
+
+
+def initial_guess(z, params: Params, cfg: ColumnConfig, dp):
     """The drag-free profile: (nu + c(z) |u'|) u' = g_x (H - z), integrated from u(0) = 0.
 
     nu_t = c(z) |du/dz| for every model, so this local stress balance has the closed form
-    u' = 2 tau / (nu + sqrt(nu^2 + 4 c tau)); it is the exact continuum solution without drag, and
-    an upper bound with it, from which Newton descends without overshoot. Integrated by the
-    trapezoidal rule on a fine stretched grid and interpolated to z.
+    u' = 2 tau / (nu + sqrt(nu^2 + 4 c tau)); it is the exact continuum solution without drag and
+    lies above the solution with it (Newton takes 4 to 10 steps from it for the flume tests).
+    Integrated by the trapezoidal rule on a fine stretched grid and interpolated to z.
     """
     zf = params.depth * jnp.asarray(stretched_faces(512, 4.0), z.dtype)
     gx = gravity_x(params)
     tau = jnp.abs(gx) * (params.depth - zf)
-    c = eddy_viscosity(cfg, params, jnp.ones_like(zf), zf) / turbulence.strain_rate_magnitude(
+    c = eddy_viscosity(cfg, params, jnp.ones_like(zf), zf, dp) / turbulence.strain_rate_magnitude(
         0.0, 1.0, 0.0, 0.0
     )
     dudz = 2.0 * tau / (params.nu + jnp.sqrt(params.nu**2 + 4.0 * c * tau))

@@ -8,7 +8,7 @@ Eqs. 11 and 12.
 
 Discretisation: n cells with faces z_f = H phi(xi), phi a fixed tanh stretching towards the bed
 (static, so the grid scales with the traced depth), unknowns u_i at the cell centres z_i. Cell i
-balances, per unit mass-area (Eq. 9 integrated over the cell),
+balances, per unit mass-area (the equation above integrated over the cell),
 
     F_i = g_x dz_i + q_{i+1/2} - q_{i-1/2} - C_d W_d(z_i) u_i |u_i| dz_i / (2 d_s) = 0,
     q_f = (nu_0 + nu_t(z_f, |g_f|)) g_f,   g_f = (u_{i+1} - u_i) / (z_{i+1} - z_i),
@@ -30,10 +30,9 @@ import jax.numpy as jnp
 
 from jaxsph.columns import common
 from jaxsph.columns.common import ColumnConfig, ColumnProfile
-from jaxsph.physics import roughness
 from jaxsph.state import Params
 
-TRACES = {"count": 0}  # incremented each time `continuum_column` is traced (recompile checks)
+TRACES = {"count": 0}  # incremented each time `compiled` is traced (recompile checks)
 
 
 def grid(params: Params, cfg: ColumnConfig):
@@ -58,22 +57,13 @@ def velocities(g, zc):
     return jnp.cumsum(g * centre_spacing(zc))
 
 
-def drag(u, z, params: Params, cfg: ColumnConfig):
-    """-C_d W_d(z) u|u| / (2 d_s) [m/s^2] (Eqs. 11, 12), the particle solver's own function."""
-    if not cfg.drag:
-        return jnp.zeros_like(u)
-    vel = jnp.stack([u, jnp.zeros_like(u)], -1)
-    return roughness.drag_acceleration(
-        vel, z, rd=params.rd, ds=params.sphere_diameter, dp=cfg.dp, cd=params.cd
-    )[:, 0]
-
-
-def residual(g, params: Params, cfg: ColumnConfig):
+def residual(g, params: Params, cfg: ColumnConfig, dp, coef):
     """Scaled stress balances E_f / (|g_x| H) at the faces f = 0..n-1, given the face gradients g.
 
-    E_f = q_f - sum_(i >= f) (g_x - C_d W_d u_i |u_i| / (2 d_s)) dz_i is the sum of the cell
+    E_f = q_f - sum_(i >= f) (g_x - k_i u_i |u_i|) dz_i is minus the sum of the cell
     balances F_i above face f (module docstring): the same roots, but each E_f is computed to
     round-off in float32 while the F_i of 400 cells would add up their round-off.
+    coef [n] is k = C_d W_d / (2 d_s) at the centres (`common.drag_coefficient`).
 
     **Why the face gradients are the unknowns:** with the velocities as unknowns, g_f = du / dc
     loses |u| / |du| of float32's precision to cancellation (about 1e-4 of the residual); with
@@ -81,8 +71,8 @@ def residual(g, params: Params, cfg: ColumnConfig):
     """
     faces, zc, dz = grid(params, cfg)
     u = velocities(g, zc)
-    nu_t = common.eddy_viscosity(cfg, params, g, faces[:-1])
-    load = (common.gravity_x(params) + drag(u, zc, params, cfg)) * dz
+    nu_t = common.eddy_viscosity(cfg, params, g, faces[:-1], dp)
+    load = (common.gravity_x(params) + common.drag(u, coef)) * dz
     above = jnp.cumsum(load[::-1])[::-1]
     return ((params.nu + nu_t) * g - above) / common.residual_scale(params)
 
@@ -119,9 +109,8 @@ def gradient_space_linear(dc) -> common.Linear:
     )
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
 def continuum_column(params: Params, cfg: ColumnConfig) -> ColumnProfile:
-    """Steady continuum column for one parameter set (vmap it for a batch).
+    """Steady continuum column for one parameter set (vmap it for a batch); compiled.
 
     Args:
       params: scalar `Params` (length, mass and body_force[1] are not used).
@@ -131,19 +120,28 @@ def continuum_column(params: Params, cfg: ColumnConfig) -> ColumnProfile:
       `ColumnProfile` at the n cell centres, differentiable w.r.t. params by implicit
       differentiation of the steady state.
     """
+    static, dp, drag_on = common.split_static(cfg.replace(model="continuum"),
+                                              jnp.result_type(params.depth))
+    return compiled(params, dp, drag_on, static)
+
+
+@functools.partial(jax.jit, static_argnames="cfg")
+def compiled(params: Params, dp, drag_on, cfg: ColumnConfig) -> ColumnProfile:
+    """`continuum_column` with d_p and the drag switch traced (`common.split_static`)."""
     TRACES["count"] += 1
     dtype = jnp.result_type(params.depth)
     faces, zc, dz = grid(params, cfg)
     tol = cfg.tolerance(dtype)
-    g0 = face_gradients(common.initial_guess(zc, params, cfg), zc)
+    coef = common.drag_coefficient(zc, params, cfg, dp) * drag_on
+    g0 = face_gradients(common.initial_guess(zc, params, cfg, dp), zc)
     g, res, iters = common.newton_root(
-        lambda v: residual(v, params, cfg), g0, gradient_space_linear(centre_spacing(zc)),
+        lambda v: residual(v, params, cfg, dp, coef), g0, gradient_space_linear(centre_spacing(zc)),
         tol=tol, max_iter=cfg.max_iter,
     )
     u = velocities(g, zc)
     g = jnp.concatenate([g, jnp.zeros(1, dtype)])
     dudz = 0.5 * (g[1:] + g[:-1])  # centres are the face midpoints
-    tau = common.eddy_viscosity(cfg, params, dudz, zc) * dudz
+    tau = common.eddy_viscosity(cfg, params, dudz, zc, dp) * dudz
     return ColumnProfile(
         z=zc, u=u, mask=jnp.ones(zc.shape, bool), weight=dz / params.depth, dudz=dudz, tau=tau,
         depth=params.depth, residual=res, converged=jnp.isfinite(res) & (res <= tol),

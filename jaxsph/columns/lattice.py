@@ -24,8 +24,10 @@ own moments are not those of the continuum: sum_b V (-F) (z_a - z_b)^2 = 0.991 a
 analogue 0.981 at h / d_p = 1.2 (`lattice_moments`), whatever d_p, so the lattice column tends to
 a continuum column with those factors on du/dz and nu_0, not to the exact one.
 
-The rows are padded to the static count `cfg.rows`; the depth is traced, so only the mask and the
-positions change with it and a batch of depths vmaps without recompiling. The unknowns are the
+The rows are padded to the static count `cfg.rows`; the depth (and d_p) are traced, so only the
+mask and the positions change with them and a batch of depths vmaps without recompiling. The
+derivative w.r.t. H is that at fixed n: n = round(H / d_p) jumps where H / d_p crosses a
+half-integer, and the profile with it. The unknowns are the
 row increments w_k = u_k - u_(k-1) (exact differences in float32); padded rows solve w = 0, so
 they repeat the top row. The dense Jacobian (rows <= ~100) is assembled by forward mode.
 """
@@ -41,27 +43,26 @@ import numpy as np
 from jaxsph import kernels
 from jaxsph.columns import common
 from jaxsph.columns.common import ColumnConfig, ColumnProfile
-from jaxsph.columns.continuum import drag
 from jaxsph.scenes import BED_ROWS
 from jaxsph.state import Params
 
 LENGTH_FACTOR = 4.0  # L / H of `scenes.channel`'s default domain
 ROW_REACH = 3  # row offsets summed; 2h = 2.4 d_p < 3 dz whenever n >= 3
 COLUMN_REACH = 4  # column offsets summed; 2h < 4 dx for any L / d_p >= 3
-TRACES = {"count": 0}  # incremented each time `lattice_column` is traced (recompile checks)
+TRACES = {"count": 0}  # incremented each time `compiled` is traced (recompile checks)
 
 
-def lattice_spacing(params: Params, cfg: ColumnConfig):
+def lattice_spacing(params: Params, dp):
     """(n, dz, dx): fluid rows (traced integer, as a float), row and column spacing [m]."""
-    n = jnp.maximum(jnp.round(params.depth / cfg.dp), 1.0)
+    n = jnp.maximum(jnp.round(params.depth / dp), 1.0)
     length = LENGTH_FACTOR * params.depth
-    nx = jnp.maximum(jnp.round(length / cfg.dp), 1.0)
+    nx = jnp.maximum(jnp.round(length / dp), 1.0)
     return n, params.depth / n, length / nx
 
 
-def row_weights(dx, dz, cfg: ColumnConfig):
+def row_weights(dx, dz, dp, cfg: ColumnConfig):
     """A_o and B_o for o = -ROW_REACH..ROW_REACH (module docstring), [2 ROW_REACH + 1] each."""
-    h = cfg.h
+    h = cfg.h_factor * dp
     i = np.arange(-COLUMN_REACH, COLUMN_REACH + 1)[None, :]
     o = np.arange(-ROW_REACH, ROW_REACH + 1)[:, None]
     self_pair = (i == 0) & (o == 0)
@@ -80,7 +81,7 @@ def lattice_moments(cfg: ColumnConfig, dtype=None):
     laminar viscosity; both depend on h / d_p only.
     """
     dp = jnp.asarray(cfg.dp, dtype or jnp.zeros(()).dtype)
-    a, b = row_weights(dp, dp, cfg)
+    a, b = row_weights(dp, dp, dp, cfg)
     o2 = (np.arange(-ROW_REACH, ROW_REACH + 1) * cfg.dp) ** 2
     return -jnp.sum(a * o2), -jnp.sum(b * o2)
 
@@ -97,43 +98,47 @@ def _extend(fluid, bed_value):
     return jnp.concatenate([pad, jnp.full(BED_ROWS, bed_value, fluid.dtype), fluid, pad])
 
 
-def row_terms(u, params: Params, cfg: ColumnConfig):
-    """(z, exists, G, tau, acceleration) of the m rows for velocities u [m] (module docstring)."""
+def row_terms(u, params: Params, cfg: ColumnConfig, dp, coef=None):
+    """(z, exists, G, tau, acceleration) of the m rows for velocities u [m] (module docstring).
+
+    coef [m] is k = C_d W_d / (2 d_s) at the rows (`common.drag_coefficient`), None: computed.
+    """
     m = u.shape[0]
     dtype = u.dtype
-    n, dz, dx = lattice_spacing(params, cfg)
+    n, dz, dx = lattice_spacing(params, dp)
     k = jnp.arange(1, m + 1, dtype=dtype)
     z = k * dz
     exists = k <= n
-    a_o, b_o = row_weights(dx, dz, cfg)
+    a_o, b_o = row_weights(dx, dz, dp, cfg)
     u_ext = _extend(u, 0.0)
     e_ext = _extend(exists.astype(dtype), 1.0)
 
     offsets = [o for o in range(-ROW_REACH, ROW_REACH + 1) if o != 0]
     grad = sum(a_o[o + ROW_REACH] * (o * dz) * (_shifted(u_ext, o, m) - u)
                * _shifted(e_ext, o, m) for o in offsets)
-    nu_t = jnp.where(exists, common.eddy_viscosity(cfg, params, grad, z), 0.0)
+    nu_t = jnp.where(exists, common.eddy_viscosity(cfg, params, grad, z, dp), 0.0)
     tau = nu_t * grad
     t_ext = _extend(tau, 0.0)  # bed rows carry no SPS stress
     sps = sum(a_o[o + ROW_REACH] * (o * dz) * (tau + _shifted(t_ext, o, m))
               * _shifted(e_ext, o, m) for o in offsets)
     lam = sum(2.0 * params.nu * b_o[o + ROW_REACH] * (u - _shifted(u_ext, o, m))
               * _shifted(e_ext, o, m) for o in offsets)
-    acc = common.gravity_x(params) + sps + lam + drag(u, z, params, cfg)
+    if coef is None:
+        coef = common.drag_coefficient(z, params, cfg, dp)
+    acc = common.gravity_x(params) + sps + lam + common.drag(u, coef)
     return z, exists, grad, tau, acc
 
 
-def residual(w, params: Params, cfg: ColumnConfig):
+def residual(w, params: Params, cfg: ColumnConfig, dp, coef):
     """Scaled row balances acc_a dz / (|g_x| H) of the rows that exist, w_a on padded rows."""
     u = jnp.cumsum(w)
-    _, exists, _, _, acc = row_terms(u, params, cfg)
-    _, dz, _ = lattice_spacing(params, cfg)
+    _, exists, _, _, acc = row_terms(u, params, cfg, dp, coef)
+    _, dz, _ = lattice_spacing(params, dp)
     return jnp.where(exists, acc * dz / common.residual_scale(params), w)
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
 def lattice_column(params: Params, cfg: ColumnConfig) -> ColumnProfile:
-    """Steady SPH lattice column for one parameter set (vmap it for a batch).
+    """Steady SPH lattice column for one parameter set (vmap it for a batch); compiled.
 
     Args:
       params: scalar `Params` (length, mass and body_force[1] are not used).
@@ -143,20 +148,29 @@ def lattice_column(params: Params, cfg: ColumnConfig) -> ColumnProfile:
       `ColumnProfile` at the cfg.rows lattice rows, mask marking the n = round(H / d_p) real ones;
       if n > cfg.rows the column is truncated and flagged (residual inf, converged False).
     """
+    static, dp, drag_on = common.split_static(cfg.replace(model="lattice"),
+                                              jnp.result_type(params.depth))
+    return compiled(params, dp, drag_on, static)
+
+
+@functools.partial(jax.jit, static_argnames="cfg")
+def compiled(params: Params, dp, drag_on, cfg: ColumnConfig) -> ColumnProfile:
+    """`lattice_column` with d_p and the drag switch traced (`common.split_static`)."""
     TRACES["count"] += 1
     dtype = jnp.result_type(params.depth)
     m = cfg.rows
-    n, dz, _ = lattice_spacing(params, cfg)
+    n, dz, _ = lattice_spacing(params, dp)
     z = jnp.arange(1, m + 1, dtype=dtype) * dz
     tol = cfg.tolerance(dtype)
-    u0 = common.initial_guess(z, params, cfg)  # constant above H: padded rows start at w = 0
+    coef = common.drag_coefficient(z, params, cfg, dp) * drag_on
+    u0 = common.initial_guess(z, params, cfg, dp)  # constant above H: padded rows start at w = 0
     w0 = jnp.diff(u0, prepend=jnp.zeros(1, dtype))
     w, res, iters = common.newton_root(
-        lambda v: residual(v, params, cfg), w0, common.dense_linear(m, dtype),
+        lambda v: residual(v, params, cfg, dp, coef), w0, common.dense_linear(m, dtype),
         tol=tol, max_iter=cfg.max_iter,
     )
     u = jnp.cumsum(w)
-    z, exists, grad, tau, _ = row_terms(u, params, cfg)
+    z, exists, grad, tau, _ = row_terms(u, params, cfg, dp, coef)
     fits = n <= m
     res = jnp.where(fits, res, jnp.inf)
     return ColumnProfile(
