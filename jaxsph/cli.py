@@ -102,9 +102,9 @@ def _run(args) -> int:
     if args.boundary != "periodic":
         raise BadInput("--boundary inflow-outflow is not available yet in this version; use the"
                        " default periodic ends (a uniform flow needs no buffers)")
-    if args.fidelity != "sph":
-        raise BadInput(f"--fidelity {args.fidelity} is not available in `run` yet; use "
-                       "`jaxsph calibrate --model lattice` for the reduced models")
+    if args.fidelity == "auto":
+        raise BadInput("--fidelity auto needs the measured error bounds of the speed-accuracy "
+                       "study, which this version does not ship yet; choose column, lattice or sph")
     chosen = [bool(args.all), args.test_id is not None, args.depth is not None]
     if sum(chosen) != 1:
         raise BadInput("give exactly one of: a TEST_ID (e.g. S004H50), --all, or --depth H "
@@ -130,6 +130,17 @@ def _run(args) -> int:
     dp = 0.004 if args.dp is None else args.dp
     out = args.out or f"run_{name}.h5"
     dtype = jnp.float64 if args.dtype == "float64" else jnp.float32
+    if args.fidelity in ("column", "lattice"):
+        from jaxsph.runner import run_columns
+
+        try:
+            res = run_columns(specs, model=args.fidelity, dp=dp, turbulence=args.turbulence,
+                              sphere_diameter=args.sphere_diameter, out=out)
+        except ValueError as e:
+            raise BadInput(str(e)) from None
+        _print_table(res["summaries"], name)
+        print(f"wrote {out}  ({res['wall']:.2f} s wall, {args.fidelity} model)")
+        return EXIT_OK
     try:
         res = run_channels(
             specs, dp=dp, duration=args.time, average_from=args.average_from,
@@ -140,12 +151,7 @@ def _run(args) -> int:
     except (ValueError, FileNotFoundError) as e:
         raise BadInput(str(e)) from None
     rows = res["summaries"]
-    print(f"{'test':>10} {'R_d [mm]':>9} {'U_model':>8} {'U_data':>8} {'steady':>6} "
-          f"{'uniform':>8}  status")
-    for s in rows:
-        ud = "-" if s["U_data"] is None else f"{s['U_data']:.4f}"
-        print(f"{s['test_id'] or name:>10} {1e3 * s['rd']:9.2f} {s['U_model']:8.4f} {ud:>8} "
-              f"{'yes' if s['steady'] else 'no':>6} {100 * s['uniformity']:7.2f}%  {s['status']}")
+    _print_table(rows, name)
     print(f"wrote {out}  ({res['wall']:.1f} s wall)")
     if not args.no_figures:
         from jaxsph import plots
@@ -162,6 +168,16 @@ def _run(args) -> int:
               f"--sound-speed; the state before the failure is in {out}.", file=sys.stderr)
         return EXIT_UNSTABLE
     return EXIT_OK
+
+
+def _print_table(rows, name):
+    print(f"{'test':>10} {'R_d [mm]':>9} {'U_model':>8} {'U_data':>8} {'steady':>6} "
+          f"{'uniform':>8}  status")
+    for s in rows:
+        ud = "-" if s["U_data"] is None else f"{s['U_data']:.4f}"
+        un = "-" if s["uniformity"] is None else f"{100 * s['uniformity']:7.2f}%"
+        print(f"{s['test_id'] or name:>10} {1e3 * s['rd']:9.2f} {s['U_model']:8.4f} {ud:>8} "
+              f"{'yes' if s['steady'] else 'no':>6} {un:>8}  {s['status']}")
 
 
 def _default_rd(test_id, rd, args):

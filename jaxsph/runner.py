@@ -238,3 +238,51 @@ def json_roundtrip(d):
 
     return json.loads(json.dumps(d))
 
+
+
+def run_columns(specs, *, model: str, dp: float, turbulence: str = "mixing-length",
+                sphere_diameter: float = SPHERE_DIAMETER, out: str | None = None) -> dict:
+    """The steady profiles of the reduced column models (`--fidelity column|lattice`).
+
+    All channels are solved as one vmapped batch. Returns summaries shaped like run_channels'.
+    """
+    from jaxsph import columns
+    from jaxsph.state import make_params
+
+    for s in specs:
+        check_channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
+                      sphere_diameter=sphere_diameter, length=4 * s.depth)
+    name = {"column": "continuum", "continuum": "continuum", "lattice": "lattice"}[model]
+    cfg = columns.ColumnConfig(model=name, dp=dp, turbulence=turbulence,
+                               max_depth=max(s.depth for s in specs))
+    params = make_params(rd=[s.rd for s in specs], slope=[s.slope for s in specs],
+                         depth=[s.depth for s in specs], length=[4 * s.depth for s in specs],
+                         mass=np.ones(len(specs)), sphere_diameter=sphere_diameter,
+                         body_force=np.zeros((len(specs), 2)))
+    start = time.perf_counter()
+    prof = columns.steady_profile(params, cfg)
+    ubar = np.asarray(columns.depth_mean_velocity(prof))
+    wall = time.perf_counter() - start
+    summaries = []
+    for i, s in enumerate(specs):
+        ok = bool(np.asarray(prof.converged)[i])
+        summaries.append({"test_id": s.test_id, "depth": s.depth, "slope": s.slope, "rd": s.rd,
+                          "U_model": float(ubar[i]), "U_data": s.bulk_velocity, "steady": ok,
+                          "uniformity": None, "flags": 0 if ok else status.NONFINITE,
+                          "status": "ok" if ok else "column did not converge"})
+    profiles = {k: np.asarray(getattr(prof, k)) for k in ("z", "u", "mask", "dudz", "tau")}
+    if out is not None:
+        import h5py
+
+        with h5py.File(out, "w") as f:
+            f.attrs["model"] = name
+            f.attrs["summary"] = json_roundtrip_str({"channels": summaries, "wall": wall})
+            for k, v in profiles.items():
+                f.create_dataset(f"profiles/{k}", data=v)
+    return {"summaries": summaries, "profiles": profiles, "wall": wall}
+
+
+def json_roundtrip_str(d) -> str:
+    import json
+
+    return json.dumps(d)

@@ -97,3 +97,13 @@ def test_all_twelve_tests_in_one_batch_equal_separate_runs():
                                    np.asarray(single["result"].state.vel), rtol=0, atol=1e-11)
         assert batch["summaries"][i]["U_model"] == pytest.approx(
             single["summaries"][0]["U_model"], rel=1e-10)
+
+
+def test_run_with_a_column_fidelity_solves_all_twelve_in_one_batch(tmp_path, capsys):
+    out = tmp_path / "lat.h5"
+    assert main(["run", "--all", "--fidelity", "lattice", "--dp", "0.004", "--out", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert table.count(" ok") == 12
+    with h5py.File(out) as f:
+        u = f["profiles/u"][()]
+        assert u.shape[0] == 12 and np.all(np.isfinite(u))
