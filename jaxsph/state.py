@@ -168,9 +168,9 @@ class Config:
     periodic: bool = True
     x_min: float = 0.0
     cell_capacity: int = 12
-    max_neighbors: int = 28
-    skin: float = 0.5
-    rebuild_every: int = 15
+    max_neighbors: int = 24
+    skin: float = 0.3
+    rebuild_every: int = 10
     turbulence: str = "mixing-length"
     drag: bool = True
     sound_speed: float = 16.0

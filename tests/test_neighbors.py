@@ -16,9 +16,9 @@ from jaxsph import neighbors, status
 _build = jax.jit(neighbors.build, static_argnames="cfg")
 _skin = jax.jit(neighbors.skin_flag, static_argnames="cfg")
 
-# Room for a jittered lattice: a cell of side 2h + skin = 2.9 d_p holds about 8.4 particles on
-# average and the list about 26; jitter pushes the fullest above the defaults (12, 28):
-# measured 13 and 29 for seed 0.
+# Room for a jittered lattice: a cell of side 2h + skin = 2.7 d_p (default skin 0.3 d_p) holds
+# about 7.3 particles on average and the list about 23; jitter can push the fullest above the
+# defaults (12, 24).
 ROOMY = dict(cell_capacity=24, max_neighbors=48)
 
 
@@ -116,7 +116,7 @@ def test_cell_overflow_is_flagged_and_reports_the_true_need(small_channel):
     nbrs = _build(sc.state.pos, sc.tags.active, sc.params.length, cfg)
     assert int(nbrs.flags) & status.CELL_OVERFLOW
     need = _true_cell_need(sc.state.pos, float(sc.params.length), cfg)
-    assert need == 12  # 4 columns x 3 rows of the lattice in the fullest 2.9 d_p cell
+    assert need == 9  # 3 columns x 3 rows of the lattice in the fullest 2.7 d_p cell
     assert int(nbrs.max_cell) == need  # counted before truncation, so it sizes the regrown grid
 
 
@@ -127,7 +127,7 @@ def test_neighbor_overflow_is_flagged_and_reports_the_true_need(small_channel):
     assert int(nbrs.flags) == status.NEIGHBOR_OVERFLOW  # and no cell overflow
     near = neighbors.brute_force(sc.state.pos, sc.tags.active, sc.params.length, cfg.cutoff, True)
     need = int(near.sum(1).max())
-    assert need == 24  # lattice points within 2.9 d_p: the 5 x 5 block less the centre
+    assert need == 20  # lattice points within 2.7 d_p: the 5 x 5 block less centre and corners
     assert int(nbrs.max_count) == need
     # the truncated list holds only true pairs, K of them for the particles that overflowed
     found, _ = _pairs(nbrs, sc.state.pos.shape[0])
@@ -148,7 +148,7 @@ def regrown_and_ample_runs(small_channel):
     short = jaxsph.simulate(sc.with_cfg(cell_capacity=3, max_neighbors=8), duration=DURATION,
                             blocks_per_chunk=1)
     # The reference run starts with the capacities the short run ended with: ample from its first
-    # step, and it reuses that compilation (a run with the defaults 12, 28 costs one more compile
+    # step, and it reuses that compilation (a run with the defaults 12, 24 costs one more compile
     # on this busy machine; it was checked once by hand and is bit-identical too).
     ample_cfg = dict(cell_capacity=short.cfg.cell_capacity, max_neighbors=short.cfg.max_neighbors)
     ample = jaxsph.simulate(sc.with_cfg(**ample_cfg), duration=DURATION, blocks_per_chunk=1)
@@ -159,8 +159,8 @@ def test_simulate_regrows_capacity_after_overflow(regrown_and_ample_runs):
     sc, short, ample = regrown_and_ample_runs
     assert short.regrowths >= 1
     assert ample.regrowths == 0
-    assert short.cfg.cell_capacity >= 12  # the lattice's fullest cell (see above)
-    assert short.cfg.max_neighbors >= 24
+    assert short.cfg.cell_capacity >= 9  # the lattice's fullest cell (see above)
+    assert short.cfg.max_neighbors >= 20
     assert int(short.flags) == 0
     assert float(short.time) == pytest.approx(DURATION, abs=1e-15)
 
