@@ -30,6 +30,7 @@ class Batch:
     params: Params
     cfg: Config
     n_particles: tuple[int, ...]
+    boundary: object = None  # open-boundary hook shared by all members (None: periodic ends)
 
     @property
     def size(self) -> int:
@@ -93,13 +94,17 @@ def stack(scenes) -> Batch:
     scenes = list(scenes)
     if not scenes:
         raise ValueError("stack() needs at least one scene")
+    hooks = {getattr(s, "boundary", None) for s in scenes}
+    if len(hooks) > 1:
+        raise ValueError("scenes in one batch must share their boundary treatment (all periodic, "
+                         "or all the same inflow/outflow hook)")
     cfg = common_config([s.cfg for s in scenes])
     padded = [pad(s.state, s.tags, cfg.capacity, cfg.z_min) for s in scenes]
     st = jax.tree.map(lambda *a: jnp.stack(a), *[p[0] for p in padded])
     tg = jax.tree.map(lambda *a: jnp.stack(a), *[p[1] for p in padded])
     pr = jax.tree.map(lambda *a: jnp.stack(a), *[s.params for s in scenes])
     return Batch(state=st, tags=tg, params=pr, cfg=cfg,
-                 n_particles=tuple(s.n_particles for s in scenes))
+                 n_particles=tuple(s.n_particles for s in scenes), boundary=hooks.pop())
 
 
 def sweep(scene, **values) -> Batch:
@@ -116,4 +121,5 @@ def sweep(scene, **values) -> Batch:
     dtype = scene.params.rd.dtype
     params = params._replace(**{k: jnp.asarray(np.atleast_1d(v), dtype) for k, v in values.items()})
     return Batch(state=jax.tree.map(bcast, scene.state), tags=jax.tree.map(bcast, scene.tags),
-                 params=params, cfg=scene.cfg, n_particles=(scene.n_particles,) * m)
+                 params=params, cfg=scene.cfg, n_particles=(scene.n_particles,) * m,
+                 boundary=getattr(scene, "boundary", None))

@@ -75,7 +75,11 @@ def grow(cfg: Config, carry: Carry, flags: int) -> Config:
         else:
             changes["skin"] = cfg.skin * 1.5
     if flags & status.BUFFER_EXHAUSTED:
-        raise RuntimeError("inflow buffer exhausted; rebuild the scene with a larger capacity")
+        raise RuntimeError("inflow buffer exhausted: no free slot for a new inflow particle; "
+                           "rebuild the open channel with more spare slots (spare=...)")
+    if flags & status.PROBE_OVERFLOW:
+        raise RuntimeError("the inlet probes' pre-selection overflowed; rebuild the open channel "
+                           "with a larger probe capacity")
     return cfg.replace(**changes)
 
 

@@ -14,8 +14,9 @@ NONFINITE = 1 << 3  # a position, velocity or density became NaN or infinite
 DENSITY_BOUND = 1 << 4  # |rho / rho0 - 1| exceeded Config.density_bound
 LEFT_DOMAIN = 1 << 5  # a particle left the neighbour grid's box
 BUFFER_EXHAUSTED = 1 << 6  # no inactive slot was left for a new inflow particle
+PROBE_OVERFLOW = 1 << 7  # more fluid particles near the inlet probes than the pre-selection holds
 
-CAPACITY = CELL_OVERFLOW | NEIGHBOR_OVERFLOW | SKIN_EXCEEDED | BUFFER_EXHAUSTED
+CAPACITY = CELL_OVERFLOW | NEIGHBOR_OVERFLOW | SKIN_EXCEEDED | BUFFER_EXHAUSTED | PROBE_OVERFLOW
 UNSTABLE = NONFINITE | DENSITY_BOUND | LEFT_DOMAIN
 
 _NAMES = {
@@ -26,6 +27,7 @@ _NAMES = {
     DENSITY_BOUND: "density deviation beyond the bound (weak compressibility broken)",
     LEFT_DOMAIN: "a particle left the domain",
     BUFFER_EXHAUSTED: "no free slot left for a new inflow particle",
+    PROBE_OVERFLOW: "the inlet probes' pre-selection of fluid particles overflowed",
 }
 
 

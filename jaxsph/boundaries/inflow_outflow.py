@@ -26,6 +26,19 @@ Slots are recycled by rank: the k-th inflow particle to cross in a step takes th
 was inactive when the step began (a cumulative sum over the crossings, `jnp.nonzero` with a static
 size over the free slots). Slots freed in a step are reused from the next step on, so a slot never
 changes role twice in one step (which keeps the flux bookkeeping of `FluxObserver` exact).
+
+Measured on the 4 mm test channel (H = 40 mm, S0 = 0.004, R_d = 12 mm, c0 = 10 m/s, float32),
+started from the log law of the bulk velocity 0.2712 m/s (lattice mean 0.285 m/s), 4 s:
+- the paper's check holds: volume flux in and out differ by 0.03 % over the run (2739 particles
+  in, 2740 out) and by 0.15 % over its last 3 s; the active count stays within 605..625 of 616;
+- the station means at 0.25, 0.5, 0.75 L (last 3 s) differ by 0.60 %;
+- but the open channel does not develop like the periodic one: its mean velocity fell only to
+  0.267 m/s at t = 3 s where the periodic channel of the same scene fell to 0.210 m/s (and still
+  falls). The zero-gradient ends leave the free-surface level at the outlet free; the surface
+  draws down by 0.3 to 1 mm towards the outlet (the inflow rows pin it at H at the inlet). A
+  drop of 0.4 mm over L is a surface slope of 60 % of S0, about what the velocity excess needs
+  against a friction growing as u^2 (an estimate, not a measurement). So over such runs the
+  open channel is a gradually varied flow, not the uniform flow of the periodic channel.
 """
 
 from __future__ import annotations
@@ -76,6 +89,12 @@ class InflowOutflow:
       vertical: whether inflow particles also move along z with their probed w (see below).
       bed_rows: elevations of the bed rows [m] (static), for `bed_ends`.
       bed_ends: copy the bed density into the bed under and beyond the buffers (see below).
+      outlet: "frozen" (the spec: an outflow particle keeps the velocity and density it had
+        when it crossed the outlet line) or "probe" (each step it takes the kernel average of
+        the fluid at its elevation, d_p/2 inside the outlet line, as the inlet does; see below).
+      n_outflow: static bound on the outflow count, for outlet="probe".
+      interpolation: "shepard" (the spec) or "linear" (first-order moving least squares, exact
+        for a linear field; see `kernel_average`).
 
     **Choice (inflow motion):** by default the inflow particles take the full probed velocity
     (u, w), which the fluid sees through the pair terms, but move only along x, so each inflow
@@ -94,6 +113,14 @@ class InflowOutflow:
     H) lifted the free surface there by 1 mm and slowed the outlet flow by 7 %. Bed particles with
     0 <= x < L never see a spawn or a removal (both happen 3 dx > 2h beyond the ends), so they
     keep Eq. 16.
+
+    On the outlet options (measured, 4 mm test channel, c0 = 10 m/s, 0.8 s from the log law):
+    with the frozen outlet the outflow buffer remembers the velocity the flow had when it
+    crossed, and the pressure keeps the fluid just upstream at that velocity (continuity turns
+    any velocity mismatch into a pressure jump within a few steps), so during the start-up
+    transient the outlet region hardly decelerates; the station means differed by 1.5 %. With
+    outlet="probe" they differed by 1.1 %. Both lowered the free surface towards the outlet by
+    about 1 mm (2.5 % of H) over L.
     """
 
     dx: float
@@ -106,6 +133,16 @@ class InflowOutflow:
     bed_ends: bool = True
     outlet: str = "frozen"
     n_outflow: int = 0
+    interpolation: str = "shepard"
+
+    def __post_init__(self):
+        if self.outlet not in ("frozen", "probe"):
+            raise ValueError(f"unknown outlet {self.outlet!r}; expected one of 'frozen', 'probe'")
+        if self.interpolation not in ("shepard", "linear"):
+            raise ValueError(f"unknown interpolation {self.interpolation!r}; expected one of"
+                             " 'shepard', 'linear'")
+        if self.outlet == "probe" and self.n_outflow < 1:
+            raise ValueError("outlet='probe' needs n_outflow, a bound on the outflow count")
 
     def probe(self, state: State, tags: Tags, params, probe_z):
         """Kernel average of the FLUID at the inflow probes (see `kernel_average`)."""
@@ -114,11 +151,15 @@ class InflowOutflow:
                                    self.n_candidates)
 
     def kernel_average(self, state: State, params, select, x0, probe_z, size):
-        """Shepard-normalised kernel average of the FLUID velocity and density at the probes.
+        """Kernel average of the velocity and density of `select` at the probes.
 
-        u(r) = sum_b V_b u_b W(r - r_b) / sum_b V_b W(r - r_b), V_b = m / rho_b, and
-        rho(r) = sum_b m W(r - r_b) / sum_b V_b W(r - r_b) (the Shepard density filter's form),
-        with the spec's kernel and h, at r = (x0, probe_z), over the particles in `select`.
+        Shepard (the spec): u(r) = sum_b V_b u_b W(r - r_b) / sum_b V_b W(r - r_b), V_b = m / rho_b,
+        and rho(r) = sum_b m W(r - r_b) / sum_b V_b W(r - r_b) (the Shepard density filter's form),
+        with the spec's kernel and h, at r = (x0, probe_z). Near the bed and the free surface the
+        support is one-sided and the Shepard average is biased by the field's gradient: on the
+        initial log-law lattice of the 4 mm channel the lowest row's probe reads u 13 % high.
+        "linear" fits f ~ a + b (x_b - x0) + c (z_b - z) with the same weights and takes a
+        (0.1 % there); where the fit is ill-conditioned it falls back to Shepard.
 
         Only the selected particles within 2h of the probe line are gathered, into `size` slots,
         so the sum is [n_probe, size] instead of [n_probe, N].
@@ -150,6 +191,21 @@ class InflowOutflow:
         safe = jnp.where(den > 0, den, 1.0)
         u = (wgt @ (vol[:, None] * vel[c])) / safe[:, None]
         rho_p = params.mass * jnp.sum(wgt, -1) / safe
+        if self.interpolation == "linear":
+            # first-order (moving least squares) fit f ~ a + b dx + c dz, weights V_b W; exact for
+            # linear fields, so free of the one-sided-support bias of the Shepard average
+            a = wgt * vol[None, :]  # [P, M]
+            phi = jnp.stack([jnp.ones_like(rz), jnp.broadcast_to(-rx[None, :], rz.shape),
+                             -rz], -1) / jnp.asarray([1.0, self.h, self.h], rz.dtype)  # [P, M, 3]
+            mom = jnp.einsum("pm,pmi,pmj->pij", a, phi, phi)
+            f = jnp.concatenate([vel[c], rho[c][:, None]], -1)  # [M, 3]
+            rhs = jnp.einsum("pm,pmi,mk->pik", a, phi, f)
+            det = jnp.linalg.det(mom)
+            well = det > 1e-3 * safe**3
+            mom = jnp.where(well[:, None, None], mom, jnp.eye(3, dtype=mom.dtype))
+            sol = jnp.linalg.solve(mom, rhs)[:, 0, :]  # [P, 3]
+            u = jnp.where(well[:, None], sol[:, :2], u)
+            rho_p = jnp.where(well, sol[:, 2], rho_p)
         return u, rho_p, den, overflow
 
     def apply(self, state: State, tags: Tags, params, dt):
@@ -228,7 +284,8 @@ class InflowOutflow:
         if self.bed_ends and self.bed_rows:
             rho = self.bed_end_density(State(pos, vel, rho), Tags(kind, active), params)
 
-        flags = jnp.where(exhausted | overflow, status.BUFFER_EXHAUSTED, 0).astype(jnp.int32)
+        flags = (jnp.where(exhausted, status.BUFFER_EXHAUSTED, 0)
+                 | jnp.where(overflow, status.PROBE_OVERFLOW, 0)).astype(jnp.int32)
         return State(pos, vel, rho), Tags(kind, active), flags, moved
 
     def bed_end_density(self, state: State, tags: Tags, params):
@@ -290,6 +347,7 @@ def open_channel(
     vertical: bool = False,
     bed_ends: bool = True,
     outlet: str = "frozen",
+    interpolation: str = "shepard",
     dtype=None,
     **cfg_kw,
 ) -> OpenChannel:
@@ -383,7 +441,8 @@ def open_channel(
     boundary = InflowOutflow(dx=dx, h=h, probe_offset=0.5 * dp, n_inflow=len(inflow),
                              n_candidates=n_cand, vertical=vertical,
                              bed_rows=tuple(float(-dz * k) for k in range(BED_ROWS)),
-                             bed_ends=bed_ends, outlet=outlet, n_outflow=2 * len(outflow))
+                             bed_ends=bed_ends, outlet=outlet, n_outflow=2 * len(outflow),
+                             interpolation=interpolation)
     return OpenChannel(state=state, tags=tags, params=params, cfg=cfg, n_particles=n,
                        boundary=boundary, n_fluid=n_fluid, spare=spare)
 

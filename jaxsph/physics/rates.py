@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from jaxsph import kernels
 from jaxsph.neighbors import NeighborList, minimum_image
 from jaxsph.physics import pressure, roughness, turbulence, viscosity
-from jaxsph.state import BED, FLUID, Config, Params, State, Tags
+from jaxsph.state import BED, FLUID, INFLOW, OUTFLOW, Config, Params, State, Tags
 
 
 class Pairs(NamedTuple):
@@ -100,7 +100,10 @@ def compute_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, 
         cfg.turbulence, strain, pos[:, 1], depth=params.depth, dp=cfg.dp,
         wake=params.wake, cs=params.cs,
     )
-    nu_t = jnp.where(fluid, nu_t, 0.0)
+    # buffer particles carry the SPS stress of their own velocity field (their equations are not
+    # solved, but fluid next to them would otherwise see a one-sided stress sum); bed: none
+    buffer = ((tags.kind == INFLOW) | (tags.kind == OUTFLOW)) & tags.active
+    nu_t = jnp.where(fluid | buffer, nu_t, 0.0)
     tau = jnp.stack(turbulence.sps_stress_over_rho(nu_t, *grad_u.T), -1)  # tau / rho
 
     # pass 2: momentum, pressure + SPS as one stress, laminar viscosity beside it
