@@ -99,9 +99,6 @@ def _run(args) -> int:
     from jaxsph import cases
     from jaxsph.runner import ChannelSpec, run_channels
 
-    if args.boundary != "periodic":
-        raise BadInput("--boundary inflow-outflow is not available yet in this version; use the"
-                       " default periodic ends (a uniform flow needs no buffers)")
     if args.fidelity == "auto":
         raise BadInput("--fidelity auto needs the measured error bounds of the speed-accuracy "
                        "study, which this version does not ship yet; choose column, lattice or sph")
@@ -145,6 +142,7 @@ def _run(args) -> int:
         res = run_channels(
             specs, dp=dp, duration=args.time, average_from=args.average_from,
             sphere_diameter=args.sphere_diameter, init=args.init, turbulence=args.turbulence,
+            boundary=args.boundary,
             cfg_kw={"cfl": args.cfl, "sound_speed": args.sound_speed}, out=out,
             resume=args.resume, dtype=dtype, quiet=args.quiet,
         )

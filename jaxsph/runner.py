@@ -87,16 +87,32 @@ class Progress:
             print(file=sys.stderr)
 
 
-def build_scenes(specs, *, dp, sphere_diameter, init, turbulence, cfg_kw, dtype):
+BOUNDARIES = ("periodic", "inflow-outflow")
+
+
+def build_scenes(specs, *, dp, sphere_diameter, init, turbulence, cfg_kw, dtype,
+                 boundary: str = "periodic"):
     for s in specs:
         check_channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
                       sphere_diameter=sphere_diameter, length=4 * s.depth)
     lmax = max(4 * s.depth for s in specs)
     hmax = max(s.depth for s in specs)
+    if boundary not in BOUNDARIES:
+        raise ValueError(f"unknown --boundary {boundary!r}; expected one of {BOUNDARIES}")
     scenes = []
     for s in specs:
         vel = initial_velocity(s, init, dp=dp, sphere_diameter=sphere_diameter,
                                turbulence=turbulence)
+        if boundary == "inflow-outflow":
+            from jaxsph.boundaries import open_channel
+
+            if len(specs) > 1:
+                raise ValueError("--boundary inflow-outflow runs one channel at a time; give a "
+                                 "TEST_ID or --depth/--slope instead of --all")
+            scenes.append(open_channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
+                                       sphere_diameter=sphere_diameter, velocity=vel,
+                                       turbulence=turbulence, dtype=dtype, **cfg_kw))
+            continue
         scenes.append(channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
                               sphere_diameter=sphere_diameter, velocity=vel, length_max=lmax,
                               depth_max=hmax, turbulence=turbulence, dtype=dtype, **cfg_kw))
@@ -112,6 +128,7 @@ def run_channels(
     sphere_diameter: float = SPHERE_DIAMETER,
     init: str = "log-law",
     turbulence: str = "mixing-length",
+    boundary: str = "periodic",
     cfg_kw: dict | None = None,
     out: str | None = None,
     resume: str | None = None,
@@ -129,6 +146,7 @@ def run_channels(
       dp, duration, average_from: particle spacing [m], simulated time [s], start of the
         averaging window [s] (default: the second half of the run).
       init: "rest", "log-law" or "column".
+      boundary: "periodic" or "inflow-outflow" (one channel only).
       cfg_kw: further Config options (sound_speed, cfl, dt, ...).
       out: HDF5 file to write (checkpoints go there too, every `checkpoint_every` wall seconds).
       resume: an earlier run's file to continue from.
@@ -149,10 +167,10 @@ def run_channels(
         raise ValueError(f"unknown --init {init!r}; expected one of {INITS}")
     inputs = {"specs": [dataclasses.asdict(s) for s in specs], "dp": dp, "duration": duration,
               "average_from": average_from, "sphere_diameter": sphere_diameter, "init": init,
-              "turbulence": turbulence, "cfg_kw": cfg_kw, "n_bins": n_bins,
+              "turbulence": turbulence, "boundary": boundary, "cfg_kw": cfg_kw, "n_bins": n_bins,
               "dtype": str(jnp.dtype(dtype or jnp.zeros(()).dtype))}
     scenes = build_scenes(specs, dp=dp, sphere_diameter=sphere_diameter, init=init,
-                          turbulence=turbulence, cfg_kw=cfg_kw, dtype=dtype)
+                          turbulence=turbulence, cfg_kw=cfg_kw, dtype=dtype, boundary=boundary)
     scene = scenes[0] if len(scenes) == 1 else stack(scenes)
     observer = ProfileObserver(n_bins=n_bins, window=duration - average_from)
 

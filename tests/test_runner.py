@@ -107,3 +107,14 @@ def test_run_with_a_column_fidelity_solves_all_twelve_in_one_batch(tmp_path, cap
     with h5py.File(out) as f:
         u = f["profiles/u"][()]
         assert u.shape[0] == 12 and np.all(np.isfinite(u))
+
+
+def test_run_command_with_inflow_outflow_buffers(tmp_path):
+    out = tmp_path / "io.h5"
+    rc = main(["run", "S004H40", "--boundary", "inflow-outflow", "--time", "0.004", "--out",
+               str(out), "--quiet"])
+    assert rc == 0
+    with h5py.File(out) as f:
+        kinds = set(np.unique(f["state/kind"][()][f["state/active"][()]]).tolist())
+    assert kinds == {0, 1, 2, 3}  # fluid, bed, inflow and outflow particles are all there
+    assert (tmp_path / "io_profiles.png").exists()
