@@ -8,14 +8,14 @@ Public API (what `calibration/` and users import):
 """
 
 from jaxsph import kernels, status
-from jaxsph.integrate import Observer, make_chunk, make_step
+from jaxsph.integrate import Carry, Observer, init_carry, make_chunk, make_step
 from jaxsph.neighbors import NeighborList
 from jaxsph.neighbors import build as build_neighbors
 from jaxsph.physics.rates import compute_rates, shepard_density
 from jaxsph.physics.roughness import drag_acceleration, shape_function
 from jaxsph.physics.turbulence import KAPPA, TURBULENCE_MODELS, eddy_viscosity, mixing_length
 from jaxsph.scenes import Scene, channel, poiseuille, slab
-from jaxsph.simulate import Result, UnstableRunError, check_stable, simulate
+from jaxsph.simulate import Result, UnstableRunError, check_stable, grow, simulate
 from jaxsph.state import (
     BED,
     FLUID,
@@ -34,10 +34,10 @@ from jaxsph.state import (
 __version__ = "0.1.0"
 
 __all__ = [
-    "BED", "FLUID", "GRAVITY", "INFLOW", "KAPPA", "NU0", "OUTFLOW", "RHO0", "TURBULENCE_MODELS",
-    "Config", "NeighborList", "Observer", "Params", "Result", "Scene", "State", "Tags",
-    "UnstableRunError", "build_neighbors", "channel", "check_stable", "compute_rates",
-    "drag_acceleration", "eddy_viscosity", "kernels", "make_chunk", "make_params", "make_step",
-    "mixing_length", "poiseuille", "shape_function", "shepard_density", "simulate", "slab",
-    "status",
+    "BED", "Carry", "Config", "FLUID", "GRAVITY", "INFLOW", "KAPPA", "NU0", "NeighborList",
+    "OUTFLOW", "Observer", "Params", "RHO0", "Result", "Scene", "State", "TURBULENCE_MODELS",
+    "Tags", "UnstableRunError", "build_neighbors", "channel", "check_stable", "compute_rates",
+    "drag_acceleration", "eddy_viscosity", "grow", "init_carry", "kernels", "make_chunk",
+    "make_params", "make_step", "mixing_length", "poiseuille", "shape_function", "shepard_density",
+    "simulate", "slab", "status",
 ]

@@ -41,8 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--depth", type=float, help="flow depth H in m (with --slope, any channel)")
     r.add_argument("--slope", type=float, help="bed slope S0 (dimensionless)")
     r.add_argument("--rd", type=float, default=None,
-                   help="roughness height R_d in m (default: the calibrated value if "
-                        "calibration/calibrated.json has one for the test, else d_s / 2)")
+                   help="roughness height R_d in m (default: the test's value in the shipped "
+                        "jaxsph/data/calibrated.json, from the default `jaxsph calibrate`; "
+                        "else d_s / 2)")
     _add_physics_options(r)
     r.add_argument("--boundary", default="periodic", choices=["periodic", "inflow-outflow"],
                    help="streamwise ends (default periodic, enough for a uniform flow)")
@@ -77,7 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--model", default=None, choices=["continuum", "column", "lattice", "sph"],
                    help="model level (default lattice: the SPH sums on a frozen lattice)")
     c.add_argument("--fidelity", default=None, choices=["auto"],
-                   help="auto: the cheapest model level meeting --tolerance")
+                   help="auto: the cheapest model level good enough (not available yet: falls "
+                        "back to the default model with a note)")
     c.add_argument("--method", default="sweep", choices=["sweep", "gradient"],
                    help="vectorised sweep with refinement, or gradient descent (default sweep)")
     c.add_argument("--loss", default="mae", choices=["mae", "bulk"],
@@ -185,8 +187,8 @@ def _default_rd(test_id, rd, args):
     if os.path.exists(path):
         with open(path) as f:
             table = json.load(f)
-        if test_id in table:
-            return float(table[test_id])
+        if test_id in table.get("R_d", {}):
+            return float(table["R_d"][test_id])
     return args.sphere_diameter / 2
 
 

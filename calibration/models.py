@@ -1,0 +1,229 @@
+"""The model levels a calibration can use, behind one interface.
+
+    model = ColumnModel(ColumnConfig(model="lattice", dp=0.002))   # or "continuum"
+    model = SphModel(dp=0.004, spinup=0.1, average=0.05)          # the 2D particle solver
+    ev = model.evaluate(rd, targets, weights)   # one vmapped batch: objective, d objective / d R_d,
+                                                # metrics, model velocity at the data elevations
+
+`targets` (`Targets`) holds the reference profiles of the batch members, padded to one length.
+Every member is independent, so a batch of the twelve tests x a grid of R_d values is one call.
+
+Column models: one jitted program, `jax.vmap` over members of `jax.value_and_grad` of the
+objective through `jaxsph.columns.steady_profile`; its gradient is the exact implicit gradient of
+the steady column. Batches are padded to a multiple of `bucket` members (copies of the last), so
+that a sweep, a refinement and a descent reuse one compiled program instead of compiling one per
+batch size (each compilation costs about ten seconds on a small CPU).
+
+The 2D model (`SphModel`, sph.py) evaluates through `jaxsph.runner.run_channels`; its gradients
+come from a separate differentiated rollout (see sph.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from calibration import losses
+from jaxsph import make_params
+from jaxsph.columns import ColumnConfig, depth_mean_velocity, interpolate, steady_profile
+
+MIN_ROWS = 10  # the particle solver's fewest rows over the depth (jaxsph.scenes.MIN_ROWS)
+
+
+class Targets(NamedTuple):
+    """Reference profiles of B batch members, padded to M points (arrays, a pytree).
+
+    Attributes:
+      z, u: [B, M] elevations [m] and velocities [m/s]; padded points continue z upwards.
+      mask: [B, M] bool, the real points (first in each row).
+      depth, slope, sphere_diameter, bulk: [B] H [m], S0, d_s [m], reference U [m/s].
+    """
+
+    z: jax.Array
+    u: jax.Array
+    mask: jax.Array
+    depth: jax.Array
+    slope: jax.Array
+    sphere_diameter: jax.Array
+    bulk: jax.Array
+
+
+class Evaluation(NamedTuple):
+    """What `evaluate` returns for B members (host numpy).
+
+    Attributes:
+      objective: [B] the loss [m/s]; inf where the model failed.
+      grad: [B] d objective / d R_d [1/s] (nan where not computed).
+      metrics: dict of [B] arrays (losses.METRICS, U_model, U_data).
+      u_model: [B, M] model velocity at the reference elevations [m/s].
+      ok: [B] bool, the model converged (column) or stayed stable (2D).
+    """
+
+    objective: np.ndarray
+    grad: np.ndarray
+    metrics: dict
+    u_model: np.ndarray
+    ok: np.ndarray
+
+
+def make_targets(profiles, repeats: int = 1, dtype=None) -> Targets:
+    """Targets of the profiles, each repeated `repeats` times in a row (member k * repeats + j)."""
+    m = max(len(p.z) for p in profiles)
+    dtype = dtype or jnp.zeros(()).dtype
+    z = np.zeros((len(profiles), m))
+    u = np.zeros((len(profiles), m))
+    mask = np.zeros((len(profiles), m), bool)
+    for i, p in enumerate(profiles):
+        n = len(p.z)
+        dz = p.z[-1] - p.z[-2]
+        z[i, :n], u[i, :n], mask[i, :n] = p.z, p.u, True
+        z[i, n:] = p.z[-1] + dz * np.arange(1, m - n + 1)  # keeps z increasing, never used
+        u[i, n:] = p.u[-1]
+    col = lambda name: np.array([getattr(p, name) for p in profiles], float)  # noqa: E731
+    arrays = [z, u, mask, col("depth"), col("slope"), col("sphere_diameter"),
+              np.array([np.nan if p.bulk_velocity is None else p.bulk_velocity
+                        for p in profiles])]
+    arrays = [np.repeat(a, repeats, axis=0) for a in arrays]
+    return Targets(*[jnp.asarray(a) if a.dtype == bool else jnp.asarray(a, dtype)
+                     for a in arrays])
+
+
+def take(targets: Targets, index) -> Targets:
+    """Members `index` (host integer array) of a Targets batch."""
+    index = np.asarray(index)
+    return Targets(*[a[index] for a in targets])
+
+
+def rd_upper(profile) -> float:
+    """The largest admissible R_d: d_s, and below the depth (the zone lies under the surface)."""
+    return float(min(profile.sphere_diameter, 0.999 * profile.depth))
+
+
+def _pad(n: int, bucket: int) -> int:
+    return int(np.ceil(n / bucket) * bucket)
+
+
+def pad_batch(rd, targets: Targets, bucket: int):
+    """rd and targets padded with copies of the last member to a multiple of `bucket`."""
+    b = len(rd)
+    index = np.minimum(np.arange(_pad(b, bucket)), b - 1)
+    return np.asarray(rd, float)[index], take(targets, index)
+
+
+def unpad(ev: Evaluation, b: int) -> Evaluation:
+    return Evaluation(objective=ev.objective[:b], grad=ev.grad[:b],
+                      metrics={k: v[:b] for k, v in ev.metrics.items()},
+                      u_model=ev.u_model[:b], ok=ev.ok[:b])
+
+
+def member_metrics(t: Targets, u_model, u_bulk_model):
+    """losses.profile_errors + bulk error + U_model, U_data for one member (or a batch)."""
+    m = losses.profile_errors(t.z, t.u, u_model, mask=t.mask, depth=t.depth)
+    m["bulk_error"] = losses.bulk_error(u_bulk_model, t.bulk)
+    m["U_model"] = u_bulk_model
+    m["U_data"] = t.bulk
+    return m
+
+
+@functools.partial(jax.jit, static_argnames="cfg")
+def _column_batch(rd, targets: Targets, weights, cfg: ColumnConfig):
+    """vmap over members of value_and_grad of the objective through the steady column."""
+
+    def one(rd, t):
+        def obj(rd):
+            params = make_params(rd=rd, slope=t.slope, depth=t.depth, length=4.0 * t.depth,
+                                 mass=1.0, sphere_diameter=t.sphere_diameter,
+                                 dtype=t.depth.dtype)
+            prof = steady_profile(params, cfg)
+            u_model = interpolate(prof, t.z)
+            m = member_metrics(t, u_model, depth_mean_velocity(prof))
+            return losses.objective(m, weights), (m, u_model, prof.converged)
+
+        (value, (m, u_model, ok)), g = jax.value_and_grad(obj, has_aux=True)(rd)
+        return value, g, m, u_model, ok
+
+    return jax.vmap(one)(rd, targets)
+
+
+@dataclasses.dataclass(frozen=True)
+class ColumnModel:
+    """A reduced 1D column (continuum or SPH lattice) as a calibration model.
+
+    Attributes:
+      cfg: the column's static `ColumnConfig` (its max_depth must hold the deepest test).
+      bucket: batches are padded to a multiple of this many members (one compiled program).
+      sweep_points: R_d values per test in each sweep stage.
+    """
+
+    cfg: ColumnConfig = ColumnConfig(model="lattice", dp=0.002, max_depth=0.1)
+    bucket: int = 12
+    sweep_points: int = 12
+
+    @property
+    def name(self) -> str:
+        return self.cfg.model
+
+    @property
+    def differentiable(self) -> bool:
+        return True
+
+    def check(self, profiles):
+        """Eager checks of the channels (before anything compiles); raises ValueError."""
+        for p in profiles:
+            rows = int(round(p.depth / self.cfg.dp))
+            if rows < MIN_ROWS:
+                raise ValueError(f"d_p = {self.cfg.dp} m gives {rows} rows over H = {p.depth} m"
+                                 f" ({p.test_id}); at least {MIN_ROWS} are needed, so use"
+                                 f" --dp <= {p.depth / MIN_ROWS:.4g}")
+            if self.cfg.model == "lattice" and rows > self.cfg.rows:
+                raise ValueError(f"H = {p.depth} m ({p.test_id}) needs {rows} lattice rows at"
+                                 f" d_p = {self.cfg.dp} m, more than the {self.cfg.rows} held;"
+                                 f" raise ColumnConfig.max_depth to >= {p.depth}")
+
+    def evaluate(self, rd, targets: Targets, weights, gradient: bool = True) -> Evaluation:
+        """Objective, gradient and metrics of B members at R_d = rd [B] (one vmapped call).
+
+        The gradient is always computed (it costs one transposed linear solve per member, and
+        one program then serves the sweep and the descent); `gradient` is accepted for the
+        common interface.
+        """
+        b = len(rd)
+        rd_p, t_p = pad_batch(rd, targets, self.bucket)
+        dtype = targets.depth.dtype
+        out = _column_batch(jnp.asarray(rd_p, dtype), t_p, jnp.asarray(weights, dtype),
+                            self.cfg)
+        value, g, m, u_model, ok = jax.tree.map(np.asarray, out)
+        ok = ok & np.isfinite(value)
+        ev = Evaluation(objective=np.where(ok, value, np.inf), grad=np.where(ok, g, np.nan),
+                        metrics=m, u_model=u_model, ok=ok)
+        return unpad(ev, b)
+
+    def profile(self, rd, profile):
+        """(z, u) of the column at one R_d for a profile's channel (host numpy, for figures)."""
+        params = make_params(rd=rd, slope=profile.slope, depth=profile.depth,
+                             length=4.0 * profile.depth, mass=1.0,
+                             sphere_diameter=profile.sphere_diameter)
+        prof = steady_profile(params, self.cfg)
+        mask = np.asarray(prof.mask)
+        return np.asarray(prof.z)[mask], np.asarray(prof.u)[mask]
+
+
+def synthesise(model, rd: float, like, *, name: str | None = None):
+    """A twin reference: the model's own profile at R_d = rd, sampled at the elevations of the
+    profile `like` (its channel too), with the model's bulk velocity as U. For tests of the
+    calibration: calibrating against it must give rd back."""
+    from calibration.data import synthetic_profile
+
+    ev = model.evaluate(np.array([rd]), make_targets([like]), losses.loss_weights("mae"))
+    if not bool(ev.ok[0]):
+        raise RuntimeError(f"the {model.name} model failed at R_d = {rd} m; no twin to make")
+    prof = synthetic_profile(like.z, ev.u_model[0][: len(like.z)], depth=like.depth,
+                             slope=like.slope, sphere_diameter=like.sphere_diameter,
+                             test_id=name or f"twin-{model.name}-{rd:g}",
+                             reference=f"synthetic: {model.name} at R_d = {rd:g} m")
+    return dataclasses.replace(prof, bulk_velocity=float(ev.metrics["U_model"][0]))

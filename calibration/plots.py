@@ -1,0 +1,170 @@
+"""Figures of a calibration, after the paper's Figs. 4, 7, 8, 10 and 11.
+
+    paths = study_figures(results, study, out_dir)
+
+- calibrated_profiles.png (Fig. 7): model profiles at the calibrated R_d against the references;
+  a reconstruction is labelled "RECONSTRUCTION (log law from measured U)" in the legend;
+- rd_over_h_vs_depth.png (Fig. 8): R_d/H against H, C tests filled, V tests open, fitted curve;
+- rd_over_h_vs_ustar.png (Fig. 10): R_d/H against u*, one law per slope;
+- rd_shear_vs_ustar.png (Fig. 11): R_d/(S0 H) against u*, one law for all;
+- sweep_curves.png (Fig. 4): velocity MAE against R_d from the sweep (or along the descent).
+"""
+
+from __future__ import annotations
+
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from calibration.data import RECONSTRUCTION_LABEL  # noqa: E402
+
+MARKERS = {"C": "o", "V": "s", "-": "^"}
+
+
+def _save(fig, path):
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def _reference_label(profile) -> str:
+    return RECONSTRUCTION_LABEL if profile.reconstructed else "measured"
+
+
+def calibrated_profiles(results, path, *, max_panels: int = 12):
+    """Model at the calibrated R_d (line) against each reference (markers), u/u* vs z/H."""
+    sel = results[:max_panels]
+    ncol = min(4, len(sel))
+    nrow = int(np.ceil(len(sel) / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 3.0 * nrow), squeeze=False,
+                             sharey=True)
+    for ax, r in zip(axes.ravel(), sel, strict=False):
+        p = r.profile
+        us = p.u_star
+        ax.plot(p.u / us, p.z / p.depth, "ko", ms=3.5, mfc="none", label=_reference_label(p))
+        z = np.concatenate([[0.0], p.z])
+        u = np.concatenate([[0.0], r.u_model])
+        ax.plot(u / us, z / p.depth, "C0-", lw=1.5,
+                label=f"{r.model}, R_d = {1e3 * r.rd:.2f} mm")
+        ax.axhline(r.rd / p.depth, color="0.6", lw=0.8, ls=":")
+        ax.set_title(f"{p.test_id} ({p.role})", fontsize=9)
+        ax.set_xlabel("u / u*")
+        ax.legend(fontsize=6.5, loc="upper left")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("z / H")
+    for ax in axes.ravel()[len(sel):]:
+        ax.set_visible(False)
+    kinds = {_reference_label(r.profile) for r in sel}
+    fig.suptitle("Calibrated profiles against the reference: " + " / ".join(sorted(kinds)),
+                 fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _law_curve(ax, law, label, color="C3", var="u*"):
+    if not law or "a" not in law:
+        return
+    x = np.geomspace(law["x_range"][0], law["x_range"][1], 50)
+    ax.plot(x, law["a"] * x ** law["b"], "-", color=color, lw=1.2,
+            label=f"{label}: {law['a']:.3g} {var}^{law['b']:.3f}")
+
+
+def rd_over_h_vs_depth(results, study, path):
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for role, fill in (("C", True), ("V", False), ("-", True)):
+        sel = [r for r in results if r.profile.role == role]
+        if sel:
+            ax.plot([r.profile.depth for r in sel], [r.rd_over_h for r in sel], MARKERS[role],
+                    color="k", mfc="k" if fill else "none",
+                    label={"C": "calibration tests (C)", "V": "validation tests (V)",
+                           "-": "other profiles"}[role])
+    law = study.get("depth_law")
+    if law:
+        x = np.linspace(min(r.profile.depth for r in results),
+                        max(r.profile.depth for r in results), 50)
+        ax.plot(x, law["a"] * x ** law["b"], "C3-",
+                label=f"fit to C: R_d/H = {law['a']:.3g} H^{law['b']:.3f}")
+    ax.set_xlabel("H [m]")
+    ax.set_ylabel("R_d / H")
+    ax.legend(fontsize=8)
+    ax.set_title(_title(results), fontsize=9)
+    return _save(fig, path)
+
+
+def rd_over_h_vs_ustar(results, study, path):
+    fig, ax = plt.subplots(figsize=(5, 4))
+    slopes = sorted({r.profile.slope for r in results})
+    for k, s0 in enumerate(slopes):
+        sel = [r for r in results if r.profile.slope == s0]
+        ax.plot([r.profile.u_star for r in sel], [r.rd_over_h for r in sel], "o",
+                color=f"C{k}", label=f"S0 = {s0:g}")
+        _law_curve(ax, study.get("slope_laws", {}).get(f"{s0:g}"), f"S0 = {s0:g}", f"C{k}")
+    ax.set_xlabel("u* [m/s]")
+    ax.set_ylabel("R_d / H")
+    ax.legend(fontsize=7)
+    ax.set_title(_title(results), fontsize=9)
+    return _save(fig, path)
+
+
+def rd_shear_vs_ustar(results, study, path):
+    fig, ax = plt.subplots(figsize=(5, 4))
+    ax.plot([r.profile.u_star for r in results],
+            [r.rd / (r.profile.slope * r.profile.depth) for r in results], "ko",
+            label="calibrated tests")
+    _law_curve(ax, study.get("shear_law"), "all tests")
+    ax.set_xlabel("u* [m/s]")
+    ax.set_ylabel("R_d / (S0 H)")
+    ax.legend(fontsize=8)
+    ax.set_title(_title(results), fontsize=9)
+    return _save(fig, path)
+
+
+def sweep_curves(results, path):
+    """The loss against R_d: every evaluated point of the sweep stages, or the descent's path."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for k, r in enumerate(results):
+        h = r.history.get("descent", r.history) if r.method == "gradient" else r.history
+        if "rd" not in h:
+            continue
+        x, y = np.asarray(h["rd"]), np.asarray(h["objective"])
+        color = f"C{k % 10}"
+        if r.method == "sweep":
+            order = np.argsort(x)
+            ax.plot(1e3 * x[order], y[order], "-", color=color, lw=1, label=r.profile.test_id)
+            ax.plot(1e3 * x, y, ".", color=color, ms=3)
+        else:
+            ax.plot(1e3 * x, y, ".-", color=color, lw=0.6, ms=2, label=r.profile.test_id)
+        ax.plot(1e3 * r.rd, r.history["objective"][-1] if r.method == "gradient" else np.min(y),
+                "*", color=color, ms=9)
+    ax.set_yscale("log")
+    ax.set_xlabel("R_d [mm]")
+    loss = results[0].loss if results else "mae"
+    ax.set_ylabel("velocity MAE [m/s]" if loss == "mae" else "|U_model - U_data| [m/s]")
+    ax.legend(fontsize=6.5, ncol=2)
+    ax.set_title(_title(results) + ("  (stars: calibrated)"), fontsize=9)
+    return _save(fig, path)
+
+
+def _title(results) -> str:
+    if not results:
+        return ""
+    r = results[0]
+    ref = "against log-law RECONSTRUCTIONS" if r.profile.reconstructed else "against measured"
+    return f"{r.model} model, {r.method}, {ref}"
+
+
+def study_figures(results, study, out_dir) -> list[str]:
+    """All the figures of a calibration in out_dir; returns their paths."""
+    os.makedirs(out_dir, exist_ok=True)
+    j = lambda name: os.path.join(out_dir, name)  # noqa: E731
+    paths = [calibrated_profiles(results, j("calibrated_profiles.png")),
+             sweep_curves(results, j("sweep_curves.png"))]
+    if len(results) > 1:
+        paths += [rd_over_h_vs_depth(results, study, j("rd_over_h_vs_depth.png")),
+                  rd_over_h_vs_ustar(results, study, j("rd_over_h_vs_ustar.png")),
+                  rd_shear_vs_ustar(results, study, j("rd_shear_vs_ustar.png"))]
+    return paths

@@ -1,0 +1,327 @@
+"""The 2D particle solver as a calibration model.
+
+The 2D objective of a member at R_d is one fixed procedure, so that a sweep and a descent
+minimise the same function of R_d:
+
+1. start every channel from its steady SPH lattice column at that R_d (`init="column"`), which is
+   close to the 2D flow, so that little spin-up is needed;
+2. spin up without gradient for `spinup_rollouts` rollouts (step 3's program, loss dropped: the
+   fewest covering `spinup` seconds); all members of the batch, tests x R_d values, padded to
+   one size by `jaxsph.batch.stack`, run as one vmapped batch;
+3. roll out `rollout_chunks` chunks of 30 steps (`jaxsph.make_chunk`, about `average` seconds) in
+   one `lax.scan`, averaging u and z per particle row (`RowObserver`); interpolate the rows'
+   profile to the reference elevations and take the loss.
+
+Gradient (`evaluate(..., gradient=True)`): the same rollout, each chunk under `jax.checkpoint`,
+differentiated in reverse mode: the exact gradient of the loss with respect to R_d **holding the
+spun-up state fixed** (the spin-up is not differentiated). It is not the gradient of the steady
+state: in a rollout of a few hundred steps the extra drag has only begun to slow the flow, so the
+gradient is smaller than the steady-state one by roughly the ratio of the rollout to the flow's
+relaxation time (measured: about 1/300 at H = 0.04 m, d_p = 4 mm, 150 steps), and it is
+concentrated near the bed. Adam is invariant to
+the gradient's scale, so what matters is its sign. Each evaluation therefore also gives the lattice
+column's exact implicit gradient at the same R_d (`metrics["grad_column"]`), and
+`gradient_reliability` flags a test whose descent is not trustworthy (non-finite gradients, a run
+that became unstable, a first gradient whose sign disagrees with the column's, or a loss that did
+not decrease); `fit.descend` then falls back to the sweep for that test and says so.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from calibration import losses
+from calibration.models import (
+    MIN_ROWS,
+    ColumnModel,
+    Evaluation,
+    Targets,
+    member_metrics,
+    pad_batch,
+    unpad,
+)
+from jaxsph import FLUID, grow, init_carry, make_chunk, status
+from jaxsph.batch import stack
+from jaxsph.columns import ColumnConfig
+from jaxsph.runner import ChannelSpec, build_scenes
+
+SHEPARD_EVERY = 30  # steps per chunk of the differentiated rollout (Config.shepard_every)
+
+
+@dataclasses.dataclass(frozen=True)
+class RowObserver:
+    """dt-weighted time averages of u and z per particle row (an `jaxsph.Observer`).
+
+    Bin k holds the fluid particles with z within half a row spacing of row k + 1 of the
+    channel's lattice (z = (k + 1) dz, dz = H / round(H / d_p)), so that each bin follows one
+    row and its mean elevation is measured rather than assumed: a bin centre can be half a row
+    from the particles it averages when bins and rows do not line up.
+
+    Attributes:
+      n_bins: rows held (static): at least the deepest member's row count.
+      dp: the particle spacing d_p [m] (static).
+    """
+
+    n_bins: int
+    dp: float
+
+    def init(self, state, tags, params):
+        zb = jnp.zeros(self.n_bins, state.rho.dtype)
+        return {"w": zb, "wu": zb, "wz": zb}
+
+    def update(self, acc, state, tags, params, rates, dt, t_left):
+        w = dt
+        fluid = (tags.kind == FLUID) & tags.active
+        dz = params.depth / jnp.maximum(jnp.round(params.depth / self.dp), 1.0)
+        z = state.pos[:, 1]
+        b = jnp.floor(z / dz + 0.5).astype(jnp.int32) - 1
+        ok = fluid & (b >= 0) & (b < self.n_bins)
+        b = jnp.where(ok, b, self.n_bins)
+        wt = jnp.where(ok, w, 0.0)
+
+        def binned(v):
+            return jax.ops.segment_sum(wt * v, b, num_segments=self.n_bins + 1)[:-1]
+
+        new = dict(acc)
+        new["w"] = acc["w"] + binned(jnp.ones_like(z))
+        new["wu"] = acc["wu"] + binned(state.vel[:, 0])
+        new["wz"] = acc["wz"] + binned(z)
+        return new
+
+
+def rows_at(z_query, acc):
+    """The row-averaged profile of an accumulator interpolated at z_query [M], u(0) = 0 (jnp).
+
+    Empty rows (above the surface, or rows no particle visited) repeat the last full row, so
+    that the nodes stay ordered and the profile is constant above the top row. Also returns the
+    bulk velocity: the time-averaged mean u of the fluid particles in the rows.
+    """
+    w, wu, wz = acc["w"], acc["wu"], acc["wz"]
+    full = w > 0
+    safe = jnp.where(full, w, 1.0)
+    last = jax.lax.cummax(jnp.where(full, jnp.arange(w.shape[0]), 0), axis=0)
+    z_rows = jnp.where(full[last], (wz / safe)[last], 0.0)
+    u_rows = jnp.where(full[last], (wu / safe)[last], 0.0)
+    zero = jnp.zeros(1, wu.dtype)
+    u = jnp.interp(z_query, jnp.concatenate([zero, z_rows]), jnp.concatenate([zero, u_rows]))
+    bulk = jnp.sum(wu) / jnp.maximum(jnp.sum(w), 1e-30)
+    return u, bulk
+
+
+@functools.lru_cache(maxsize=16)
+def _rollout_program(cfg, n_chunks: int, observer: RowObserver, batched: bool, grad: bool):
+    """jit of the rollout loss (module docstring), or of its value_and_grad; vmapped for a batch.
+
+    Returns a function (rd, state, tags, params, targets, weights) -> (value, aux) or
+    ((value, aux), d value / d rd), aux = (metrics, u_model, (flags, max_count, max_cell),
+    (final state, final tags)); the forward one also serves the spin-up.
+    """
+    chunk = make_chunk(cfg, 1, observer)
+
+    def value(rd, state, tags, params, t: Targets, weights):
+        params = params._replace(rd=rd)
+        carry = init_carry(state, tags, params, 1e9, observer=observer)
+
+        def step(c, _):
+            return chunk(c, params), None
+
+        carry, _ = jax.lax.scan(jax.checkpoint(step) if grad else step, carry, None,
+                                length=n_chunks)
+        u_model, bulk = rows_at(t.z, carry.accum)
+        m = member_metrics(t, u_model, bulk)
+        sizes = (carry.flags, carry.max_count, carry.max_cell)
+        final = (carry.state, carry.tags) if not grad else None
+        return losses.objective(m, weights), (m, u_model, sizes, final)
+
+    f = jax.value_and_grad(value, has_aux=True) if grad else value
+    if batched:
+        f = jax.vmap(f, in_axes=(0, 0, 0, 0, 0, None))
+    return jax.jit(f)
+
+
+@dataclasses.dataclass(frozen=True)
+class SphModel:
+    """The 2D particle solver as a calibration model (module docstring).
+
+    Attributes:
+      dp: particle spacing d_p [m] (0.004: the coarse CPU setting).
+      spinup: simulated time from the column start before the loss is taken, at least [s].
+      average: averaging window of the loss, about [s] (it sets `rollout_chunks`).
+      turbulence: eddy-viscosity model.
+      dtype: "float32" or "float64" arrays of the particle runs.
+      bucket: sweep batches are padded to a multiple of this many members (one compiled
+        program for all the stages of a sweep).
+      gradient_bucket: the same for the differentiated rollouts of a descent (1: no padding; a
+        descent has its own compiled program anyway, and each padded member costs a rollout).
+      cfl, sound_speed: the particle solver's Courant number and c_0 [m/s].
+    """
+
+    dp: float = 0.004
+    spinup: float = 0.05
+    average: float = 0.02
+    turbulence: str = "mixing-length"
+    dtype: str = "float32"
+    bucket: int = 6
+    gradient_bucket: int = 1
+    cfl: float = 0.25
+    sound_speed: float = 16.0
+
+    name = "sph"
+    differentiable = True
+
+    @property
+    def sweep_points(self) -> int:
+        """R_d values per test in a sweep stage: one bucket."""
+        return self.bucket
+
+    @property
+    def rollout_chunks(self) -> int:
+        """Chunks of 30 steps in the differentiated rollout: about `average` seconds at the CFL
+        step h / (c_0 + 1 m/s) C, an upper bound on the flume tests' velocities."""
+        dt = self.cfl * 1.2 * self.dp / (self.sound_speed + 1.0)
+        return max(1, int(round(self.average / dt / SHEPARD_EVERY)))
+
+    def _dtype(self):
+        if self.dtype == "float32":
+            return jnp.float32
+        if self.dtype == "float64":
+            return jnp.float64
+        raise ValueError(f"unknown dtype {self.dtype!r}; expected 'float32' or 'float64'")
+
+    def check(self, profiles):
+        """Eager checks of the channels, before anything compiles; raises ValueError."""
+        self._dtype()
+        if self.spinup <= 0 or self.average <= 0:
+            raise ValueError(f"spinup = {self.spinup} s and average = {self.average} s must be"
+                             " positive")
+        ds = {p.sphere_diameter for p in profiles}
+        if len(ds) > 1:
+            raise ValueError(f"the profiles of one 2D batch must share the sphere diameter; got"
+                             f" {sorted(ds)} m. Calibrate them in separate runs")
+        for p in profiles:
+            rows = int(round(p.depth / self.dp))
+            if rows < MIN_ROWS:
+                raise ValueError(f"d_p = {self.dp} m gives {rows} particles over H = {p.depth} m"
+                                 f" ({p.test_id}); at least {MIN_ROWS} are needed, so use"
+                                 f" --dp <= {p.depth / MIN_ROWS:.4g}")
+
+    def column(self, depth_max: float) -> ColumnModel:
+        """The lattice column of the same d_p and closure (the start, and the sign reference)."""
+        cfg = ColumnConfig(model="lattice", dp=self.dp, turbulence=self.turbulence,
+                           max_depth=max(0.1, float(depth_max)))
+        return ColumnModel(cfg=cfg, bucket=self.bucket)
+
+    def observer(self, targets) -> RowObserver:
+        rows = int(np.max(np.round(np.asarray(targets.depth) / self.dp)))
+        return RowObserver(n_bins=rows + 1, dp=self.dp)
+
+    def scenes(self, rd, targets: Targets):
+        """The batch's channels at their lattice-column starts (one `Scene` or a `Batch`)."""
+        t = jax.tree.map(np.asarray, targets)
+        specs = [ChannelSpec(depth=float(h), slope=float(s), rd=float(r))
+                 for r, h, s in zip(rd, t.depth, t.slope, strict=True)]
+        scenes = build_scenes(specs, dp=self.dp, sphere_diameter=float(t.sphere_diameter[0]),
+                              init="column", turbulence=self.turbulence,
+                              cfg_kw={"cfl": self.cfl, "sound_speed": self.sound_speed},
+                              dtype=self._dtype())
+        return scenes[0] if len(scenes) == 1 else stack(scenes)
+
+    @property
+    def spinup_rollouts(self) -> int:
+        """The spin-up in rollout lengths: the fewest whole rollouts covering `spinup` seconds
+        (so that the spin-up reuses the forward rollout's compiled program)."""
+        return max(1, int(np.ceil(self.spinup / self.average - 1e-9)))
+
+    def _call(self, cfg, obs, batched, gradient, args):
+        """One rollout from args' state; grows the capacity and reruns it after an overflow."""
+        for _ in range(6):
+            out = _rollout_program(cfg, self.rollout_chunks, obs, batched, gradient)(*args)
+            (value, aux), g = out if gradient else (out, None)
+            flags = np.atleast_1d(np.asarray(aux[2][0]))
+            cap = int(np.bitwise_or.reduce(flags & status.CAPACITY))
+            if not cap:
+                return cfg, value, aux, g, flags
+            sizes = aux[2]
+            cfg = grow(cfg, types.SimpleNamespace(max_count=sizes[1], max_cell=sizes[2]), cap)
+        raise RuntimeError(f"capacity still short after 6 regrowths: {status.describe(cap)}")
+
+    def evaluate(self, rd, targets: Targets, weights, gradient: bool = False) -> Evaluation:
+        """Objective (and, with gradient=True, its rollout gradient) of B members at R_d = rd.
+
+        Both ways evaluate the same function of R_d: `spinup_rollouts` forward rollouts from the
+        column start (not differentiated), then one rollout whose loss is taken; the gradient
+        costs a reverse pass (about three forward rollouts) and one compilation more.
+        """
+        b = len(rd)
+        rd, t = pad_batch(rd, targets, self.gradient_bucket if gradient else self.bucket)
+        batched = len(rd) > 1
+        obs = self.observer(t)
+        scene = self.scenes(rd, t)
+        dt = self._dtype()
+        tt = Targets(*[a if a.dtype == bool else jnp.asarray(a, dt) for a in t])
+        fixed = (jnp.asarray(rd if batched else rd[0], dt),)
+        rest = (scene.params, tt if batched else _first(tt), jnp.asarray(weights, dt))
+        state, tags, cfg = scene.state, scene.tags, scene.cfg
+        flags_all = np.zeros(len(rd), np.int64)
+        for _ in range(self.spinup_rollouts):  # spin-up: forward only, the loss is dropped
+            cfg, _, aux, _, flags = self._call(cfg, obs, batched, False,
+                                               fixed + (state, tags) + rest)
+            state, tags = aux[3]
+            flags_all |= flags
+        cfg, value, aux, g, flags = self._call(cfg, obs, batched, gradient,
+                                               fixed + (state, tags) + rest)
+        m, u_model = aux[0], aux[1]
+        flags = flags | flags_all
+        if not batched:
+            m = {k: jnp.atleast_1d(v) for k, v in m.items()}
+            value, u_model = jnp.atleast_1d(value), jnp.atleast_2d(u_model)
+            g = None if g is None else jnp.atleast_1d(g)
+        m = dict(m)
+        if gradient:
+            ref = self.column(float(np.max(np.asarray(t.depth))))
+            m["grad_column"] = jnp.asarray(ref.evaluate(np.asarray(rd, float), t, weights).grad)
+        else:
+            g = np.full(len(rd), np.nan)
+        return unpad(self._evaluation(value, g, m, u_model, flags), b)
+
+    def _evaluation(self, value, grad, m, u_model, flags):
+        ok = ((np.asarray(flags) & status.UNSTABLE) == 0) & np.isfinite(np.asarray(value))
+        metrics = {k: np.asarray(v, float) for k, v in m.items()}
+        return Evaluation(objective=np.where(ok, np.asarray(value, float), np.inf),
+                          grad=np.where(ok, np.asarray(grad, float), np.nan), metrics=metrics,
+                          u_model=np.asarray(u_model, float), ok=ok)
+
+    def gradient_reliability(self, path) -> list[str | None]:
+        """Per test: None if its 2D descent can be trusted, else the reason (module docstring).
+
+        Args:
+          path: the descent's per-iteration arrays ([iterations, T]): rd, objective, grad,
+            grad_column.
+        """
+        g = np.asarray(path["grad"], float)
+        gc = np.asarray(path["grad_column"], float)
+        obj = np.asarray(path["objective"], float)
+        out = []
+        for i in range(g.shape[1]):
+            agree = np.mean(np.sign(g[:, i]) == np.sign(gc[:, i]))
+            if not np.all(np.isfinite(g[:, i])) or not np.all(np.isfinite(obj[:, i])):
+                out.append("non-finite 2D gradient or loss (the run became unstable)")
+            elif np.sign(g[0, i]) != np.sign(gc[0, i]):
+                out.append(f"the first 2D rollout gradient ({g[0, i]:.3g}) has the opposite sign"
+                           f" of the lattice column's implicit gradient ({gc[0, i]:.3g})")
+            elif obj[-1, i] >= obj[0, i]:
+                out.append(f"the 2D loss did not decrease ({obj[0, i]:.4g} -> {obj[-1, i]:.4g})")
+            else:
+                out.append(None)
+            path.setdefault("sign_agreement", []).append(float(agree))
+        return out
+
+
+def _first(t: Targets) -> Targets:
+    return Targets(*[a[0] for a in t])

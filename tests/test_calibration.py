@@ -1,0 +1,274 @@
+"""The calibration package: data checks, losses, twins recovered by both methods at every model
+level, twelve-at-once equals separate, the power laws, the command line.
+
+Compiled programs are few on purpose (each costs 10-30 s on a busy 2-core CPU): the column tests
+share the command line's default configurations and batches padded to 12 members, so one program
+per column model serves the sweeps of one test, the descents and the twins. Tolerances sit beside
+each case, with the value measured when they were set.
+"""
+
+import csv
+import json
+
+import h5py
+import jax
+import numpy as np
+import pytest
+
+from calibration import analysis, data, fit, losses
+from calibration.cli import COLUMNS
+from calibration.models import ColumnModel, Evaluation, synthesise
+from calibration.sph import SphModel
+from jaxsph.cases import flume_cases
+from jaxsph.cli import main
+from jaxsph.columns import ColumnConfig
+
+# the command line's default column configurations (so the tests reuse its compiled programs)
+MODELS = {m: ColumnModel(ColumnConfig(model=m, dp=0.002, max_depth=0.1))
+          for m in ("continuum", "lattice")}
+TRUE_RD = 0.0087  # off every sweep grid: 0.024 (k + 1) / 12 and its refinements
+START_RD = 0.02
+
+
+# --- data ---
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
+
+
+GOOD = "z,u\n0.005,0.20\n0.010,0.25\n0.020,0.30\n0.030,0.32\n"
+
+
+@pytest.mark.parametrize("text, message", [
+    ("z,u\n0.005,0.2\n0.004,0.25\n0.02,0.3\n", "z must increase strictly, but line 3"),
+    ("z,u\n0.005,0.2\n0.01,nan\n0.02,0.3\n", "u is not a finite number at line 3"),
+    ("z,u\n0.005,0.2\n0.01,0.25\n0.045,0.3\n", "above the water surface at H = 0.04"),
+    ("z,u\n0.005,0.2\n0.01,0.25\n", "has 2 point(s); at least 3 are needed"),
+    ("z,velocity\n0.005,0.2\n0.01,0.25\n0.02,0.3\n", "missing column(s) 'u'"),
+    ("z,u\n0.0,0.0\n0.01,0.25\n0.02,0.3\n", "not above the zero-velocity plane"),
+    ("z,u\n0.005,0.2\n0.01,fast\n0.02,0.3\n", "u = 'fast' is not a number"),
+    ("", "is empty"),
+], ids=["non-monotone", "nan", "above-H", "too-few", "missing-column", "at-bed", "not-a-number",
+        "empty"])
+def test_bad_csv_profile_raises_a_message_that_says_what_to_fix(tmp_path, text, message):
+    path = _write(tmp_path / "p.csv", text)
+    with pytest.raises(data.ProfileError) as err:
+        data.load_profile(path, depth=0.04, slope=0.004)
+    assert message in str(err.value)
+
+
+def test_hdf5_profile_without_z_and_u_datasets_is_rejected_and_a_good_one_loads(tmp_path):
+    bad = tmp_path / "bad.h5"
+    with h5py.File(bad, "w") as f:
+        f["height"] = [0.005, 0.01, 0.02]
+        f["u"] = [0.2, 0.25, 0.3]
+    with pytest.raises(data.ProfileError, match=r"missing HDF5 dataset\(s\) z .*found \['height'"):
+        data.load_profile(bad, depth=0.04, slope=0.004)
+    good = tmp_path / "good.h5"
+    with h5py.File(good, "w") as f:
+        f["z"] = [0.004, 0.009, 0.019]
+        f["u"] = [0.2, 0.25, 0.3]
+    p = data.load_profile(good, depth=0.04, slope=0.004, datum_offset=0.001)
+    np.testing.assert_allclose(p.z, [0.005, 0.010, 0.020], rtol=0, atol=1e-15)  # offset added
+    assert not p.reconstructed and p.reference == "good.h5"
+
+
+def test_csv_profile_loads_with_comments_and_its_depth_mean_is_the_trapezoid_rule(tmp_path):
+    p = data.load_profile(_write(tmp_path / "m.csv", "# PIV\n" + GOOD), depth=0.04, slope=0.004)
+    # trapezoids from u(0) = 0, constant 0.32 above z = 0.03 m, over H = 0.04 m
+    expected = (0.5 * 0.005 * 0.2 + 0.005 * 0.225 + 0.01 * 0.275 + 0.01 * 0.31 + 0.01 * 0.32)
+    assert p.bulk_velocity == pytest.approx(expected / 0.04, rel=1e-12)
+
+
+def test_reconstructions_carry_the_measured_bulk_velocity_and_say_they_are_reconstructions(
+        tmp_path):
+    profs = data.reconstructions()
+    assert [p.test_id for p in profs] == [c.test_id for c in flume_cases()]
+    for p, c in zip(profs, flume_cases(), strict=True):
+        assert p.reconstructed and "RECONSTRUCTION" in p.label
+        assert p.reference == data.RECONSTRUCTION
+        assert len(p.z) == 20 and p.role == c.role
+        # midpoint samples of the clipped log law: their mean is the depth mean U to 0.5 %
+        assert np.mean(p.u) == pytest.approx(c.bulk_velocity, rel=5e-3)
+    path = data.write_profile_csv(profs[0], tmp_path / "ref.csv")
+    text = open(path).read()
+    assert "RECONSTRUCTION" in text and "NOT a measurement" in text
+    back = data.load_profile(path, depth=profs[0].depth, slope=profs[0].slope)
+    np.testing.assert_allclose(back.u, profs[0].u, rtol=1e-7)
+
+
+# --- losses ---
+
+
+def test_loss_zones_and_the_finite_difference_gradient():
+    z = np.linspace(0.002, 0.04, 20)
+    mask = np.ones(20, bool)
+    u_ref = 3.0 * z + 50.0 * z**2
+    # second-order differences are exact for a quadratic, also on uneven points
+    zu = np.sort(np.r_[z[:10], z[10:] + 0.0007 * np.sin(np.arange(10))])
+    g = losses.finite_gradient(zu, 3.0 * zu + 50.0 * zu**2, mask)
+    np.testing.assert_allclose(g[1:-1], 3.0 + 100.0 * zu[1:-1], rtol=1e-9)
+    # a model 0.01 m/s too fast only in the lower 20 % of the depth
+    u_mod = u_ref + np.where(z <= 0.2 * 0.04, 0.01, 0.0)
+    m = losses.profile_errors(z, u_ref, u_mod, mask=mask, depth=0.04)
+    assert float(m["mae_u_lower"]) == pytest.approx(0.01, abs=1e-15)
+    assert float(m["mae_u_middle"]) == 0.0 and float(m["mae_u_upper"]) == 0.0
+    assert float(m["mae_u"]) == pytest.approx(0.01 * np.mean(z <= 0.008), abs=1e-15)
+    # padded points do not count, and the loss is differentiable
+    zp, up = np.r_[z, 0.05, 0.06], np.r_[u_ref, 9.0, 9.0]
+    mp = np.r_[mask, False, False]
+    shift = jax.jit(lambda c: losses.profile_errors(zp, up, up + c, mask=mp, depth=0.04)["mae_u"])
+    assert float(shift(0.003)) == pytest.approx(0.003, abs=1e-15)
+    assert float(jax.grad(shift)(0.003)) == pytest.approx(1.0, abs=1e-12)
+
+
+# --- twins: a profile made by the model at a known R_d, recovered from a distant start ---
+
+
+@pytest.mark.parametrize("level", ["continuum", "lattice"])
+def test_column_twin_is_recovered_by_sweep_and_by_gradient_descent(level):
+    model = MODELS[level]
+    twin = synthesise(model, TRUE_RD, data.reconstruction("S004H40"))
+    swept = fit.sweep(model, [twin])[0]
+    assert swept.rd == pytest.approx(TRUE_RD, rel=2e-3)  # measured: 1e-3 (lattice)
+    descended = fit.descend(model, [twin], rd0=START_RD)[0]
+    assert descended.rd == pytest.approx(TRUE_RD, rel=5e-3)  # measured: 1e-3
+    assert descended.history["rd"][0] == pytest.approx(START_RD, rel=1e-12)
+    assert descended.metrics["mae_u"] < 2e-4  # m/s; 1e-4 measured, 0.05 at the start
+    # the bulk loss recovers it too
+    bulk = fit.descend(model, [twin], rd0=START_RD, loss="bulk")[0]
+    assert bulk.rd == pytest.approx(TRUE_RD, rel=5e-3)  # measured: 1e-3
+
+
+def test_sph_twin_is_recovered_by_the_sweep():
+    # a small coarse scene: H = 0.04 m, d_p = 4 mm (520 particles), lattice-column start,
+    # spin-up 0.01 s and 0.01 s of averaging (about 270 steps); 4 members per batch
+    model = SphModel(dp=0.004, spinup=0.01, average=0.01, bucket=4)
+    twin = synthesise(model, 0.009, data.reconstruction("S004H40"))
+    r = fit.sweep(model, [twin], n=4)[0]
+    assert r.ok
+    assert r.rd == pytest.approx(0.009, rel=0.1)  # measured: 3.7 % (the 2D loss is rough)
+    assert r.metrics["mae_u"] < 0.01  # m/s; 0.004 measured, 0.05 at the grid's first point
+
+
+@pytest.mark.slow
+def test_sph_twin_is_recovered_by_gradient_descent_through_the_particle_solver():
+    # ~2.5 minutes on 2 busy CPU cores, 75 s of it compiling the differentiated rollout
+    model = SphModel(dp=0.004, spinup=0.01, average=0.01, bucket=4)
+    twin = synthesise(model, 0.009, data.reconstruction("S004H40"))
+    r = fit.descend(model, [twin], rd0=START_RD, steps=14, learning_rate=0.4)[0]
+    assert r.method == "gradient", r.note  # no fallback: the 2D gradient was judged reliable
+    assert r.history["sign_agreement"] >= 0.8  # rollout vs column gradient; measured: 14 of 14
+    assert r.rd == pytest.approx(0.009, rel=0.05)  # measured: 0.15 % (best of 14 iterates)
+
+
+class _WrongSignModel:
+    """A stand-in 2D model whose 'rollout' gradient has the wrong sign (no solver, numpy only)."""
+
+    name, bucket, sweep_points = "fake-sph", 4, 6
+    gradient_reliability = SphModel.gradient_reliability
+
+    def evaluate(self, rd, targets, weights, gradient=False):
+        rd = np.asarray(rd, float)
+        err = np.abs(rd - 0.008)
+        metrics = {k: err for k in losses.METRICS}
+        metrics.update(U_model=np.ones_like(rd), U_data=np.ones_like(rd),
+                       grad_column=np.sign(rd - 0.008))
+        return Evaluation(objective=err, grad=-np.sign(rd - 0.008), metrics=metrics,
+                          u_model=np.zeros((len(rd), targets.z.shape[1])),
+                          ok=np.ones(len(rd), bool))
+
+
+def test_descent_with_an_unreliable_gradient_falls_back_to_the_sweep_and_says_so():
+    r = fit.descend(_WrongSignModel(), [data.reconstruction("S004H40")], rd0=START_RD, steps=5)[0]
+    assert r.method == "sweep" and "fell back to the sweep" in r.note
+    assert "opposite sign" in r.note
+    assert r.rd == pytest.approx(0.008, abs=2e-4)  # the sweep's answer; grid step 0.004 -> ~1e-4
+
+
+# --- batches ---
+
+
+@pytest.mark.parametrize("level", ["continuum", "lattice"])
+def test_twelve_tests_at_once_equal_twelve_separate_calibrations(level):
+    model = MODELS[level]
+    profs = data.reconstructions()
+    together = fit.sweep(model, profs)  # one vmapped batch of 12 x 12 per stage
+    apart = [fit.sweep(model, [p])[0] for p in profs]
+    np.testing.assert_allclose([r.rd for r in together], [r.rd for r in apart], rtol=1e-9)
+    np.testing.assert_allclose([r.metrics["mae_u"] for r in together],
+                               [r.metrics["mae_u"] for r in apart], rtol=1e-9)
+    together = fit.descend(model, profs, rd0=START_RD, steps=10)  # equality needs no convergence
+    apart = [fit.descend(model, [p], rd0=START_RD, steps=10)[0] for p in profs]
+    np.testing.assert_allclose([r.rd for r in together], [r.rd for r in apart], rtol=1e-9)
+
+
+# --- the study's analysis ---
+
+
+def test_power_law_fits_recover_known_coefficients():
+    a, b = 0.0019, -1.46
+    results = []
+    for p in data.reconstructions():
+        rd = a * p.depth ** (b + 1)  # R_d/H = a H^b exactly
+        results.append(fit.Calibration(profile=p, rd=rd, model="synthetic", method="sweep",
+                                       loss="mae", metrics={}, u_model=p.u, seconds=0.0))
+    study = analysis.fit_study(results)
+    assert study["depth_law"]["a"] == pytest.approx(a, rel=1e-10)
+    assert study["depth_law"]["b"] == pytest.approx(b, abs=1e-10)
+    assert study["depth_law"]["n"] == 6  # the role-C tests only
+    assert len(study["validation"]) == 6
+    assert max(abs(v["relative_error"]) for v in study["validation"]) < 1e-10
+    # R_d/(S0 H) = c u*^d for all tests, from noisy samples (2 % scatter, fixed seed)
+    rng = np.random.default_rng(0)
+    u = np.linspace(0.03, 0.06, 12)
+    law = analysis.fit_power_law(u, 40.0 * u**1.5 * np.exp(0.02 * rng.standard_normal(12)))
+    assert law.a == pytest.approx(40.0, rel=0.15) and law.b == pytest.approx(1.5, abs=0.05)
+    with pytest.raises(ValueError, match="at least two points"):
+        analysis.fit_power_law([0.05], [0.1])
+
+
+# --- command line ---
+
+
+def test_calibrate_command_writes_the_table_csv_json_and_figures(tmp_path, capsys):
+    # --method gradient: two tests pad to the 12-member program the tests above compiled (a
+    # sweep of two tests is a batch of 24, one more compilation); the sweep is tested above
+    out = tmp_path / "cal"
+    rc = main(["calibrate", "--tests", "S004H40,S002H80", "--method", "gradient", "--out",
+               str(out)])
+    assert rc == 0
+    with open(out / "calibration.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == list(COLUMNS)
+    assert [r["test_id"] for r in rows] == ["S004H40", "S002H80"]
+    for r in rows:
+        assert 0 < float(r["R_d"]) <= 0.024 and r["model"] == "lattice"
+        assert r["method"] == "gradient"
+        assert r["reference"] == "log-law reconstruction from U"
+        assert float(r["mae_u"]) < 0.01  # m/s; 0.0045 and 0.0025 measured
+    study = json.loads((out / "fit.json").read_text())
+    assert {"depth_law", "validation", "slope_laws", "shear_law", "settings"} <= set(study)
+    assert study["depth_law"]["n"] == 2  # both tests are role C
+    printed = capsys.readouterr().out
+    assert "RECONSTRUCTION" in printed and "S002H80" in printed
+    for name in ("calibrated_profiles.png", "sweep_curves.png", "rd_over_h_vs_depth.png"):
+        assert (out / name).stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--profile", "{bad}", "--depth", "0.04", "--slope", "0.004"], "above the water surface"),
+    (["--profile", "{bad}", "--depth", "0.04"], "--profile needs the flow's --depth"),
+    (["--tests", "S004H41"], "unknown test id 'S004H41'"),
+    (["--depth", "0.04", "--slope", "0.004"], "describe a --profile FILE"),
+    (["--tests", "S004H40", "--dp", "0.005"], "at least 10 are needed"),
+])
+def test_calibrate_bad_input_exits_2_with_a_message_and_no_traceback(tmp_path, capsys, argv,
+                                                                       message):
+    bad = _write(tmp_path / "bad.csv", "z,u\n0.01,0.2\n0.02,0.25\n0.05,0.3\n")
+    argv = [a.replace("{bad}", str(bad)) for a in argv]
+    assert main(["calibrate", *argv, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
