@@ -1,5 +1,7 @@
 """Invariants and reference flows of the time-stepped particle solver (float64, see conftest)."""
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -113,8 +115,10 @@ def test_isotropic_sps_part_is_negligible_against_the_shear_stress():
 
 
 def test_unstable_run_stops_and_reports_step_time_and_cause():
-    # a far too large fixed time step: the scheme blows up within a few steps
-    scene = jaxsph.channel(**SMALL, velocity=lambda z: 0.3 * np.ones_like(z), dt=2e-3)
+    # 200 times gravity: the hydrostatic compression rho g H / c0^2 breaks the density bound
+    # within the first steps (same configuration as the other tests here: no new compilation)
+    scene = jaxsph.channel(**SMALL, velocity=lambda z: 0.3 * np.ones_like(z))
+    scene = dataclasses.replace(scene, params=scene.params._replace(g=scene.params.g * 200))
     res = jaxsph.simulate(scene, duration=0.2)
     assert res.flags & jaxsph.status.UNSTABLE
     assert 0 < res.fail_step < 200 and res.time < 0.2

@@ -27,7 +27,9 @@ def _loss_fn(scene, n_blocks=1):
     return jax.jit(loss)
 
 
-@pytest.mark.parametrize("dt", [None, 5e-5], ids=["cfl-dt", "fixed-dt"])
+@pytest.mark.parametrize(
+    "dt", [pytest.param(None, marks=pytest.mark.slow), 5e-5], ids=["cfl-dt", "fixed-dt"]
+)
 def test_gradient_of_rollout_loss_matches_central_differences(dt):
     scene = jaxsph.channel(**SMALL, velocity=lambda z: 0.3 * np.ones_like(z), dt=dt)
     loss = _loss_fn(scene)  # 30 predictor-corrector steps with one Shepard filter
