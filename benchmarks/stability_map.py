@@ -44,9 +44,18 @@ def main(argv=None):
     for c0 in [float(v) for v in args.c0.split(",")]:
         for cfl in [float(v) for v in args.cfl.split(",")]:
             t0 = time.perf_counter()
-            res = run_channels([spec], dp=args.dp, duration=args.time, init="log-law",
-                               quiet=True, blocks_per_chunk=2,
-                               cfg_kw={"cfl": cfl, "sound_speed": c0, "density_bound": 0.5})
+            try:
+                res = run_channels([spec], dp=args.dp, duration=args.time, init="log-law",
+                                   quiet=True, blocks_per_chunk=2,
+                                   cfg_kw={"cfl": cfl, "sound_speed": c0, "density_bound": 0.5})
+            except RuntimeError as err:  # capacity regrowth ran away: particles clumping
+                row = {"c0": c0, "cfl": cfl, "class": "blow-up", "max_density_dev": float("nan"),
+                       "steps": -1, "fail_step": -1, "fail_time": float("nan"),
+                       "cause": f"capacity runaway: {str(err)[:80]}", "U_end": float("nan"),
+                       "wall_s": time.perf_counter() - t0}
+                rows.append(row)
+                print(row, flush=True)
+                continue
             s = res["summaries"][0]
             dev = float(np.max(res["series"]["max_density_dev"]))
             row = {"c0": c0, "cfl": cfl, "class": classify(s, dev), "max_density_dev": dev,

@@ -165,7 +165,9 @@ def simulate(
             regrowths += 1
             if regrowths > max_regrowths:
                 raise RuntimeError(f"capacity still short after {max_regrowths} regrowths: "
-                                   f"{status.describe(cap)}")
+                                   f"{status.describe(cap)}. Particles that keep clumping "
+                                   "usually mean the run is unstable: try a smaller --cfl or a "
+                                   "larger --sound-speed")
             cfg = grow(cfg, new, cap)
             continue  # rerun the same chunk from its start with the larger configuration
         elapsed = np.asarray(new.elapsed, np.float64)
