@@ -221,6 +221,13 @@ def main(argv=None) -> int:
     except BadInput as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except RuntimeError as e:
+        from jaxsph.simulate import CapacityRunawayError
+
+        if not isinstance(e, CapacityRunawayError):
+            raise
+        print(f"error: the run became unstable: {e}", file=sys.stderr)
+        return EXIT_UNSTABLE
     except KeyboardInterrupt:
         print("\ninterrupted; resume with --resume FILE (the last checkpoint is kept)",
               file=sys.stderr)

@@ -33,6 +33,11 @@ class UnstableRunError(RuntimeError):
         self.step, self.time, self.flags = step, time, flags
 
 
+class CapacityRunawayError(RuntimeError):
+    """Raised when regrowing the capacities does not stop the overflows: particles that keep
+    clumping, which in practice means the run has gone unstable."""
+
+
 class Result(NamedTuple):
     """Outcome of `simulate` (arrays have a leading batch axis for a batch)."""
 
@@ -164,7 +169,7 @@ def simulate(
         if cap:
             regrowths += 1
             if regrowths > max_regrowths:
-                raise RuntimeError(f"capacity still short after {max_regrowths} regrowths: "
+                raise CapacityRunawayError(f"capacity still short after {max_regrowths} regrowths: "
                                    f"{status.describe(cap)}. Particles that keep clumping "
                                    "usually mean the run is unstable: try a smaller --cfl or a "
                                    "larger --sound-speed")
