@@ -5,6 +5,7 @@ write the HDF5 file. The command line (`jaxsph run`) and notebooks both call `ru
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 import time
 
@@ -252,8 +253,7 @@ def _final_carry(res):
 
 
 def json_roundtrip(d):
-    import json
-
+    """d as it reads back from JSON (tuples become lists), to compare with stored inputs."""
     return json.loads(json.dumps(d))
 
 
@@ -294,13 +294,7 @@ def run_columns(specs, *, model: str, dp: float, turbulence: str = "mixing-lengt
 
         with h5py.File(out, "w") as f:
             f.attrs["model"] = name
-            f.attrs["summary"] = json_roundtrip_str({"channels": summaries, "wall": wall})
+            f.attrs["summary"] = json.dumps({"channels": summaries, "wall": wall})
             for k, v in profiles.items():
                 f.create_dataset(f"profiles/{k}", data=v)
     return {"summaries": summaries, "profiles": profiles, "wall": wall}
-
-
-def json_roundtrip_str(d) -> str:
-    import json
-
-    return json.dumps(d)
