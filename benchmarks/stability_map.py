@@ -1,8 +1,9 @@
 """Stability map of the explicit scheme over the Courant number C and the sound speed c_0.
 
     python benchmarks/stability_map.py --test S004H40 --dp 0.004 --time 0.5
+    python benchmarks/stability_map.py --integrators predictor-corrector,leapfrog
 
-For each (C, c_0) the channel runs from the log-law start. Each run is classed as
+For each integrator and (C, c_0) the channel runs from the log-law start. Each run is classed as
   stable        no flag, max |rho/rho0 - 1| <= 1 %,
   compressible  no blow-up, but the density deviation exceeded 1 % (weak compressibility broken),
   blow-up       the in-loop guard stopped it (non-finite values, particles leaving the domain, or
@@ -36,34 +37,39 @@ def main(argv=None):
     ap.add_argument("--time", type=float, default=0.5)
     ap.add_argument("--cfl", default="0.1,0.25,0.4,0.6,0.8,1.0,1.5")
     ap.add_argument("--c0", default="4,8,16,32")
+    ap.add_argument("--integrators", default="predictor-corrector")
     ap.add_argument("--out", default="benchmarks/results")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     spec = ChannelSpec.from_case(args.test)
     rows = []
-    for c0 in [float(v) for v in args.c0.split(",")]:
-        for cfl in [float(v) for v in args.cfl.split(",")]:
-            t0 = time.perf_counter()
-            try:
-                res = run_channels([spec], dp=args.dp, duration=args.time, init="log-law",
-                                   quiet=True, blocks_per_chunk=2,
-                                   cfg_kw={"cfl": cfl, "sound_speed": c0, "density_bound": 0.5})
-            except RuntimeError as err:  # capacity regrowth ran away: particles clumping
-                row = {"c0": c0, "cfl": cfl, "class": "blow-up", "max_density_dev": float("nan"),
-                       "steps": -1, "fail_step": -1, "fail_time": float("nan"),
-                       "cause": f"capacity runaway: {str(err)[:80]}", "U_end": float("nan"),
-                       "wall_s": time.perf_counter() - t0}
-                rows.append(row)
-                print(row, flush=True)
-                continue
-            s = res["summaries"][0]
-            dev = float(np.max(res["series"]["max_density_dev"]))
-            row = {"c0": c0, "cfl": cfl, "class": classify(s, dev), "max_density_dev": dev,
-                   "steps": s["steps"], "fail_step": s["fail_step"], "fail_time": s["fail_time"],
-                   "cause": s["status"], "U_end": float(res["series"]["depth_mean_u"][-1]),
+    grid = [(integ, float(c0), float(cfl)) for integ in args.integrators.split(",")
+            for c0 in args.c0.split(",") for cfl in args.cfl.split(",")]
+    for integ, c0, cfl in grid:
+        t0 = time.perf_counter()
+        try:
+            res = run_channels([spec], dp=args.dp, duration=args.time, init="log-law",
+                               quiet=True, blocks_per_chunk=2,
+                               cfg_kw={"cfl": cfl, "sound_speed": c0, "density_bound": 0.5,
+                                       "integrator": integ})
+        except RuntimeError as err:  # capacity regrowth ran away: particles clumping
+            row = {"integrator": integ, "c0": c0, "cfl": cfl, "class": "blow-up",
+                   "max_density_dev": float("nan"),
+                   "steps": -1, "fail_step": -1, "fail_time": float("nan"),
+                   "cause": f"capacity runaway: {str(err)[:80]}", "U_end": float("nan"),
                    "wall_s": time.perf_counter() - t0}
             rows.append(row)
             print(row, flush=True)
+            continue
+        s = res["summaries"][0]
+        dev = float(np.max(res["series"]["max_density_dev"]))
+        row = {"integrator": integ, "c0": c0, "cfl": cfl, "class": classify(s, dev),
+               "max_density_dev": dev,
+               "steps": s["steps"], "fail_step": s["fail_step"], "fail_time": s["fail_time"],
+               "cause": s["status"], "U_end": float(res["series"]["depth_mean_u"][-1]),
+               "wall_s": time.perf_counter() - t0}
+        rows.append(row)
+        print(row, flush=True)
     path = os.path.join(args.out, "stability_map.csv")
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -75,15 +81,23 @@ def main(argv=None):
     import matplotlib.pyplot as plt
 
     colours = {"stable": "tab:green", "compressible": "tab:orange", "blow-up": "tab:red"}
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for cls, col in colours.items():
-        sel = [r for r in rows if r["class"] == cls]
-        ax.scatter([r["cfl"] for r in sel], [r["c0"] for r in sel], c=col, s=80, label=cls)
-    ax.set_xlabel("Courant number C")
-    ax.set_ylabel("sound speed c_0 [m/s]")
-    ax.set_yscale("log", base=2)
-    ax.set_title(f"{args.test}, d_p = {args.dp * 1e3:g} mm, {args.time:g} s from the log law")
-    ax.legend()
+    integs = list(dict.fromkeys(r["integrator"] for r in rows))
+    fig, axes = plt.subplots(1, len(integs), figsize=(6 * len(integs), 4), squeeze=False)
+    for ax, integ in zip(axes[0], integs, strict=True):
+        for cls, col in colours.items():
+            sel = [r for r in rows if r["class"] == cls and r["integrator"] == integ]
+            ax.scatter([r["cfl"] for r in sel], [r["c0"] for r in sel], c=col, s=80, label=cls)
+            for r in sel:
+                if np.isfinite(r["max_density_dev"]):
+                    ax.annotate(f"{100 * r['max_density_dev']:.2g}%", (r["cfl"], r["c0"]),
+                                fontsize=7, xytext=(6, -3), textcoords="offset points")
+        ax.set_xlabel("Courant number C")
+        ax.set_ylabel("sound speed c_0 [m/s]")
+        ax.set_xscale("log", base=2)
+        ax.set_yscale("log", base=2)
+        ax.set_title(f"{integ}: {args.test}, d_p = {args.dp * 1e3:g} mm, {args.time:g} s",
+                     fontsize=9)
+        ax.legend(fontsize=8)
     fig.savefig(os.path.join(args.out, "stability_map.png"), dpi=120, bbox_inches="tight")
     print("wrote", path)
 

@@ -4,8 +4,10 @@ Run by hand (not part of the test suite):
 
     python benchmarks/step_throughput.py
     python benchmarks/step_throughput.py --sizes 2000 10000 40000 --repeats 5 --blocks 2
+    python benchmarks/step_throughput.py --sizes 10000 --integrators predictor-corrector leapfrog
 
-One step is one full predictor-corrector step, i.e. two evaluations of the rates (Eqs. 16, 17),
+One step is one full predictor-corrector step, i.e. two evaluations of the rates (Eqs. 16, 17)
+(or, with --integrators leapfrog, one kick-drift-kick step with one evaluation),
 plus its share of the neighbour-list rebuilds (every `rebuild_every` steps) and Shepard filters
 (every `shepard_every` steps). The scenes are periodic open channels at d_p = 2 mm (the spec's
 resolution) with the mixing-length closure and the roughness drag on, in JAX's default float32,
@@ -40,12 +42,16 @@ ROWS = int(round(DEPTH / DP)) + 3  # fluid rows + bed rows per lattice column
 U0 = 0.5  # m/s, initial uniform streamwise velocity
 
 
-def make_scene(target: int):
+EVALUATIONS = {"predictor-corrector": 2, "leapfrog": 1}  # rate evaluations per step
+
+
+def make_scene(target: int, integrator: str = "predictor-corrector"):
     """A periodic channel with about `target` particles (columns of ROWS particles)."""
     columns = max(int(round(target / ROWS)), 10)
     return jaxsph.channel(
         depth=DEPTH, slope=0.004, rd=0.012, dp=DP, length=columns * DP,
         velocity=lambda z: U0 * np.ones_like(z), turbulence="mixing-length", drag=True,
+        integrator=integrator,
     )
 
 
@@ -135,6 +141,8 @@ def main(argv=None):
     ap.add_argument("--blocks", type=int, default=1,
                     help="blocks of shepard_every (30) steps per compiled chunk")
     ap.add_argument("--chunks", type=int, default=2, help="chunks per timed repetition")
+    ap.add_argument("--integrators", nargs="+", default=["predictor-corrector"],
+                    choices=sorted(EVALUATIONS), help="time each size with each (side by side)")
     ap.add_argument("--pieces-size", type=int, default=10000,
                     help="size at which the neighbour build and one rates evaluation are timed")
     args = ap.parse_args(argv)
@@ -145,25 +153,28 @@ def main(argv=None):
     print(f"timing   : {args.chunks} chunks x {args.blocks} x 30 steps, median of "
           f"{args.repeats}; compile excluded")
     print()
-    print(f"{'N':>7} {'L [m]':>7} {'K':>4} {'compile s':>9} {'ms/step':>9} {'spread':>13} "
-          f"{'particle-steps/s':>17}")
-    ns, per_steps = [], []
+    print(f"{'integrator':>19} {'N':>7} {'L [m]':>7} {'K':>4} {'compile s':>9} {'ms/step':>9} "
+          f"{'spread':>13} {'particle-steps/s':>17} {'per evaluation':>15}")
+    ns, per_steps = {}, {}
     for target in args.sizes:
-        scene = make_scene(target)
-        n = scene.n_particles
-        per_step, all_t, cfg, compile_s = time_steps(
-            scene, blocks=args.blocks, chunks=args.chunks, repeats=args.repeats
-        )
-        ns.append(n)
-        per_steps.append(per_step)
-        spread = f"{1e3 * all_t.min():.2f}-{1e3 * all_t.max():.2f}"
-        print(f"{n:>7d} {float(scene.params.length):>7.3f} {cfg.max_neighbors:>4d} "
-              f"{compile_s:>9.1f} {1e3 * per_step:>9.3f} {spread:>13} {n / per_step:>17.3e}",
-              flush=True)
-    if len(ns) >= 2:
-        slope, _ = np.polyfit(np.log(ns), np.log(per_steps), 1)
-        print(f"\ncost per step ~ N^{slope:.3f} (log-log least squares over {len(ns)} sizes; "
-              "1 = linear)")
+        for integrator in args.integrators:  # side by side at each size: the load is shared
+            scene = make_scene(target, integrator)
+            n = scene.n_particles
+            per_step, all_t, cfg, compile_s = time_steps(
+                scene, blocks=args.blocks, chunks=args.chunks, repeats=args.repeats
+            )
+            ns.setdefault(integrator, []).append(n)
+            per_steps.setdefault(integrator, []).append(per_step)
+            spread = f"{1e3 * all_t.min():.2f}-{1e3 * all_t.max():.2f}"
+            print(f"{integrator:>19} {n:>7d} {float(scene.params.length):>7.3f} "
+                  f"{cfg.max_neighbors:>4d} {compile_s:>9.1f} {1e3 * per_step:>9.3f} "
+                  f"{spread:>13} {n / per_step:>17.3e} "
+                  f"{EVALUATIONS[integrator] * n / per_step:>15.3e}", flush=True)
+    for integrator, sizes in ns.items():
+        if len(sizes) >= 2:
+            slope, _ = np.polyfit(np.log(sizes), np.log(per_steps[integrator]), 1)
+            print(f"\n{integrator}: cost per step ~ N^{slope:.3f} (log-log least squares over"
+                  f" {len(sizes)} sizes; 1 = linear)")
 
     scene = make_scene(args.pieces_size)
     t_build, t_rates, kmax = time_pieces(scene, scene.cfg, args.repeats)

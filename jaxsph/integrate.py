@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from jaxsph import neighbors, status
-from jaxsph.physics.rates import Rates, compute_rates, shepard_density
+from jaxsph.physics.rates import Rates, compute_rates, drift_rates, shepard_density
 from jaxsph.state import BED, FLUID, Config, Params, State, Tags
 
 
@@ -85,29 +85,61 @@ def unstable_flags(state: State, tags: Tags, cfg: Config):
 
 
 def make_step(cfg: Config):
-    """Returns step(state, tags, nbrs, params, t_left) -> (state, dt, rates).
+    """Returns step(state, tags, nbrs, params, t_left, last) -> (state, dt, rates).
 
-    One Monaghan (1989) predictor-corrector step, two evaluations of the rates:
-    phi* = phi^n + dt/2 F(phi^n);  phi** = phi^n + dt/2 F(phi*);  phi^{n+1} = 2 phi** - phi^n.
-    The time step comes from the first evaluation (CFL) or is cfg.dt, and is clipped to t_left.
+    cfg.integrator == "predictor-corrector" (the spec's scheme; `last` is unused): one Monaghan
+    (1989) step, two evaluations of the rates,
+        phi* = phi^n + dt/2 F(phi^n);  phi** = phi^n + dt/2 F(phi*);  phi^{n+1} = 2 phi** - phi^n,
+    the time step from the first evaluation (CFL) or cfg.dt.
+
+    cfg.integrator == "leapfrog": kick-drift-kick (Stormer-Verlet) with one evaluation per step;
+    `last` holds the acceleration a^n of the state the step starts from (the previous step's
+    evaluation):
+        u' = u^n + dt/2 a^n;  x^{n+1} = x^n + dt u';  rho^{n+1} = rho^n + dt drho(x^{n+1}, u');
+        a^{n+1} = a(x^{n+1}, u', rho^{n+1});  u^{n+1} = u' + dt/2 a^{n+1},
+    one evaluation (`physics.rates.drift_rates`) giving drho and a^{n+1}. Density drifts with
+    position, staggered against velocity; kicking density like velocity (both from the same
+    rates) integrates the acoustic oscillation by explicit Euler and blows up within a few
+    hundred steps (measured: a still tank at C = 0.25). The velocity-dependent forces
+    (viscosity, SPS stress, drag) are evaluated with the half-step velocity u', the usual
+    compromise of one-evaluation SPH integrators; the CFL step comes from a^n.
+
+    Either way dt is clipped to t_left, and the returned rates are the step's last evaluation.
     """
 
-    def step(state: State, tags: Tags, nbrs, params: Params, t_left):
-        moving = (tags.kind == FLUID) & tags.active
-        evolving = ((tags.kind == FLUID) | (tags.kind == BED)) & tags.active
-        r0 = compute_rates(state, tags, nbrs, params, cfg)
+    def time_step(state, tags, rates, params, t_left):
         if cfg.dt is None:
-            dt = cfl_time_step(state, tags, r0, params, cfg)
+            dt = cfl_time_step(state, tags, rates, params, cfg)
         else:
             dt = jnp.asarray(cfg.dt, state.rho.dtype)
-        dt = jnp.clip(dt, 0.0, t_left)
+        return jnp.clip(dt, 0.0, t_left)
+
+    def masks(tags):
+        moving = (tags.kind == FLUID) & tags.active
+        evolving = ((tags.kind == FLUID) | (tags.kind == BED)) & tags.active
+        return moving, evolving
+
+    def predictor_corrector(state: State, tags: Tags, nbrs, params: Params, t_left, last=None):
+        moving, evolving = masks(tags)
+        r0 = compute_rates(state, tags, nbrs, params, cfg)
+        dt = time_step(state, tags, r0, params, t_left)
         half = _advance(state, state, r0, moving, evolving, 0.5 * dt)
         r1 = compute_rates(half, tags, nbrs, params, cfg)
         mid = _advance(half, state, r1, moving, evolving, 0.5 * dt)
         new = State(*(2.0 * m - s for m, s in zip(mid, state, strict=True)))
         return _wrap(new, params, cfg), dt, r1
 
-    return step
+    def leapfrog(state: State, tags: Tags, nbrs, params: Params, t_left, last=None):
+        moving, _ = masks(tags)
+        dt = time_step(state, tags, last, params, t_left)
+        vel = jnp.where(moving[:, None], state.vel + 0.5 * dt * last.acc, state.vel)
+        pos = jnp.where(moving[:, None], state.pos + dt * vel, state.pos)
+        drift = _wrap(State(pos, vel, state.rho), params, cfg)
+        rho, r1 = drift_rates(drift, tags, nbrs, params, cfg, dt)
+        vel = jnp.where(moving[:, None], vel + 0.5 * dt * r1.acc, vel)
+        return drift._replace(vel=vel, rho=rho), dt, r1
+
+    return leapfrog if cfg.integrator == "leapfrog" else predictor_corrector
 
 
 class Observer(NamedTuple):
@@ -146,12 +178,19 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
     m = cfg.rebuild_every
     subs = cfg.shepard_every // m
 
+    leapfrog = cfg.integrator == "leapfrog"
+    if leapfrog and boundary is not None:
+        raise ValueError("the leapfrog integrator carries each particle's last rates from step to"
+                         " step, which open boundaries invalidate when they move particles; use"
+                         " integrator='predictor-corrector' with inflow/outflow ends")
+
     def one_step(nbrs, params):
-        def body(c: Carry, _):
+        def body(cl, _):
+            c, last = cl
             tags = c.tags
             alive = (c.flags & status.UNSTABLE) == 0
             t_left = jnp.where(alive, c.t_left - c.elapsed, 0.0)
-            new, dt, rates = step(c.state, tags, nbrs, params, t_left)
+            new, dt, rates = step(c.state, tags, nbrs, params, t_left, last)
             new_tags, bflags, placed = tags, jnp.zeros((), jnp.int32), c.placed
             if boundary is not None:
                 new, new_tags, bflags, moved = boundary.apply(new, tags, params, dt)
@@ -160,11 +199,13 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
             failed_now = alive & (bad != 0)
             new = jax.tree.map(lambda a, b: jnp.where(failed_now, a, b), c.state, new)
             new_tags = jax.tree.map(lambda a, b: jnp.where(failed_now, a, b), tags, new_tags)
+            if leapfrog:  # the rates of the state carried on (the last good one if this failed)
+                last = jax.tree.map(lambda a, b: jnp.where(failed_now, a, b), last, rates)
             dt = jnp.where(failed_now, 0.0, dt)
             accum = c.accum
             if observer is not None:
                 accum = observer.update(accum, new, new_tags, params, rates, dt, t_left)
-            return c._replace(
+            return (c._replace(
                 state=new,
                 tags=new_tags,
                 placed=placed,
@@ -173,40 +214,55 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
                 steps=c.steps + (dt > 0).astype(jnp.int32),
                 fail_elapsed=jnp.where(failed_now, c.elapsed, c.fail_elapsed),
                 accum=accum,
-            ), None
+            ), last), None
 
         return body
 
-    def sub_block(c: Carry, sub_index, params):
+    def sub_block(cl, sub_index, params):
+        c, last = cl
         nbrs = neighbors.build(c.state.pos, c.tags.active, params.length, cfg)
         c = c._replace(placed=jnp.zeros_like(c.placed))
-        c, _ = lax.scan(one_step(nbrs, params), c, None, length=m)
+        (c, last), _ = lax.scan(one_step(nbrs, params), (c, last), None, length=m)
         keep = c.tags.active & ~c.placed
         flags = c.flags | nbrs.flags | neighbors.skin_flag(c.state.pos, nbrs, keep, params.length,
                                                            cfg)
-        # Shepard filter with this (still valid) list at the end of each block; computed every
-        # sub-block and selected, so that the body has no data-dependent branch under vmap.
-        rho_f = shepard_density(c.state, c.tags, nbrs, params, cfg)
+        # Shepard filter with this (still valid) list at the end of each block. The branch index
+        # is the scan's own counter, the same for every member of a vmapped batch, so the cond
+        # stays a branch under vmap and the filter costs one density sum per block, not per
+        # sub-block.
         alive = (c.flags & status.UNSTABLE) == 0
-        rho = jnp.where((sub_index == subs - 1) & alive, rho_f, c.state.rho)
+
+        def shepard(state):
+            rho_f = shepard_density(state, c.tags, nbrs, params, cfg)
+            return jnp.where(alive, rho_f, state.rho)
+
+        rho = lax.cond(sub_index == subs - 1, shepard, lambda state: state.rho, c.state)
         return c._replace(
             state=c.state._replace(rho=rho),
             flags=flags,
             max_count=jnp.maximum(c.max_count, nbrs.max_count),
             max_cell=jnp.maximum(c.max_cell, nbrs.max_cell),
-        )
+        ), last
 
     block_fn = jax.checkpoint(sub_block) if remat else sub_block
 
+    def first_rates(c: Carry, params):
+        """The leapfrog's F^n at the chunk's start (one extra evaluation per chunk, so that the
+        carry between chunks keeps its structure); None for the predictor-corrector."""
+        if not leapfrog:
+            return None
+        nbrs = neighbors.build(c.state.pos, c.tags.active, params.length, cfg)
+        return compute_rates(c.state, c.tags, nbrs, params, cfg)
+
     def chunk(c: Carry, params: Params) -> Carry:
-        def body(c, k):
-            return block_fn(c, k % subs, params), None
+        def body(cl, k):
+            return block_fn(cl, k % subs, params), None
 
         zero_i = jnp.zeros((), jnp.int32)
         c = c._replace(
             elapsed=jnp.zeros_like(c.elapsed), steps=zero_i, max_count=zero_i, max_cell=zero_i
         )
-        c, _ = lax.scan(body, c, jnp.arange(n_blocks * subs))
+        (c, _), _ = lax.scan(body, (c, first_rates(c, params)), jnp.arange(n_blocks * subs))
         return c
 
     return chunk

@@ -131,6 +131,9 @@ def make_params(
     )
 
 
+INTEGRATORS = ("predictor-corrector", "leapfrog")
+
+
 @dataclasses.dataclass(frozen=True)
 class Config:
     """Static configuration: shapes, code paths and numerical constants.
@@ -158,6 +161,9 @@ class Config:
       h_factor: h / d_p.
       eta2_factor: eta^2 / h^2 in the laminar viscosity.
       density_bound: a run whose |rho / rho0 - 1| exceeds this is flagged unstable.
+      integrator: "predictor-corrector" (the spec's Monaghan 1989 scheme, two evaluations of
+        the rates per step) or "leapfrog" (kick-drift-kick, one evaluation per step: about twice
+        the steps per second; see `integrate.make_step` and benchmarks/stability_map.py).
     """
 
     dp: float
@@ -181,9 +187,13 @@ class Config:
     h_factor: float = 1.2
     eta2_factor: float = 0.01
     density_bound: float = 0.05
+    integrator: str = "predictor-corrector"
 
     def __post_init__(self):
         check_turbulence_model(self.turbulence)
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"unknown integrator {self.integrator!r}; expected one of"
+                             f" {', '.join(INTEGRATORS)}")
         if self.shepard_every % self.rebuild_every:
             raise ValueError(
                 f"rebuild_every = {self.rebuild_every} must divide shepard_every = "

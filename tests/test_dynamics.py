@@ -52,8 +52,9 @@ def test_momentum_is_conserved_in_a_free_periodic_slab():
     assert np.abs(np.asarray(res.state.vel) - vel).max() > 1e-3
 
 
-def test_still_tank_stays_at_rest_with_hydrostatic_pressure():
-    scene = jaxsph.channel(**{**SMALL, "slope": 0.0})
+@pytest.mark.parametrize("integrator", ["predictor-corrector", "leapfrog"])
+def test_still_tank_stays_at_rest_with_hydrostatic_pressure(integrator):
+    scene = jaxsph.channel(**{**SMALL, "slope": 0.0}, integrator=integrator)
     res = jaxsph.simulate(scene, duration=0.2)
     assert res.flags == 0
     fl = _fluid(scene)
@@ -75,10 +76,11 @@ def test_still_tank_stays_at_rest_with_hydrostatic_pressure():
     assert np.abs(p - ref)[below_top].max() < RHO0 * 9.81 * dz
 
 
-def test_laminar_poiseuille_flow_reaches_the_parabola():
+@pytest.mark.parametrize("integrator", ["predictor-corrector", "leapfrog"])
+def test_laminar_poiseuille_flow_reaches_the_parabola(integrator):
     width, force, nu = 0.01, 0.8, 1e-3  # u_max = f D^2 / (8 nu) = 1 cm/s, Re = 0.1
     scene = jaxsph.poiseuille(width=width, dp=0.001, length=0.01, body_force=force, nu=nu,
-                              sound_speed=0.1)
+                              sound_speed=0.1, integrator=integrator)
     # 15 viscous decay times D^2 / (pi^2 nu) = 0.01 s: the start-up transient is gone
     res = jaxsph.simulate(scene, duration=0.15)
     assert res.flags == 0
@@ -87,7 +89,7 @@ def test_laminar_poiseuille_flow_reaches_the_parabola():
     u = np.asarray(res.state.vel)[fl, 0]
     exact = force * z * (width - z) / (2 * nu)
     err = np.abs(u - exact).max() / exact.max()
-    # measured 1.4 % with 9 fluid rows between the dummy walls (d_p = D / 10)
+    # measured 1.4 % with 9 fluid rows between the dummy walls (d_p = D / 10), either integrator
     assert err < 0.02, err
     assert np.abs(np.asarray(res.state.vel)[fl, 1]).max() < 1e-3 * exact.max()
 

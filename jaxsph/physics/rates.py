@@ -76,7 +76,23 @@ def velocity_gradient(vel, volume, pairs: Pairs):
 
 
 def compute_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config):
-    """Evaluates Eqs. 16 and 17 for every particle.
+    """Evaluates Eqs. 16 and 17 for every particle (see `_rates`)."""
+    return _rates(state, tags, nbrs, params, cfg, None)[1]
+
+
+def drift_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config, dt):
+    """One evaluation that also advances the density: rho' = rho + dt drho (fluid and bed), drho
+    from this state's velocity gradient (pass 1), and the momentum equation evaluated with rho'
+    (pass 2). Returns (rho', rates). This staggers density against velocity as the leapfrog
+    integrator needs: density drifts with the half-step velocity like a position, so the
+    acoustic (density-velocity) oscillation is integrated by the Stormer-Verlet scheme, which
+    is stable, instead of by simultaneous explicit updates, which amplify it.
+    """
+    return _rates(state, tags, nbrs, params, cfg, dt)
+
+
+def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config, dt):
+    """Evaluates Eqs. 16 and 17 for every particle; with dt, also advances the density (above).
 
     Fluid particles get the full momentum equation; bed (dummy) particles get only the continuity
     equation (their velocity is zero and fixed) and carry no SPS stress (the spec's **Choice**);
@@ -95,6 +111,8 @@ def compute_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, 
     # pass 1: velocity gradient -> continuity and SPS stress
     grad_u, du, dw = velocity_gradient(vel, m / rho, pairs)
     drho = jnp.where(fluid | solid, -rho * (grad_u[:, 0] + grad_u[:, 3]), 0.0)
+    if dt is not None:
+        rho = rho + dt * drho  # drho is zero where the density does not evolve
     strain = turbulence.strain_rate_magnitude(*grad_u.T)
     nu_t = turbulence.eddy_viscosity(
         cfg.turbulence, strain, pos[:, 1], depth=params.depth, dp=cfg.dp,
@@ -132,7 +150,7 @@ def compute_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, 
         drag = jnp.zeros_like(vel)
     drag = jnp.where(fluid[:, None], drag, 0.0)
     acc = jnp.where(fluid[:, None], acc + drag, 0.0)
-    return Rates(drho=drho, acc=acc, nu_t=nu_t, grad_u=grad_u, tau=tau, drag=drag)
+    return rho, Rates(drho=drho, acc=acc, nu_t=nu_t, grad_u=grad_u, tau=tau, drag=drag)
 
 
 def shepard_density(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config):
