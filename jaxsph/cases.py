@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import functools
+import json
 from importlib import resources
 
 import numpy as np
@@ -58,3 +59,14 @@ def get_case(test_id: str) -> FlumeCase:
         if c.test_id.upper() == str(test_id).upper():
             return c
     raise ValueError(f"unknown test id {test_id!r}; expected one of {', '.join(case_ids())}")
+
+
+def calibrated_rd(test_id: str) -> float | None:
+    """R_d of a flume test from the shipped default calibration (`jaxsph/data/calibrated.json`,
+    written by the default `jaxsph calibrate`), or None if it has none for this test."""
+    path = resources.files("jaxsph").joinpath("data/calibrated.json")
+    if not path.is_file():
+        return None
+    table = json.loads(path.read_text()).get("R_d", {})
+    key = get_case(test_id).test_id
+    return float(table[key]) if key in table else None

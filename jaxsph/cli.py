@@ -7,7 +7,6 @@ Exit codes: 0 success; 2 bad input (the message says what to change); 3 the run 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
@@ -181,14 +180,14 @@ def _print_table(rows, name):
 
 
 def _default_rd(test_id, rd, args):
+    from jaxsph import cases
+
     if rd is not None:
         return rd
-    path = os.path.join(os.path.dirname(__file__), "data", "calibrated.json")
-    if os.path.exists(path):
-        with open(path) as f:
-            table = json.load(f)
-        if test_id in table.get("R_d", {}):
-            return float(table["R_d"][test_id])
+    if test_id is not None:
+        stored = cases.calibrated_rd(test_id)
+        if stored is not None:
+            return stored
     return args.sphere_diameter / 2
 
 
