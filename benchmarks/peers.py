@@ -352,6 +352,10 @@ def main(argv=None):
                     help="jaxsph chunks of 30 steps per repeat")
     ap.add_argument("--threads", type=int, default=2, help="OpenMP threads of PySPH")
     ap.add_argument("--out", type=Path, default=RESULTS, help="folder of peers.csv, peers.md")
+    ap.add_argument("--wait-load", type=float, default=0.0,
+                    help="before the runs, wait until the 1-minute load average is below this "
+                         "(0: don't wait), at most --wait-max-s seconds")
+    ap.add_argument("--wait-max-s", type=float, default=600.0)
     args = ap.parse_args(argv)
 
     started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
@@ -381,6 +385,10 @@ def main(argv=None):
     for f in failures:
         print(f"--- {f['label']}: {f['error']}", flush=True)
 
+    deadline = time.monotonic() + args.wait_max_s
+    while args.wait_load > 0 and load() >= args.wait_load and time.monotonic() < deadline:
+        print(f"load {load():.2f} >= {args.wait_load}; waiting ...", flush=True)
+        time.sleep(20)
     uptime_before = uptime()
     results = [run_driver(label, cmd, env) for _, label, cmd, env in cases(args, pythons)]
     uptime_after = uptime()

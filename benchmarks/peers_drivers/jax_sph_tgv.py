@@ -34,6 +34,7 @@ def main(argv=None):
     ap.add_argument("--nx", type=int, default=100, help="particles per side (N = nx^2)")
     ap.add_argument("--steps", type=int, default=100, help="steps per timed repeat")
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats, median reported")
+    ap.add_argument("--warmup", type=int, default=5, help="untimed steps after compiling")
     ap.add_argument("--dtype", choices=["float32", "float64"], default="float32")
     ap.add_argument("--h-factor", type=float, default=1.2, help="h / d_p")
     args = ap.parse_args(argv)
@@ -99,8 +100,8 @@ def main(argv=None):
     state, neighbors = advance(0.0, state, neighbors)  # compile + initial accelerations
     traced_calls = calls["forward"]
     # The first steps' outputs differ in type from their inputs (fresh list, Python-float dt), so
-    # the step is traced again: warm-up steps, not timed, until the traces stop.
-    for _ in range(3):
+    # the step is traced again: warm-up steps, not timed, until the traces stop and beyond.
+    for _ in range(3 + args.warmup):
         state, neighbors = advance(dt, state, neighbors)
     jax.block_until_ready(state["u"])
     compile_s = time.perf_counter() - t0
