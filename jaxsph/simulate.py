@@ -79,13 +79,39 @@ def grow(cfg: Config, carry: Carry, flags: int) -> Config:
             changes["rebuild_every"] = divisors[-1]
         else:
             changes["skin"] = cfg.skin * 1.5
-    if flags & status.BUFFER_EXHAUSTED:
-        raise RuntimeError("inflow buffer exhausted: no free slot for a new inflow particle; "
-                           "rebuild the open channel with more spare slots (spare=...)")
+    if flags & status.BUFFER_EXHAUSTED:  # more slots: the host pads the carry to match
+        changes["capacity"] = cfg.capacity + max(16, cfg.capacity // 8)
     if flags & status.PROBE_OVERFLOW:
         raise RuntimeError("the inlet probes' pre-selection overflowed; rebuild the open channel "
                            "with a larger probe capacity")
     return cfg.replace(**changes)
+
+
+def pad_slots(carry: Carry, old: int, new: int, batched: bool) -> Carry:
+    """The carry with `new - old` inactive slots appended (after a BUFFER_EXHAUSTED regrowth).
+
+    Every per-slot array (its slot axis has length `old`: axis 0, or 1 in a batch) is padded:
+    positions and velocities with zeros, densities with rho0, kinds with OUTFLOW and the active
+    mask with False; an observer's per-slot arrays alike.
+    """
+    from jaxsph.state import OUTFLOW, RHO0
+
+    axis = 1 if batched else 0
+
+    def pad(a, fill=None):
+        if not hasattr(a, "ndim") or a.ndim <= axis or a.shape[axis] != old:
+            return a
+        widths = [(0, 0)] * a.ndim
+        widths[axis] = (0, new - old)
+        if fill is None:
+            fill = False if a.dtype == bool else (OUTFLOW if a.dtype.kind == "i" else 0)
+        return jax.numpy.pad(a, widths, constant_values=fill)
+
+    state = carry.state
+    state = state._replace(pos=pad(state.pos, 0.0), vel=pad(state.vel, 0.0),
+                           rho=pad(state.rho, RHO0))
+    return carry._replace(state=state, tags=jax.tree.map(pad, carry.tags),
+                          placed=pad(carry.placed, False), accum=jax.tree.map(pad, carry.accum))
 
 
 def simulate(
@@ -173,7 +199,11 @@ def simulate(
                                    f"{status.describe(cap)}. Particles that keep clumping "
                                    "usually mean the run is unstable: try a smaller --cfl or a "
                                    "larger --sound-speed")
-            cfg = grow(cfg, new, cap)
+            grown = grow(cfg, new, cap)
+            if grown.capacity != cfg.capacity:  # more slots: pad the chunk's start to match
+                carry = pad_slots(carry, cfg.capacity, grown.capacity, batched)
+                tags = carry.tags
+            cfg = grown
             continue  # rerun the same chunk from its start with the larger configuration
         elapsed = np.asarray(new.elapsed, np.float64)
         new_fail = ((flags & status.UNSTABLE) != 0) & ((flags_all & status.UNSTABLE) == 0)

@@ -260,3 +260,35 @@ def test_flow_is_uniform_to_half_a_percent_over_four_seconds(long_run):
     scene, res = long_run
     prof = dg.profiles(res.accum["inner"]["inner"], scene.params)
     assert dg.uniformity(prof["station_u"]) < 0.005, prof["station_u"]
+
+
+def test_exhausted_buffer_slots_are_grown_and_the_chunk_rerun_without_losing_the_run():
+    """No free slot at the start: the first spawn overflows, the host appends inactive slots
+    (simulate.pad_slots) and reruns the chunk, so the run equals one that had the room from the
+    start (both use the grown capacity, hence one compiled program; measured bit-identical)."""
+    from jaxsph.simulate import pad_slots
+
+    h, s0 = SMALL["depth"], SMALL["slope"]
+    u_star = np.sqrt(9.81 * h * s0)
+    ks = dg.log_law_reconstruction(depth=h, u_star=u_star, bulk_velocity=0.2712)
+    scene = open_channel(**SMALL, velocity=lambda z: np.maximum(dg.log_law(z, u_star, ks), 0.0),
+                         dtype=jnp.float32, sound_speed=10.0)
+    n = scene.n_particles
+    full = dataclasses.replace(scene, state=jax.tree.map(lambda a: a[:n], scene.state),
+                               tags=jax.tree.map(lambda a: a[:n], scene.tags),
+                               cfg=scene.cfg.replace(capacity=n))
+    res = jaxsph.simulate(full, duration=0.03, observer=FluxObserver(), blocks_per_chunk=4)
+    assert res.regrowths >= 1 and res.cfg.capacity > n
+    assert int(res.flags) == 0, status.describe(int(res.flags))
+    balance = flux_balance(res)
+    assert int(balance["n_in"]) > 0  # spawns happened, in the slots that were added
+    n_fluid = int(np.sum(np.asarray(res.tags.active) & (np.asarray(res.tags.kind) == FLUID)))
+    assert int(balance["n_in"]) - int(balance["n_out"]) == n_fluid - scene.n_fluid
+    # the same run with the room from the start
+    carry = jaxsph.init_carry(full.state, full.tags, full.params, 0.03, observer=FluxObserver())
+    padded = pad_slots(carry, n, res.cfg.capacity, batched=False)
+    roomy = dataclasses.replace(full, state=padded.state, tags=padded.tags, cfg=res.cfg)
+    ref = jaxsph.simulate(roomy, duration=0.03, observer=FluxObserver(), blocks_per_chunk=4)
+    assert ref.regrowths == 0
+    np.testing.assert_array_equal(np.asarray(res.state.vel), np.asarray(ref.state.vel))
+    np.testing.assert_array_equal(np.asarray(res.tags.active), np.asarray(ref.tags.active))

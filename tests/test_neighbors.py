@@ -175,6 +175,29 @@ def test_regrown_run_ends_in_the_same_state_as_an_ample_run(regrown_and_ample_ru
     np.testing.assert_allclose(short.state.rho, ample.state.rho, rtol=0, atol=1e-9)  # kg/m^3
 
 
+def test_a_regrowth_that_never_ends_is_reported_as_a_likely_instability(regrown_and_ample_runs):
+    from jaxsph.simulate import CapacityRunawayError
+
+    sc, _, _ = regrown_and_ample_runs
+    with pytest.raises(CapacityRunawayError, match="unstable"):
+        jaxsph.simulate(sc.with_cfg(cell_capacity=3, max_neighbors=8), duration=DURATION,
+                        blocks_per_chunk=1, max_regrowths=0)
+
+
+def test_the_command_line_exits_3_on_a_capacity_runaway(monkeypatch, capsys):
+    import jaxsph.runner
+    from jaxsph.cli import EXIT_UNSTABLE, main
+    from jaxsph.simulate import CapacityRunawayError
+
+    def runaway(*args, **kwargs):
+        raise CapacityRunawayError("capacity still short after 8 regrowths: cell overflow")
+
+    monkeypatch.setattr(jaxsph.runner, "simulate", runaway)
+    assert main(["run", "S004H40", "--time", "0.01", "--quiet", "--no-figures",
+                 "--out", "/dev/null"]) == EXIT_UNSTABLE == 3
+    assert "the run became unstable" in capsys.readouterr().err
+
+
 def _displaced(scene, shift):
     pos = np.asarray(scene.state.pos).copy() + np.asarray(shift)
     pos[:, 0] = np.mod(pos[:, 0], float(scene.params.length))
