@@ -1,0 +1,486 @@
+"""Speed against accuracy: every model level at several resolutions, on the flume tests.
+
+    python benchmarks/speed_accuracy.py --levels continuum,lattice --dps 0.005,0.004,0.003,0.002
+    python benchmarks/speed_accuracy.py --levels 2d-periodic --tests S004H40 \
+        --dps 0.005,0.004,0.003 --time 8 --length 2 --append
+    python benchmarks/speed_accuracy.py --report          # chart + table from what was measured
+
+Each (level, d_p, L/H) configuration runs in its own Python process (so that its wall time, its
+compilations and its peak memory are its own) on the tests given, all tests of one configuration
+as one vmapped batch, every test at the R_d of `jaxsph/data/calibrated.json` (the default
+calibration). Recorded per test: the wall time (compilation included: that is what a user waits
+for), particle-steps, the process's peak resident memory, the depth-mean velocity U, its error
+against the measured U, the velocity MAE against the test's log-law reconstruction (not a
+measured profile: the only public measurement is U), and a linearised calibrated R_d,
+
+    R_cal = R_d + (U_meas - U_model) / (dU/dR_d),
+
+with dU/dR_d the lattice column's exact implicit derivative at the same d_p (a linearisation: a
+full 2D calibration of twelve tests is beyond this CPU). The 2D runs start from the lattice
+column's steady profile at the same d_p and R_d, run --time seconds and average the last
+--window seconds; the spec's 2 % steady test on successive --window windows is recorded.
+
+Levels: continuum (finite-volume column), lattice (SPH lattice column), 2d-periodic (the particle
+solver, periodic ends, domain length --length x H), 2d-inflow-outflow (open ends, one test per
+process). Rows go to speed_accuracy.csv under --out (--append adds to it); --report draws
+speed_accuracy.png (error against cost, Pareto front marked) and writes the aggregate table
+speed_accuracy_summary.csv and the error bounds of `--fidelity auto` (jaxsph/data/fidelity.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+LEVELS = ("continuum", "lattice", "2d-periodic", "2d-inflow-outflow")
+FIELDS = ("test_id", "level", "dp", "length_over_h", "sim_time", "wall_s", "cpu_s", "particles",
+          "particle_steps", "peak_rss_mb", "rd", "U_model", "U_data", "U_rel_error", "mae",
+          "mae_rel", "dudrd", "rd_cal", "steady", "status")
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process so far (user + system): the cost measure that the shared,
+    noisy machine disturbs least (wall time is recorded too)."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def _column_sensitivity(specs, dp):
+    """dU/dR_d of the lattice column per test (exact implicit derivative) and its U."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxsph import columns
+    from jaxsph.state import make_params
+
+    cfg = columns.ColumnConfig(model="lattice", dp=dp, max_depth=max(s.depth for s in specs))
+    base = make_params(rd=[s.rd for s in specs], slope=[s.slope for s in specs],
+                       depth=[s.depth for s in specs], length=[4 * s.depth for s in specs],
+                       mass=np.ones(len(specs)), sphere_diameter=0.024,
+                       body_force=np.zeros((len(specs), 2)))
+
+    def ubar(rd):
+        prof = columns.steady_profile(base._replace(rd=rd), cfg)
+        return columns.depth_mean_velocity(prof)
+
+    rd = jnp.asarray(base.rd)
+    u, vjp = jax.vjp(ubar, rd)
+    (g,) = vjp(jnp.ones_like(u))  # members are independent: the VJP of ones is the diagonal
+    return np.asarray(g, float)
+
+
+def _accuracy(spec, z, u):
+    """U error, MAE and relative MAE of a model profile against the test's reconstruction."""
+    from calibration.data import reconstruction
+
+    ref = reconstruction(spec.test_id)
+    ok = np.isfinite(u)
+    u_at = np.interp(ref.z, np.asarray(z)[ok], np.asarray(u)[ok])
+    mae = float(np.mean(np.abs(u_at - ref.u)))
+    return mae, mae / spec.bulk_velocity
+
+
+def _run_columns(level, specs, dp):
+    from jaxsph.runner import run_columns
+
+    t0 = time.perf_counter()
+    res = run_columns(specs, model=level, dp=dp)
+    wall = time.perf_counter() - t0
+    p = res["profiles"]
+    rows = []
+    for i, (s, summ) in enumerate(zip(specs, res["summaries"], strict=True)):
+        m = p["mask"][i].astype(bool)
+        mae, mae_rel = _accuracy(s, p["z"][i][m], p["u"][i][m])
+        rows.append({"U_model": summ["U_model"], "mae": mae, "mae_rel": mae_rel,
+                     "steady": summ["steady"], "status": summ["status"],
+                     "particles": int(m.sum()), "particle_steps": 0, "wall_s": wall / len(specs),
+                     "sim_time": 0.0})
+    return rows
+
+
+def _run_2d(level, specs, dp, duration, window, length_factor):
+    from jaxsph import diagnostics, status
+    from jaxsph.batch import stack
+    from jaxsph.diagnostics import ProfileObserver
+    from jaxsph.runner import initial_velocity
+    from jaxsph.scenes import channel
+    from jaxsph.simulate import simulate
+
+    hmax = max(s.depth for s in specs)
+    scenes = []
+    for s in specs:
+        vel = initial_velocity(s, "column", dp=dp, sphere_diameter=0.024,
+                               turbulence="mixing-length")
+        if level == "2d-inflow-outflow":
+            from jaxsph.boundaries import open_channel
+
+            if len(specs) > 1:
+                raise ValueError("2d-inflow-outflow runs one test per process")
+            scenes.append(open_channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
+                                       sphere_diameter=0.024, velocity=vel))
+        else:
+            scenes.append(channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
+                                  length=length_factor * s.depth,
+                                  length_max=length_factor * hmax, depth_max=hmax, velocity=vel))
+    batch = scenes[0] if len(scenes) == 1 else stack(scenes)
+    obs = ProfileObserver(n_bins=int(round(1.05 * hmax / dp)), window=window)
+    log = {"t": [], "u": []}
+
+    def on_chunk(info):
+        log["t"].append(np.atleast_1d(info["time"]).copy())
+        log["u"].append(np.atleast_1d(np.asarray(diagnostics.depth_mean_velocity(
+            info["carry"].state, info["carry"].tags))))
+
+    t0 = time.perf_counter()
+    res = simulate(batch, duration=duration, observer=obs, callback=on_chunk, blocks_per_chunk=8)
+    wall = time.perf_counter() - t0
+    prof = diagnostics.profiles(res.accum, batch.params, obs)
+    t_all, u_all = np.asarray(log["t"]), np.asarray(log["u"])
+    steps = np.atleast_1d(np.asarray(res.steps))
+    flags = np.atleast_1d(np.asarray(res.flags))
+    n_active = np.atleast_1d(np.asarray(np.sum(batch.tags.active, -1)))
+    rows = []
+    for i, s in enumerate(specs):
+        u, z, cnt = np.atleast_2d(prof["u"])[i], np.atleast_2d(prof["z"])[i], \
+            np.atleast_2d(prof["count"])[i]
+        sel = np.isfinite(u) & (cnt > 0) & (z <= s.depth)
+        ubar = float(np.sum(u[sel] * cnt[sel]) / np.sum(cnt[sel]))
+        mae, mae_rel = _accuracy(s, z[sel], u[sel])
+        steady, _, _ = diagnostics.steady_state(t_all[:, i], u_all[:, i], window)
+        rows.append({"U_model": ubar, "mae": mae, "mae_rel": mae_rel, "steady": bool(steady),
+                     "status": status.describe(int(flags[i])), "particles": int(n_active[i]),
+                     "particle_steps": int(steps[i]) * int(n_active[i]),
+                     "wall_s": wall / len(specs), "sim_time": duration,
+                     "series": [t_all[:, i].tolist(), u_all[:, i].tolist()]})
+    return rows
+
+
+def child(args) -> None:
+    """One configuration: prints one JSON line per test."""
+    import jax
+
+    from jaxsph.cases import calibrated_rd
+    from jaxsph.runner import ChannelSpec
+
+    specs = [ChannelSpec.from_case(t, rd=calibrated_rd(t)) for t in args.tests]
+    level, dp = args.levels[0], args.dps[0]
+    cpu0 = _cpu_s()
+    if level in ("continuum", "lattice"):
+        rows = _run_columns(level, specs, dp)
+    else:
+        rows = _run_2d(level, specs, dp, args.time, args.window, args.length)
+    cpu = (_cpu_s() - cpu0) / len(specs)
+    dudr = _column_sensitivity(specs, dp)
+    rss = _peak_rss_mb()
+    for s, r, g in zip(specs, rows, dudr, strict=True):
+        rd_cal = s.rd + (s.bulk_velocity - r["U_model"]) / g
+        r.update({"test_id": s.test_id, "level": level, "dp": dp,
+                  "length_over_h": args.length if level == "2d-periodic" else "",
+                  "peak_rss_mb": rss, "cpu_s": cpu, "rd": s.rd, "U_data": s.bulk_velocity,
+                  "U_rel_error": (r["U_model"] - s.bulk_velocity) / s.bulk_velocity,
+                  "dudrd": float(g), "rd_cal": float(rd_cal),
+                  "backend": jax.default_backend()})
+        print("ROW " + json.dumps(r), flush=True)
+
+
+def _all_tests():
+    from jaxsph.cases import flume_cases
+
+    return [c.test_id for c in flume_cases()]
+
+
+def measure(args) -> None:
+    out_csv = os.path.join(args.out, "speed_accuracy.csv")
+    series_json = os.path.join(args.out, "speed_accuracy_series.json")
+    rows = []
+    if args.append and os.path.exists(out_csv):
+        with open(out_csv) as f:
+            rows = list(csv.DictReader(f))
+    series = {}
+    if args.append and os.path.exists(series_json):
+        with open(series_json) as f:
+            series = json.load(f)
+    from jaxsph.cases import get_case
+    from jaxsph.scenes import MIN_ROWS
+
+    for level in args.levels:
+        for dp in args.dps:
+            fine = [t for t in args.tests if round(get_case(t).depth / dp) >= MIN_ROWS]
+            for t in sorted(set(args.tests) - set(fine)):
+                print(f"  {t}: skipped at d_p = {dp} m (fewer than {MIN_ROWS} rows over H)")
+            if not fine:
+                continue
+            groups = [[t] for t in fine] if level == "2d-inflow-outflow" else [fine]
+            for tests in groups:
+                cmd = [sys.executable, __file__, "--child", "--levels", level, "--dps", str(dp),
+                       "--tests", ",".join(tests), "--time", str(args.time), "--window",
+                       str(args.window), "--length", str(args.length)]
+                print(f"[{datetime.datetime.now():%H:%M:%S}] {level} d_p = {dp} m,"
+                      f" {len(tests)} test(s)", flush=True)
+                proc = subprocess.run(cmd, capture_output=True, text=True)
+                got = [json.loads(line[4:]) for line in proc.stdout.splitlines()
+                       if line.startswith("ROW ")]
+                if proc.returncode != 0 or not got:
+                    tail = proc.stderr.strip().splitlines()[-3:]
+                    print(f"  failed (rc {proc.returncode}): {' | '.join(tail)}", flush=True)
+                    for t in tests:
+                        rows.append({"test_id": t, "level": level, "dp": dp,
+                                     "length_over_h": args.length, "status":
+                                     "failed: " + " | ".join(tail)})
+                    continue
+                for r in got:
+                    key = f"{r['test_id']}|{level}|{dp}|{r['length_over_h']}"
+                    if "series" in r:
+                        series[key] = r.pop("series")
+                    print(f"  {r['test_id']}: U = {r['U_model']:.4f} (data {r['U_data']:.4f},"
+                          f" {100 * r['U_rel_error']:+.1f} %), MAE/U {100 * r['mae_rel']:.1f} %,"
+                          f" steady {r['steady']}, {r['wall_s']:.1f} s, {r['status']}",
+                          flush=True)
+                    rows.append({k: r.get(k, "") for k in FIELDS})
+                _write(out_csv, rows)
+                with open(series_json, "w") as f:
+                    json.dump(series, f)
+
+
+def _write(path, rows):
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=FIELDS, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _num(r, k):
+    try:
+        return float(r[k])
+    except (KeyError, TypeError, ValueError):
+        return float("nan")
+
+
+def _series(series, r):
+    key = f"{r['test_id']}|{r['level']}|{r['dp']}|{r['length_over_h']}"
+    if key not in series:  # keys were written with the child's float formatting
+        key = f"{r['test_id']}|{r['level']}|{float(r['dp'])}|{r['length_over_h']}"
+    return series.get(key)
+
+
+def comparable_u(rows, series, window):
+    """U of each row for comparisons across levels: a column's steady value; for a 2D run, the
+    mean of its depth-mean velocity over the same window [T - window, T] for all 2D runs of a
+    test, T the shortest 2D run of that test (the 2D runs are not steady, so they are compared
+    at equal simulated times)."""
+    t_common = {}
+    for r in rows:
+        if r["level"].startswith("2d") and _series(series, r) is not None:
+            t_common[r["test_id"]] = min(t_common.get(r["test_id"], np.inf), _num(r, "sim_time"))
+    out = []
+    for r in rows:
+        u = _num(r, "U_model")
+        s = _series(series, r)
+        if r["level"].startswith("2d") and s is not None:
+            t, v = np.asarray(s[0]), np.asarray(s[1])
+            t_end = t_common[r["test_id"]]
+            sel = (t > t_end - window) & (t <= t_end + 1e-9)
+            u = float(np.mean(v[sel])) if sel.any() else float("nan")
+        out.append(u)
+    return out, t_common
+
+
+def summarise(rows, series=None, window=2.0):
+    """One row per (level, d_p, L/H): mean cost and errors over its tests, and each test's
+    U and R_cal differences from the finest 2D result available for that test (compared at
+    equal simulated times, see `comparable_u`)."""
+    ok = [r for r in rows if r.get("status") == "ok"]
+    u_cmp, t_common = comparable_u(ok, series or {}, window)
+    for r, u in zip(ok, u_cmp, strict=True):
+        r["U_cmp"] = u
+        if np.isfinite(u) and r["level"].startswith("2d"):  # R_cal from the equal-time U
+            g = _num(r, "dudrd")
+            if not np.isfinite(g):  # rows written before dU/dR_d was stored
+                g = (_num(r, "U_data") - _num(r, "U_model")) / (_num(r, "rd_cal") - _num(r, "rd"))
+            r["rd_cal_cmp"] = _num(r, "rd") + (_num(r, "U_data") - u) / g
+        else:
+            r["rd_cal_cmp"] = _num(r, "rd_cal")
+    finest = {}
+    for r in ok:
+        if r["level"].startswith("2d") and np.isfinite(r["U_cmp"]):
+            t = r["test_id"]
+            if t not in finest or _num(r, "dp") < _num(finest[t], "dp"):
+                finest[t] = r
+    groups = {}
+    for r in ok:
+        groups.setdefault((r["level"], _num(r, "dp"), r["length_over_h"]), []).append(r)
+    out = []
+    for (level, dp, lh), rs in sorted(groups.items(), key=lambda kv: (LEVELS.index(kv[0][0]),
+                                                                       -kv[0][1])):
+        d_u = [abs(r["U_cmp"] - finest[r["test_id"]]["U_cmp"]) / finest[r["test_id"]]["U_cmp"]
+               for r in rs if r["test_id"] in finest]
+        d_rd = [abs(r["rd_cal_cmp"] - finest[r["test_id"]]["rd_cal_cmp"])
+                for r in rs if r["test_id"] in finest]
+        out.append({
+            "level": level, "dp": dp, "length_over_h": lh, "tests": len(rs),
+            "wall_s_per_test": float(np.mean([_num(r, "wall_s") for r in rs])),
+            "cpu_s_per_test": float(np.mean([_num(r, "cpu_s") for r in rs])),
+            "particle_steps_per_test": float(np.mean([_num(r, "particle_steps") for r in rs])),
+            "peak_rss_mb": float(np.max([_num(r, "peak_rss_mb") for r in rs])),
+            "U_err_vs_data_mean": float(np.mean([abs(_num(r, "U_rel_error")) for r in rs])),
+            "mae_rel_mean": float(np.mean([_num(r, "mae_rel") for r in rs])),
+            "U_diff_vs_finest_2d_max": float(np.max(d_u)) if d_u else float("nan"),
+            "rd_cal_diff_vs_finest_2d_mm": 1e3 * float(np.max(d_rd)) if d_rd else float("nan"),
+            "vs_tests": len(d_u),
+            "steady_fraction": float(np.mean([str(r["steady"]) == "True" for r in rs])),
+        })
+    return out, finest, t_common
+
+
+def pareto(points):
+    """Indices of the points not dominated in (cost, error), both smaller-is-better."""
+    idx = []
+    for i, (c, e) in enumerate(points):
+        if not any((c2 <= c and e2 <= e) and (c2 < c or e2 < e) for c2, e2 in points):
+            idx.append(i)
+    return sorted(idx, key=lambda i: points[i][0])
+
+
+def report(args) -> None:
+    with open(os.path.join(args.out, "speed_accuracy.csv")) as f:
+        rows = list(csv.DictReader(f))
+    series_path = os.path.join(args.out, "speed_accuracy_series.json")
+    series = {}
+    if os.path.exists(series_path):
+        with open(series_path) as f:
+            series = json.load(f)
+    summary, finest, t_common = summarise(rows, series, args.window)
+    path = os.path.join(args.out, "speed_accuracy_summary.csv")
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(summary[0]))
+        w.writeheader()
+        w.writerows(summary)
+    machine = (f"{platform.machine()} CPU, {os.cpu_count()} cores"
+               if not args.machine else args.machine)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    metrics = (("U_diff_vs_finest_2d_max", "max |U - U_2D,finest| / U_2D,finest"),
+               ("mae_rel_mean", "mean velocity MAE / U (vs reconstruction)"))
+    colours = dict(zip(LEVELS, ("C0", "C1", "C2", "C3"), strict=True))
+    for a, (key, label) in zip(ax, metrics, strict=True):
+        pts = [(s["cpu_s_per_test"], s[key]) for s in summary]
+        good = [i for i, p in enumerate(pts) if np.all(np.isfinite(p))]
+        for i in good:
+            s = summary[i]
+            a.scatter(*pts[i], color=colours[s["level"]])
+            lh = f", L={s['length_over_h']}H" if s["length_over_h"] else ""
+            a.annotate(f"{s['level']} {1e3 * s['dp']:g} mm{lh}", pts[i], fontsize=7,
+                       xytext=(3, 3), textcoords="offset points")
+        front = [good[j] for j in pareto([pts[i] for i in good])]
+        a.plot([pts[i][0] for i in front], [pts[i][1] for i in front], "k--", lw=1,
+               label="Pareto front")
+        a.set_xscale("log")
+        a.set_xlabel("CPU time per test [s] (compilation included)")
+        a.set_ylabel(label)
+        a.legend(fontsize=8)
+    ref = ", ".join(f"{t}: 2D d_p {1e3 * _num(r, 'dp'):g} mm at t = {t_common[t]:g} s"
+                    for t, r in sorted(finest.items())) or "-"
+    fig.suptitle(f"speed against accuracy (reference {ref}); {machine}", fontsize=9)
+    fig.savefig(os.path.join(args.out, "speed_accuracy.png"), dpi=120, bbox_inches="tight")
+    convergence_figure(rows, series, args.out)
+    print(f"wrote {path} and speed_accuracy.png")
+    for s in summary:
+        print(json.dumps(s))
+    if args.fidelity_out:
+        bounds = [{"level": s["level"], "dp": s["dp"], "length_over_h": s["length_over_h"],
+                   "cpu_s_per_test": s["cpu_s_per_test"],
+                   "error_bound": s["U_diff_vs_finest_2d_max"], "tests": s["vs_tests"]}
+                  for s in summary if np.isfinite(s["U_diff_vs_finest_2d_max"])]
+        doc = {"source": "python benchmarks/speed_accuracy.py --report (this file is its output)",
+               "measured": f"{datetime.date.today()}, {machine}",
+               "error": "max over the measured tests of |U - U_2D,finest| / U_2D,finest,"
+                        " U the depth-mean velocity, 2D runs from the column start compared"
+                        f" over the same window of {args.window:g} s (not steady); reference: "
+                        + ref,
+               "levels": bounds}
+        with open(args.fidelity_out, "w") as f:
+            json.dump(doc, f, indent=1)
+        print(f"wrote {args.fidelity_out}")
+
+
+def convergence_figure(rows, series, out):
+    """Depth-mean velocity against time of every 2D run, with the columns' steady values."""
+    import matplotlib.pyplot as plt
+
+    tests = sorted({r["test_id"] for r in rows if r["level"].startswith("2d")})
+    if not tests:
+        return
+    fig, axes = plt.subplots(1, len(tests), figsize=(6 * len(tests), 4), squeeze=False)
+    for ax, tid in zip(axes[0], tests, strict=True):
+        for r in rows:
+            if r["test_id"] != tid or r.get("status") != "ok":
+                continue
+            s = _series(series, r)
+            lab = f"{r['level']} {1e3 * _num(r, 'dp'):g} mm"
+            if r["level"].startswith("2d") and s is not None:
+                lh = f", L = {float(r['length_over_h']):g} H" if r["length_over_h"] else ""
+                ax.plot(s[0], s[1], label=lab + lh)
+            elif r["level"] == "lattice":
+                ax.axhline(_num(r, "U_model"), ls=":", lw=1, color="grey")
+        ax.axhline(_num(next(r for r in rows if r["test_id"] == tid), "U_data"), color="k",
+                   ls="--", label="measured U")
+        ax.set_title(f"{tid}: 2D from the lattice column start (dotted: lattice columns, all"
+                     " d_p)", fontsize=9)
+        ax.set_xlabel("simulated time [s]")
+        ax.set_ylabel("depth-mean velocity [m/s]")
+        ax.legend(fontsize=7)
+    fig.savefig(os.path.join(out, "speed_accuracy_convergence.png"), dpi=120,
+                bbox_inches="tight")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--levels", default="continuum,lattice")
+    ap.add_argument("--dps", default="0.005,0.004,0.003,0.002")
+    ap.add_argument("--tests", default="all")
+    ap.add_argument("--time", type=float, default=8.0, help="2D: simulated seconds")
+    ap.add_argument("--window", type=float, default=2.0, help="2D: averaging window [s]")
+    ap.add_argument("--length", type=float, default=4.0, help="2D periodic: L / H")
+    ap.add_argument("--out", default="benchmarks/results")
+    ap.add_argument("--append", action="store_true", help="add rows to the existing CSV")
+    ap.add_argument("--report", action="store_true", help="chart and summarise the CSV")
+    ap.add_argument("--machine", default=None, help="machine description for the chart")
+    ap.add_argument("--fidelity-out", default="jaxsph/data/fidelity.json")
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    args.levels = args.levels.split(",")
+    args.dps = [float(v) for v in args.dps.split(",")]
+    bad = [v for v in args.levels if v not in LEVELS]
+    if bad:
+        ap.error(f"unknown level(s) {bad}; choose from {', '.join(LEVELS)}")
+    args.tests = _all_tests() if args.tests == "all" else args.tests.split(",")
+    os.makedirs(args.out, exist_ok=True)
+    if args.child:
+        child(args)
+    elif args.report:
+        report(args)
+    else:
+        measure(args)
+
+
+if __name__ == "__main__":
+    main()
