@@ -43,8 +43,16 @@ def resolve_model(args) -> tuple[str, list[str]]:
     notes = []
     model = getattr(args, "model", None)
     if getattr(args, "fidelity", None) == "auto":
-        notes.append("note: --fidelity auto is not available yet; using the default model"
-                     f" level ({model or DEFAULT_MODEL})")
+        from jaxsph import fidelity
+
+        if model is not None:
+            raise BadInput(f"give either --model {model} or --fidelity auto, not both")
+        try:
+            choice = fidelity.choose(args.tolerance, dp=args.dp)
+        except fidelity.FidelityError as e:
+            raise BadInput(str(e)) from None
+        notes.append(fidelity.describe(choice))
+        model, args.dp = fidelity.CALIBRATE_NAMES[choice.level], choice.dp
     model = model or DEFAULT_MODEL
     if model == "column":
         model = "continuum"

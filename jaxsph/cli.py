@@ -56,7 +56,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="initial velocity: at rest, the log law, or the reduced column model's "
                         "steady profile (default log-law)")
     r.add_argument("--fidelity", default="sph", choices=["auto", "column", "lattice", "sph"],
-                   help="model level: 2D particles (sph, default) or a reduced 1D column model")
+                   help="model level: 2D particles (sph, default), a reduced 1D column model, or"
+                        " auto: the cheapest measured level and d_p within --tolerance")
+    r.add_argument("--tolerance", type=float, default=0.05,
+                   help="--fidelity auto: largest acceptable relative error of the depth-mean"
+                        " velocity against the finest 2D result (default 0.05)")
     r.add_argument("--out", default=None, help="HDF5 file to write (default run_<id>.h5)")
     r.add_argument("--resume", default=None, help="continue an interrupted run from its file")
     r.add_argument("--dtype", default="float32", choices=["float32", "float64"],
@@ -77,8 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--model", default=None, choices=["continuum", "column", "lattice", "sph"],
                    help="model level (default lattice: the SPH sums on a frozen lattice)")
     c.add_argument("--fidelity", default=None, choices=["auto"],
-                   help="auto: the cheapest model level good enough (not available yet: falls "
-                        "back to the default model with a note)")
+                   help="auto: the cheapest measured model level and d_p within --tolerance")
+    c.add_argument("--tolerance", type=float, default=0.05,
+                   help="--fidelity auto: largest acceptable relative error of the depth-mean"
+                        " velocity against the finest 2D result (default 0.05)")
     c.add_argument("--method", default="sweep", choices=["sweep", "gradient"],
                    help="vectorised sweep with refinement, or gradient descent (default sweep)")
     c.add_argument("--loss", default="mae", choices=["mae", "bulk"],
@@ -101,8 +107,14 @@ def _run(args) -> int:
     from jaxsph.runner import ChannelSpec, run_channels
 
     if args.fidelity == "auto":
-        raise BadInput("--fidelity auto needs the measured error bounds of the speed-accuracy "
-                       "study, which this version does not ship yet; choose column, lattice or sph")
+        from jaxsph import fidelity
+
+        try:
+            choice = fidelity.choose(args.tolerance, dp=args.dp)
+        except fidelity.FidelityError as e:
+            raise BadInput(str(e)) from None
+        print(fidelity.describe(choice))
+        args.fidelity, args.dp = fidelity.RUN_NAMES[choice.level], choice.dp
     chosen = [bool(args.all), args.test_id is not None, args.depth is not None]
     if sum(chosen) != 1:
         raise BadInput("give exactly one of: a TEST_ID (e.g. S004H50), --all, or --depth H "

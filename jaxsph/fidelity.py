@@ -1,0 +1,105 @@
+"""`--fidelity auto`: the cheapest model level and resolution whose measured error is small enough.
+
+The error bounds are measured, not assumed: `benchmarks/speed_accuracy.py --report` writes
+`jaxsph/data/fidelity.json`, one entry per (model level, d_p, L/H) with its CPU cost per test and
+its error, the largest relative difference of the depth-mean velocity from the finest 2D result
+over the tests both were run on. `choose` picks, among the entries a command can build, the
+cheapest whose error is within the user's tolerance, and says which it picked and why.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from importlib import resources
+
+# model level in the study -> the name `jaxsph run --fidelity` and `jaxsph calibrate --model` use
+RUN_NAMES = {"continuum": "column", "lattice": "lattice", "2d-periodic": "sph"}
+CALIBRATE_NAMES = {"continuum": "continuum", "lattice": "lattice", "2d-periodic": "sph"}
+BUILT_LENGTH = 4.0  # L / H of the channels that `run` and `calibrate` build
+
+
+class FidelityError(ValueError):
+    """No measured level can be chosen; the message says why and what to do."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Choice:
+    level: str  # the study's level name (continuum, lattice, 2d-periodic)
+    dp: float  # [m]
+    error_bound: float  # measured max |U - U_2D,finest| / U_2D,finest
+    cpu_s_per_test: float
+    tests: int  # tests the bound was measured on
+    reason: str
+
+
+def load(path=None) -> dict:
+    """The measured bounds (the shipped table unless `path` is given)."""
+    try:
+        if path is None:
+            text = resources.files("jaxsph").joinpath("data/fidelity.json").read_text()
+        else:
+            with open(path) as f:
+                text = f.read()
+    except FileNotFoundError:
+        raise FidelityError(
+            "no measured error bounds: run `python benchmarks/speed_accuracy.py` and"
+            " `--report` to write jaxsph/data/fidelity.json, or choose the model level yourself"
+        ) from None
+    return json.loads(text)
+
+
+def _buildable(entry) -> bool:
+    if entry["level"] not in RUN_NAMES:
+        return False
+    if entry["level"].startswith("2d"):
+        lh = entry.get("length_over_h")
+        return lh not in ("", None) and math.isclose(float(lh), BUILT_LENGTH)
+    return True
+
+
+def choose(tolerance: float, *, dp: float | None = None, table: dict | None = None) -> Choice:
+    """The cheapest buildable entry whose measured error bound is <= tolerance.
+
+    Args:
+      tolerance: the largest acceptable relative error of the depth-mean velocity against the
+        finest 2D result (e.g. 0.05).
+      dp: only entries at this d_p [m] (the user fixed it), or None for any.
+      table: the bounds (default: `load()`).
+    Raises:
+      FidelityError: bad tolerance, or no entry at this d_p.
+    """
+    if not (tolerance > 0 and math.isfinite(tolerance)):
+        raise FidelityError(f"--tolerance {tolerance} must be a positive fraction, e.g. 0.05 for"
+                            " 5 %")
+    table = load() if table is None else table
+    entries = [e for e in table["levels"] if _buildable(e)
+               and (dp is None or math.isclose(float(e["dp"]), dp, rel_tol=1e-6))]
+    if not entries:
+        where = f" at d_p = {dp} m" if dp is not None else ""
+        raise FidelityError(f"no measured model level{where} in the speed-accuracy table;"
+                            " drop --dp or choose the model level yourself")
+    meets = [e for e in entries if e["error_bound"] <= tolerance]
+    ref = table.get("error", "the finest 2D result")
+    if meets:
+        best = min(meets, key=lambda e: e["cpu_s_per_test"])
+        why = (f"the cheapest of {len(meets)} measured level(s) within the tolerance"
+               f" {100 * tolerance:g} %: measured error {100 * best['error_bound']:.2g} %"
+               f" ({best['cpu_s_per_test']:.3g} CPU-s per test, {best['tests']} test(s);"
+               f" error = {ref})")
+        if best["error_bound"] == 0:
+            why += ("; this is the reference itself, whose own discretisation error is not"
+                    " measured")
+    else:
+        best = min(entries, key=lambda e: e["error_bound"])
+        why = (f"no measured level is within the tolerance {100 * tolerance:g} %; this is the"
+               f" most accurate one measured ({100 * best['error_bound']:.2g} %; error = {ref})")
+    return Choice(level=best["level"], dp=float(best["dp"]), error_bound=best["error_bound"],
+                  cpu_s_per_test=best["cpu_s_per_test"], tests=best["tests"], reason=why)
+
+
+def describe(choice: Choice) -> str:
+    name = {"continuum": "continuum column", "lattice": "SPH lattice column",
+            "2d-periodic": "2D particle solver (periodic ends)"}[choice.level]
+    return f"fidelity auto: {name} at d_p = {1e3 * choice.dp:g} mm, {choice.reason}"
