@@ -22,8 +22,10 @@ kernel, h = 1.2 d_p, each run as that code runs natively:
 
 Each driver runs in a subprocess with its environment's python and prints one JSON line: what it
 ran (particles, kernel, h/d_p, integrator, precision, threads), the median seconds per step over
-`--repeats` timed repeats (compilation and warm-up excluded), and the force evaluations per step,
-counted at run time (jaxsph: 2 per predictor-corrector step; jax-sph and PySPH: 1). The table
+`--repeats` timed repeats (compilation and warm-up excluded), the force evaluations per step,
+counted at run time (jaxsph: 2 per predictor-corrector step; jax-sph and PySPH: 1), and a physics
+check of the run (Taylor-Green kinetic energy against exp(-16 pi^2 nu t); Poiseuille start-up
+velocity against f t), so that no code is timed on a flow that has gone wrong. The table
 gives both rates, per step and per force evaluation (particle-steps/s x evaluations per step), and
 their ratios to jaxsph's Poiseuille predictor-corrector row of the same precision.
 
@@ -242,6 +244,7 @@ def rate_rows(results: list[dict]) -> list[dict]:
             particle_steps_per_s=per_step, particle_evals_per_s=per_step * evals,
             steps_timed=r["steps"], repeats=r["repeats"], compile_s=r["compile_s"],
             load_before=r["load_before"], load_after=r["load_after"], check=r.get("check", ""),
+            check_ok=r.get("check_ok"),
         )
         ref = refs.get(r["dtype"])
         if ref is not None:
@@ -258,9 +261,14 @@ def fmt(row, key, spec):
     return "-" if v is None else format(v, spec)
 
 
+def check_word(row) -> str:
+    """'ok' when the run's physics check passed (see each driver), else 'FAILED'."""
+    return {True: "ok", False: "FAILED"}.get(row.get("check_ok"), "-")
+
+
 def print_table(rows):
     head = (f"{'run':<32} {'N':>6} {'prec':>7} {'evals':>5} {'ms/step':>8} {'p-steps/s':>10} "
-            f"{'p-evals/s':>10} {'x step':>7} {'x eval':>7} {'load':>9}")
+            f"{'p-evals/s':>10} {'x step':>7} {'x eval':>7} {'load':>9} check")
     print("\n" + head + "\n" + "-" * len(head))
     for r in rows:
         if "error" in r:
@@ -270,14 +278,14 @@ def print_table(rows):
               f"{r['force_evals_per_step']:>5.2f} {r['ms_per_step']:>8.2f} "
               f"{r['particle_steps_per_s']:>10.3e} {r['particle_evals_per_s']:>10.3e} "
               f"{fmt(r, 'ratio_per_step', '7.2f'):>7} {fmt(r, 'ratio_per_eval', '7.2f'):>7} "
-              f"{r['load_before']:>4.1f}-{r['load_after']:<4.1f}")
+              f"{r['load_before']:>4.1f}-{r['load_after']:<4.1f} {check_word(r)}")
 
 
 CSV_FIELDS = ["label", "code", "version", "workload", "n_particles", "kernel", "h_over_dp",
               "integrator", "solver", "dtype", "threads", "force_evals_per_step", "ms_per_step",
               "spread_ms", "particle_steps_per_s", "particle_evals_per_s", "ratio_per_step",
               "ratio_per_eval", "reference", "steps_timed", "repeats", "compile_s",
-              "load_before", "load_after", "check", "error"]
+              "load_before", "load_after", "check", "check_ok", "error"]
 
 
 def write_csv(rows, path):
@@ -303,11 +311,14 @@ def write_md(rows, path, *, command, mach, started, uptime_before, uptime_after)
         "repeats; compilation and warm-up excluded). Particle-evals/s multiplies by the force "
         "evaluations per step counted at run time. Ratios are to the jaxsph Poiseuille "
         "predictor-corrector row of the same precision (x step: per step; x eval: per force "
-        "evaluation).",
+        "evaluation). Check: each run's physics check (Taylor-Green: kinetic energy against "
+        "exp(-16 pi^2 nu t) within 5 %; Poiseuille start-up: core velocity against f t within "
+        "5 %; channel: mean velocity within 5 % of its start).",
         "",
         "| run | N | precision | threads | force evals / step | ms / step (spread) | "
-        "particle-steps/s | particle-evals/s | x jaxsph per step | x jaxsph per eval | load |",
-        "| --- | ---: | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+        "particle-steps/s | particle-evals/s | x jaxsph per step | x jaxsph per eval | load | "
+        "check |",
+        "| --- | ---: | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- |",
     ]
     for r in ok:
         lines.append(
@@ -315,7 +326,7 @@ def write_md(rows, path, *, command, mach, started, uptime_before, uptime_after)
             f"{r['force_evals_per_step']:.3g} | {r['ms_per_step']:.2f} ({r['spread_ms']}) | "
             f"{r['particle_steps_per_s']:.3g} | {r['particle_evals_per_s']:.3g} | "
             f"{fmt(r, 'ratio_per_step', '.2f')} | {fmt(r, 'ratio_per_eval', '.2f')} | "
-            f"{r['load_before']:.1f} to {r['load_after']:.1f} |")
+            f"{r['load_before']:.1f} to {r['load_after']:.1f} | {check_word(r)} |")
     lines += ["", "What each run is:", ""]
     for r in ok:
         lines.append(
@@ -347,7 +358,8 @@ def main(argv=None):
     ap.add_argument("--nx", type=int, default=100, help="Taylor-Green particles per side")
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats, median reported")
     ap.add_argument("--jax-sph-steps", type=int, default=100, help="jax-sph steps per repeat")
-    ap.add_argument("--pysph-steps", type=int, default=200, help="PySPH steps per repeat")
+    ap.add_argument("--pysph-steps", type=int, default=100,
+                    help="PySPH steps per repeat (its WCSPH loses the vortex after ~330 steps)")
     ap.add_argument("--jaxsph-chunks", type=int, default=4,
                     help="jaxsph chunks of 30 steps per repeat")
     ap.add_argument("--threads", type=int, default=2, help="OpenMP threads of PySPH")

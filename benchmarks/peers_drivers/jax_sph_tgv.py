@@ -105,7 +105,7 @@ def main(argv=None):
         state, neighbors = advance(dt, state, neighbors)
     jax.block_until_ready(state["u"])
     compile_s = time.perf_counter() - t0
-    u_max0 = float(jnp.abs(state["u"]).max())
+    ke0 = float(0.5 * jnp.sum(state["mass"][:, None] * state["u"] ** 2))
 
     traces_before = calls["forward"]
     times, reallocs = [], 0
@@ -122,16 +122,17 @@ def main(argv=None):
         jax.block_until_ready(state["u"])
         times.append(time.perf_counter() - t0)
 
-    t_end = args.repeats * args.steps * dt  # since u_max0 (after the warm-up steps)
-    u_max = float(jnp.abs(state["u"]).max())
-    decay = float(np.exp(-8.0 * np.pi**2 * viscosity * t_end))  # 2D TGV: u ~ exp(-8 pi^2 nu t)
+    t_end = args.repeats * args.steps * dt  # since ke0 (after the warm-up steps)
+    ke = float(0.5 * jnp.sum(state["mass"][:, None] * state["u"] ** 2))
+    decay = float(np.exp(-16.0 * np.pi**2 * viscosity * t_end))  # 2D TGV: KE ~ exp(-16 pi^2 nu t)
     per_step = float(np.median(times)) / args.steps
     from importlib.metadata import version
 
     print(json.dumps({
         "code": "jax-sph",
         "version": version("jax-sph"),
-        "ok": bool(np.isfinite(u_max)) and calls["forward"] == traces_before,
+        "ok": bool(np.isfinite(ke)) and calls["forward"] == traces_before,
+        "check_ok": bool(abs(ke / ke0 / decay - 1.0) < 0.05),
         "workload": f"2D periodic Taylor-Green box, Re = 100, {args.nx} x {args.nx} fluid",
         "n_particles": n,
         "kernel": "cubic spline (CSK)",
@@ -151,8 +152,8 @@ def main(argv=None):
         "seconds_per_step": per_step,
         "seconds_per_step_all": [t / args.steps for t in times],
         "neighbour_reallocations": reallocs,
-        "check": f"|u|max {u_max0:.4f} -> {u_max:.4f} after t = {t_end:.4g}; "
-                 f"exp(-8 pi^2 nu t) predicts x{decay:.4f}, measured x{u_max / u_max0:.4f}",
+        "check": f"kinetic energy x{ke / ke0:.4f} over t = {t_end:.4g}; "
+                 f"exp(-16 pi^2 nu t) = x{decay:.4f}",
     }))
 
 

@@ -153,13 +153,16 @@ def main(argv=None):
         core = np.abs(z - 0.5 * float(params.depth)) < 0.25 * float(params.depth)
         check = (f"core u = {u[core].mean():.4e} m/s after t = {t_run:.4e} s; f t = "
                  f"{1.0 * t_run:.4e} m/s")
+        check_ok = abs(u[core].mean() / t_run - 1.0) < 0.05
     else:
         check = f"mean fluid u = {u.mean():.4f} m/s (from 0.5) after t = {t_run:.4e} s"
+        check_ok = abs(u.mean() / 0.5 - 1.0) < 0.05
     integ = getattr(cfg, "integrator", "predictor-corrector")
     print(json.dumps({
         "code": "jaxsph",
         "version": "repository " + revision(),
         "ok": bool(np.all(np.isfinite(u))),
+        "check_ok": bool(check_ok),
         "workload": (f"2D periodic Poiseuille box, {int(fluid.sum())} fluid + "
                      f"{scene.n_particles - int(fluid.sum())} wall particles, laminar"
                      if args.scene == "poiseuille" else

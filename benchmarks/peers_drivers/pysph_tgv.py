@@ -31,7 +31,9 @@ import time
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--nx", type=int, default=100, help="particles per side (N = nx^2)")
-    ap.add_argument("--steps", type=int, default=100, help="steps per timed repeat")
+    ap.add_argument("--steps", type=int, default=100,
+                    help="steps per timed repeat (this scheme stays accurate to t ~ 0.09, "
+                         "about 330 steps at nx = 100; later the kinetic energy falls away)")
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats, median reported")
     ap.add_argument("--warmup", type=int, default=5, help="untimed steps first")
     ap.add_argument("--hdx", type=float, default=1.2, help="h / d_p")
@@ -67,7 +69,12 @@ def main(argv=None):
     solver.solve(show_progress=False)  # initial acceleration + warm-up steps
     warm_s = time.perf_counter() - t0
     fluid = app.particles[0]
-    u_max0 = float(np.sqrt(fluid.u**2 + fluid.v**2).max())
+
+    def kinetic_energy():
+        n = fluid.num_real_particles  # the periodic ghosts follow the real particles
+        return float(0.5 * np.sum(fluid.m[:n] * (fluid.u[:n] ** 2 + fluid.v[:n] ** 2)))
+
+    ke0 = kinetic_energy()
     t_start = solver.t
 
     counts["compute"] = 0
@@ -83,10 +90,10 @@ def main(argv=None):
         cpu.append(time.process_time() - c0)
     evals = counts["compute"] / (args.repeats * args.steps)
 
-    u_max = float(np.sqrt(fluid.u**2 + fluid.v**2).max())
+    ke = kinetic_energy()
     elapsed = solver.t - t_start
     nu = 1.0 / 100.0
-    decay = float(np.exp(-8.0 * np.pi**2 * nu * elapsed))
+    decay = float(np.exp(-16.0 * np.pi**2 * nu * elapsed))  # 2D TGV: KE ~ exp(-16 pi^2 nu t)
     from importlib.metadata import version
 
     cfg = get_config()
@@ -95,7 +102,8 @@ def main(argv=None):
     print(json.dumps({
         "code": "PySPH",
         "version": version("pysph"),
-        "ok": bool(np.isfinite(u_max)),
+        "ok": bool(np.isfinite(ke)),
+        "check_ok": bool(abs(ke / ke0 / decay - 1.0) < 0.05),
         "workload": f"2D periodic Taylor-Green box, Re = 100, {args.nx} x {args.nx} fluid",
         "n_particles": int(fluid.num_real_particles),  # without the periodic ghosts
         "kernel": f"cubic spline ({type(solver.kernel).__name__})",
@@ -119,8 +127,8 @@ def main(argv=None):
         "warmup_s": warm_s,
         "seconds_per_step": float(np.median(times)) / args.steps,
         "seconds_per_step_all": [t / args.steps for t in times],
-        "check": f"|u|max {u_max0:.4f} -> {u_max:.4f} after t = {elapsed:.4g}; "
-                 f"exp(-8 pi^2 nu t) predicts x{decay:.4f}, measured x{u_max / u_max0:.4f}",
+        "check": f"kinetic energy x{ke / ke0:.4f} over t = {elapsed:.4g}; "
+                 f"exp(-16 pi^2 nu t) = x{decay:.4f}",
     }))
 
 
