@@ -161,7 +161,10 @@ def _run_2d(level, specs, dp, duration, window, length_factor):
         ubar = float(np.sum(u[sel] * cnt[sel]) / np.sum(cnt[sel]))
         mae, mae_rel = _accuracy(s, z[sel], u[sel])
         steady, _, _ = diagnostics.steady_state(t_all[:, i], u_all[:, i], window)
+        prof_i = {k: np.atleast_2d(prof[k])[i][sel].tolist()
+                  for k in ("z", "u", "dudz", "tau_xz", "nu_t")}
         rows.append({"U_model": ubar, "mae": mae, "mae_rel": mae_rel, "steady": bool(steady),
+                     "profile": prof_i,
                      "status": status.describe(int(flags[i])), "particles": int(n_active[i]),
                      "particle_steps": int(steps[i]) * int(n_active[i]),
                      "wall_s": wall / len(specs), "sim_time": duration,
@@ -246,6 +249,8 @@ def measure(args) -> None:
                     key = f"{r['test_id']}|{level}|{dp}|{r['length_over_h']}"
                     if "series" in r:
                         series[key] = r.pop("series")
+                    if "profile" in r:  # the last window's profiles (u, du/dz, tau_xz, nu_t)
+                        series[key + "|profile"] = r.pop("profile")
                     print(f"  {r['test_id']}: U = {r['U_model']:.4f} (data {r['U_data']:.4f},"
                           f" {100 * r['U_rel_error']:+.1f} %), MAE/U {100 * r['mae_rel']:.1f} %,"
                           f" steady {r['steady']}, {r['wall_s']:.1f} s, {r['status']}",
