@@ -33,7 +33,7 @@ import numpy as np
 import jaxsph
 from jaxsph import neighbors, status
 from jaxsph.integrate import init_carry
-from jaxsph.physics.rates import compute_rates
+from jaxsph.physics.rates import compute_rates, shepard_density
 from jaxsph.simulate import compiled_chunk, grow
 
 DP = 0.002  # m
@@ -94,9 +94,10 @@ def time_steps(scene, *, blocks: int, chunks: int, repeats: int):
 
 
 def time_pieces(scene, cfg, repeats: int):
-    """Median seconds of one neighbour build and one compute_rates evaluation."""
+    """Median seconds of one neighbour build, one compute_rates evaluation, one Shepard filter."""
     build = jax.jit(neighbors.build, static_argnums=3)
     rates = jax.jit(compute_rates, static_argnums=4)
+    shepard = jax.jit(shepard_density, static_argnums=4)
     st, tags, params = scene.state, scene.tags, scene.params
     nbrs = jax.block_until_ready(build(st.pos, tags.active, params.length, cfg))
     jax.block_until_ready(rates(st, tags, nbrs, params, cfg))
@@ -114,7 +115,9 @@ def time_pieces(scene, cfg, repeats: int):
 
     t_build = med(lambda: build(st.pos, tags.active, params.length, cfg))
     t_rates = med(lambda: rates(st, tags, nbrs, params, cfg))
-    return t_build, t_rates, int(nbrs.max_count)
+    jax.block_until_ready(shepard(st, tags, nbrs, params, cfg))
+    t_shepard = med(lambda: shepard(st, tags, nbrs, params, cfg))
+    return t_build, t_rates, t_shepard, int(nbrs.max_count)
 
 
 def machine() -> str:
@@ -177,13 +180,15 @@ def main(argv=None):
                   f" {len(sizes)} sizes; 1 = linear)")
 
     scene = make_scene(args.pieces_size)
-    t_build, t_rates, kmax = time_pieces(scene, scene.cfg, args.repeats)
+    t_build, t_rates, t_shepard, kmax = time_pieces(scene, scene.cfg, args.repeats)
     cfg = scene.cfg
     print(f"\npieces at N = {scene.n_particles} (median of {args.repeats} x 10 calls, jitted "
           "alone):")
     print(f"  neighbour build      : {1e3 * t_build:8.3f} ms  (largest count {kmax}, K = "
           f"{cfg.max_neighbors}, cell capacity {cfg.cell_capacity})")
     print(f"  compute_rates (once) : {1e3 * t_rates:8.3f} ms")
+    print(f"  Shepard filter       : {1e3 * t_shepard:8.3f} ms  (once per {cfg.shepard_every}"
+          " steps)")
     est = 2 * t_rates + t_build / cfg.rebuild_every
     print(f"  2 x rates + build / {cfg.rebuild_every} = {1e3 * est:.3f} ms per step "
           "(the rest of a step is the update, checks and the Shepard filter)")
