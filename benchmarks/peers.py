@@ -38,7 +38,9 @@ beaker. A code that fails to install or run is recorded with the reason, and the
 reported.
 
 Writes `benchmarks/results/peers.csv` and `benchmarks/results/peers.md` (table, command, machine).
-The machine is shared: the 1-minute load average is recorded before and after every run.
+The machine is shared: the 1-minute load average is recorded before and after every run, and
+each driver reports its CPU time over the wall time of its timed steps (2.0 = both cores busy for
+it; well under 1 = it waited for other work).
 """
 
 from __future__ import annotations
@@ -244,7 +246,7 @@ def rate_rows(results: list[dict]) -> list[dict]:
             particle_steps_per_s=per_step, particle_evals_per_s=per_step * evals,
             steps_timed=r["steps"], repeats=r["repeats"], compile_s=r["compile_s"],
             load_before=r["load_before"], load_after=r["load_after"], check=r.get("check", ""),
-            check_ok=r.get("check_ok"),
+            check_ok=r.get("check_ok"), cpu_over_wall=r.get("cpu_over_wall"),
         )
         ref = refs.get(r["dtype"])
         if ref is not None:
@@ -285,7 +287,7 @@ CSV_FIELDS = ["label", "code", "version", "workload", "n_particles", "kernel", "
               "integrator", "solver", "dtype", "threads", "force_evals_per_step", "ms_per_step",
               "spread_ms", "particle_steps_per_s", "particle_evals_per_s", "ratio_per_step",
               "ratio_per_eval", "reference", "steps_timed", "repeats", "compile_s",
-              "load_before", "load_after", "check", "check_ok", "error"]
+              "load_before", "load_after", "cpu_over_wall", "check", "check_ok", "error"]
 
 
 def write_csv(rows, path):

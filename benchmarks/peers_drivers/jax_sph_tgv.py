@@ -108,9 +108,9 @@ def main(argv=None):
     ke0 = float(0.5 * jnp.sum(state["mass"][:, None] * state["u"] ** 2))
 
     traces_before = calls["forward"]
-    times, reallocs = [], 0
+    times, cpu, reallocs = [], [], 0
     for _ in range(args.repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         for _ in range(args.steps):  # the host loop of jax_sph.simulate, overflow check included
             state_, neighbors_ = advance(dt, state, neighbors)
             if neighbors_.did_buffer_overflow:
@@ -121,6 +121,7 @@ def main(argv=None):
                 state, neighbors = state_, neighbors_
         jax.block_until_ready(state["u"])
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
 
     t_end = args.repeats * args.steps * dt  # since ke0 (after the warm-up steps)
     ke = float(0.5 * jnp.sum(state["mass"][:, None] * state["u"] ** 2))
@@ -142,7 +143,9 @@ def main(argv=None):
         "force_evals_per_step": traced_calls,
         "force_evals_note": "forward() calls counted while tracing the jitted si_euler step",
         "dtype": str(state["u"].dtype),
-        "threads": f"XLA CPU backend, {len(os.sched_getaffinity(0))} usable cores",
+        "threads": f"XLA CPU backend, {len(os.sched_getaffinity(0))} usable cores, "
+                   f"CPU/wall {sum(cpu) / sum(times):.2f}",
+        "cpu_over_wall": sum(cpu) / sum(times),
         "runtime": f"jax {jax.__version__}, python {sys.version.split()[0]}",
         "steps": args.steps,
         "repeats": args.repeats,

@@ -130,15 +130,16 @@ def main(argv=None):
     # per chunk.
     steps_per_chunk = args.blocks * cfg.shepard_every
     evals = calls["step"] + calls["other"] / steps_per_chunk
-    times = []
+    times, cpu = [], []
     for _ in range(args.repeats):
         carry, elapsed = warm, [warm.elapsed]
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         for _ in range(args.chunks):
             carry = fn(carry, params)
             elapsed.append(carry.elapsed)
         jax.block_until_ready(carry.state)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         if int(carry.flags) or int(carry.steps) != steps_per_chunk:
             raise RuntimeError(f"timed chunk was not clean: {status.describe(int(carry.flags))}")
     per_step = float(np.median(times)) / (args.chunks * steps_per_chunk)
@@ -181,7 +182,9 @@ def main(argv=None):
         "force_evals_note": (f"rate evaluations counted while tracing: {calls['step']} in the "
                              f"step, {calls['other']} per chunk of {steps_per_chunk} steps"),
         "dtype": str(st.pos.dtype),
-        "threads": f"XLA CPU backend, {len(os.sched_getaffinity(0))} usable cores",
+        "threads": f"XLA CPU backend, {len(os.sched_getaffinity(0))} usable cores, "
+                   f"CPU/wall {sum(cpu) / sum(times):.2f}",
+        "cpu_over_wall": sum(cpu) / sum(times),
         "runtime": f"jax {jax.__version__}, python {sys.version.split()[0]}",
         "steps": args.chunks * steps_per_chunk,
         "repeats": args.repeats,

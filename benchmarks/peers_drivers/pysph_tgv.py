@@ -109,7 +109,8 @@ def main(argv=None):
         "kernel": f"cubic spline ({type(solver.kernel).__name__})",
         "h_over_dp": args.hdx,
         "integrator": f"{type(integrator).__name__} (predict-evaluate-correct), "
-                      "NNPS updated before each evaluation, periodic ghosts each stage",
+                      f"NNPS '{app.options.nnps}' (linked list) updated before each evaluation, "
+                      "periodic ghosts each stage",
         "solver": "WCSPHScheme (continuity, Tait gamma = 7, c0 = 10, alpha = beta = 0, "
                   "laminar viscosity, XSPH)",
         "force_evals_per_step": evals,
