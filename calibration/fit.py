@@ -260,8 +260,29 @@ def descend(
       list of `Calibration` at the best iterate (lowest loss; with the decaying step this is
       the last one on smooth losses, and on the rough 2D loss it is not thrown away by a final
       overshoot).
+
+    Fallback: a model with `gradient_precheck(profiles)` (the 2D model: its rollout is longer
+    than the measured gradient horizon, see sph.py) may refuse a test before any evaluation; a
+    model with `gradient_reliability(path)` may reject a finished descent. Either way that test
+    is calibrated by `sweep` instead, and its note says why.
     """
     _check(model, profiles)
+    precheck = getattr(model, "gradient_precheck", None)
+    early = precheck(profiles) if precheck is not None else [None] * len(profiles)
+    if any(early):  # no descent for these tests: not one rollout gradient is spent on them
+        kw = dict(loss=loss, rd0=rd0, steps=steps, learning_rate=learning_rate, b1=b1, tol=tol,
+                  callback=callback)
+        bad = [i for i, r in enumerate(early) if r]
+        good = [i for i, r in enumerate(early) if not r]
+        out = [None] * len(profiles)
+        for i, r in zip(bad, sweep(model, [profiles[i] for i in bad], loss=loss), strict=True):
+            r.note = (f"gradient unreliable ({early[i]}); no descent run: fell back to the"
+                      f" sweep, {r.note}")
+            out[i] = r
+        if good:
+            for i, r in zip(good, descend(model, [profiles[i] for i in good], **kw), strict=True):
+                out[i] = r
+        return out
     weights = losses.loss_weights(loss)
     start = time.perf_counter()
     nt = len(profiles)

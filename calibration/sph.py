@@ -24,6 +24,21 @@ column's exact implicit gradient at the same R_d (`metrics["grad_column"]`), and
 `gradient_reliability` flags a test whose descent is not trustworthy (non-finite gradients, a run
 that became unstable, a first gradient whose sign disagrees with the column's, or a loss that did
 not decrease); `fit.descend` then falls back to the sweep for that test and says so.
+
+Horizon (`RELIABLE_ROLLOUT_STEPS`): a particle flow is chaotic, so through a long enough rollout
+the reverse-mode gradient stops being the slope of the loss (its tangent dynamics grow, and the
+loss stops being smooth at small eps), and no sign or descent check made along the way can tell.
+The rollout gradient is trusted only up to the longest rollout on which it was checked against
+finite differences (benchmarks/gradient_horizon.py). A model whose differentiated rollout
+(`rollout_chunks` x 30 steps) is longer than that is refused before any rollout runs
+(`gradient_precheck`, called by `fit.descend`; `gradient_reliability` says the same of a finished
+path), and every test goes to the sweep of the same 2D objective. The default rollout (about
+270 steps at d_p = 4 mm) lies far inside; the rule bites for averaging windows beyond about 2 s.
+(Choice: the sweep, not a descent on the lattice column's implicit gradient. The column's
+gradient is the gradient of a different function, the column's own loss, whose minimum lies
+elsewhere wherever the 2D equilibrium departs from the column's, which at d_p = 4 mm it does by
+about 40 % (README, spin-up); only its sign is a usable check. The sweep minimises the 2D
+objective itself, at the cost of three vmapped forward batches of `bucket` members per test.)
 """
 
 from __future__ import annotations
@@ -52,6 +67,32 @@ from jaxsph.columns import ColumnConfig
 from jaxsph.runner import ChannelSpec, build_scenes
 
 SHEPARD_EVERY = 30  # steps per chunk of the differentiated rollout (Config.shepard_every)
+
+# The longest differentiated rollout whose reverse-mode gradient d L / d R_d has been checked
+# against central finite differences of the same loss (a time-averaged depth-mean velocity) and
+# found to agree to 10 %, with the differences at eps 1e-6 and 1e-5 m agreeing to 10 % among
+# themselves, at every measured length up to it. Measured, not tuned:
+#   python benchmarks/gradient_horizon.py --steps 10,30,100,300,1000,3000,10000,30000
+# (S004H40, d_p = 4 mm, 520 particles, float64, lattice-column start, R_d = 11 mm; 26 min on the
+# 2-core CPU), benchmarks/results/gradient_horizon.csv: |AD - FD| / |FD| = 2e-8 up to 3000 steps,
+# 4e-7 at 9990, 8e-5 at 30000 (about 2.2 s simulated), each below the FD spread (2e-6 .. 2.5e-4),
+# and the gradient's norm grows smoothly (0.0036 to 5.9 1/s, towards the column's steady 17 1/s)
+# with no sign of exponential blow-up. No length failed, so this is a lower bound of the horizon,
+# not the horizon itself: between 1e4 and 3e4 steps the difference grows e-fold every ~4000
+# steps (chaotic amplification of round-off in the FD runs), so extrapolated, FD at eps 1e-6
+# would stop being a check near 6e4 steps. Rollouts longer than this are unverified, so they
+# are not trusted.
+RELIABLE_ROLLOUT_STEPS = 30000
+HORIZON_SOURCE = "benchmarks/gradient_horizon.py, benchmarks/results/gradient_horizon.csv"
+
+
+def rollout_horizon_reason(steps: int) -> str | None:
+    """Why a differentiated rollout of `steps` steps gives no usable gradient, or None."""
+    if steps <= RELIABLE_ROLLOUT_STEPS:
+        return None
+    return (f"the differentiated rollout of {steps} steps is longer than the"
+            f" {RELIABLE_ROLLOUT_STEPS} steps up to which gradients through the particle solver"
+            f" were found to match finite differences ({HORIZON_SOURCE})")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,6 +215,19 @@ class SphModel:
 
     name = "sph"
     differentiable = True
+
+    @property
+    def rollout_steps(self) -> int:
+        """Steps of the differentiated rollout: `rollout_chunks` x 30."""
+        return self.rollout_chunks * SHEPARD_EVERY
+
+    def gradient_precheck(self, profiles) -> list[str | None]:
+        """Per test, before any rollout: None if a descent may be tried, else why not.
+
+        Every test is refused when the differentiated rollout is longer than the measured
+        horizon `RELIABLE_ROLLOUT_STEPS` (module docstring); `fit.descend` then sweeps instead.
+        """
+        return [rollout_horizon_reason(self.rollout_steps)] * len(profiles)
 
     @property
     def sweep_points(self) -> int:
@@ -307,10 +361,15 @@ class SphModel:
         g = np.asarray(path["grad"], float)
         gc = np.asarray(path["grad_column"], float)
         obj = np.asarray(path["objective"], float)
+        # (stand-ins that borrow this method for a fake model may have no rollout)
+        steps = getattr(self, "rollout_steps", None)
+        horizon = None if steps is None else rollout_horizon_reason(steps)
         out = []
         for i in range(g.shape[1]):
             agree = np.mean(np.sign(g[:, i]) == np.sign(gc[:, i]))
-            if not np.all(np.isfinite(g[:, i])) or not np.all(np.isfinite(obj[:, i])):
+            if horizon is not None:
+                out.append(horizon)
+            elif not np.all(np.isfinite(g[:, i])) or not np.all(np.isfinite(obj[:, i])):
                 out.append("non-finite 2D gradient or loss (the run became unstable)")
             elif np.sign(g[0, i]) != np.sign(gc[0, i]):
                 out.append(f"the first 2D rollout gradient ({g[0, i]:.3g}) has the opposite sign"
