@@ -38,8 +38,9 @@ def _say(args, *msg):
         print(*msg, flush=True)
 
 
-def resolve_model(args) -> tuple[str, list[str]]:
-    """The model level and any notes about how it was chosen."""
+def resolve_model(args, depth: float | None = None) -> tuple[str, list[str]]:
+    """The model level and any notes about how it was chosen (depth: the shallowest profile's,
+    which `--fidelity auto` needs to keep enough particle rows)."""
     notes = []
     model = getattr(args, "model", None)
     if getattr(args, "fidelity", None) == "auto":
@@ -48,7 +49,7 @@ def resolve_model(args) -> tuple[str, list[str]]:
         if model is not None:
             raise BadInput(f"give either --model {model} or --fidelity auto, not both")
         try:
-            choice = fidelity.choose(args.tolerance, dp=args.dp)
+            choice = fidelity.choose(args.tolerance, dp=args.dp, depth=depth)
         except fidelity.FidelityError as e:
             raise BadInput(str(e)) from None
         notes.append(fidelity.describe(choice))
@@ -172,8 +173,8 @@ def _calibrate(args) -> int:
     jax.config.update("jax_enable_x64", True)  # columns in float64; 2D runs pick their dtype
     from calibration import analysis, data, fit, plots
 
-    level, notes = resolve_model(args)
     profiles = build_profiles(args)
+    level, notes = resolve_model(args, depth=min(p.depth for p in profiles))
     model = build_model(level, args, profiles)
     out = args.out or "calibration_out"
     try:

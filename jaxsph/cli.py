@@ -106,15 +106,6 @@ def _run(args) -> int:
     from jaxsph import cases
     from jaxsph.runner import ChannelSpec, run_channels
 
-    if args.fidelity == "auto":
-        from jaxsph import fidelity
-
-        try:
-            choice = fidelity.choose(args.tolerance, dp=args.dp)
-        except fidelity.FidelityError as e:
-            raise BadInput(str(e)) from None
-        print(fidelity.describe(choice))
-        args.fidelity, args.dp = fidelity.RUN_NAMES[choice.level], choice.dp
     chosen = [bool(args.all), args.test_id is not None, args.depth is not None]
     if sum(chosen) != 1:
         raise BadInput("give exactly one of: a TEST_ID (e.g. S004H50), --all, or --depth H "
@@ -137,6 +128,16 @@ def _run(args) -> int:
         specs = [ChannelSpec(depth=args.depth, slope=args.slope,
                              rd=args.sphere_diameter / 2 if rd is None else rd)]
         name = f"H{args.depth:g}_S{args.slope:g}"
+    if args.fidelity == "auto":
+        from jaxsph import fidelity
+
+        try:
+            choice = fidelity.choose(args.tolerance, dp=args.dp,
+                                     depth=min(s.depth for s in specs))
+        except fidelity.FidelityError as e:
+            raise BadInput(str(e)) from None
+        print(fidelity.describe(choice))
+        args.fidelity, args.dp = fidelity.RUN_NAMES[choice.level], choice.dp
     dp = 0.004 if args.dp is None else args.dp
     out = args.out or f"run_{name}.h5"
     dtype = jnp.float64 if args.dtype == "float64" else jnp.float32

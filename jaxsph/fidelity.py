@@ -59,13 +59,16 @@ def _buildable(entry) -> bool:
     return True
 
 
-def choose(tolerance: float, *, dp: float | None = None, table: dict | None = None) -> Choice:
+def choose(tolerance: float, *, dp: float | None = None, depth: float | None = None,
+           table: dict | None = None) -> Choice:
     """The cheapest buildable entry whose measured error bound is <= tolerance.
 
     Args:
       tolerance: the largest acceptable relative error of the depth-mean velocity against the
         finest 2D result (e.g. 0.05).
       dp: only entries at this d_p [m] (the user fixed it), or None for any.
+      depth: the shallowest flow depth to be modelled [m]: only entries whose d_p gives it at
+        least `scenes.MIN_ROWS` particle rows.
       table: the bounds (default: `load()`).
     Raises:
       FidelityError: bad tolerance, or no entry at this d_p.
@@ -73,11 +76,16 @@ def choose(tolerance: float, *, dp: float | None = None, table: dict | None = No
     if not (tolerance > 0 and math.isfinite(tolerance)):
         raise FidelityError(f"--tolerance {tolerance} must be a positive fraction, e.g. 0.05 for"
                             " 5 %")
+    from jaxsph.scenes import MIN_ROWS
+
     table = load() if table is None else table
     entries = [e for e in table["levels"] if _buildable(e)
-               and (dp is None or math.isclose(float(e["dp"]), dp, rel_tol=1e-6))]
+               and (dp is None or math.isclose(float(e["dp"]), dp, rel_tol=1e-6))
+               and (depth is None or round(depth / float(e["dp"])) >= MIN_ROWS)]
     if not entries:
         where = f" at d_p = {dp} m" if dp is not None else ""
+        if depth is not None:
+            where += f" with at least {MIN_ROWS} rows over H = {depth} m"
         raise FidelityError(f"no measured model level{where} in the speed-accuracy table;"
                             " drop --dp or choose the model level yourself")
     meets = [e for e in entries if e["error_bound"] <= tolerance]
