@@ -101,8 +101,9 @@ def choose(tolerance: float, *, dp: float | None = None, depth: float | None = N
                     " measured")
     else:
         best = min(entries, key=lambda e: e["error_bound"])
-        why = (f"no measured level is within the tolerance {100 * tolerance:g} %; this is the"
-               f" most accurate one measured ({100 * best['error_bound']:.2g} %; error = {ref})")
+        why = (f"no measured level that this command builds (columns, 2D with L = "
+               f"{BUILT_LENGTH:g} H) is within the tolerance {100 * tolerance:g} %; this is the"
+               f" most accurate of them ({100 * best['error_bound']:.2g} %; error = {ref})")
     return Choice(level=best["level"], dp=float(best["dp"]), error_bound=best["error_bound"],
                   cpu_s_per_test=best["cpu_s_per_test"], tests=best["tests"], reason=why)
 
