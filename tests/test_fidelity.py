@@ -39,7 +39,7 @@ def test_a_tolerance_nothing_meets_gives_the_most_accurate_level_and_says_so():
     c = fidelity.choose(0.001, table=TABLE)
     # the L = 2H entry is more accurate but cannot be built by the commands (L = 4H)
     assert (c.level, c.dp) == ("2d-periodic", 0.004)
-    assert "no measured level is within" in c.reason
+    assert "no measured level that this command builds" in c.reason
 
 
 def test_a_fixed_dp_restricts_the_choice_and_bad_input_is_explained():
