@@ -48,6 +48,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxsph import columns, status  # noqa: E402
+from jaxsph.diagnostics import MeanVelocityObserver  # noqa: E402
 from jaxsph.integrate import init_carry, make_chunk  # noqa: E402
 from jaxsph.runner import ChannelSpec, initial_velocity  # noqa: E402
 from jaxsph.scenes import channel  # noqa: E402
@@ -57,7 +58,7 @@ from jaxsph.state import FLUID, make_params  # noqa: E402
 
 @functools.lru_cache(maxsize=8)
 def _block(cfg):
-    return jax.jit(make_chunk(cfg, 1, observer=_MeanU(), remat=True))
+    return jax.jit(make_chunk(cfg, 1, observer=MeanVelocityObserver(), remat=True))
 
 
 def rollout_plan(cfg, n_steps: int):
@@ -77,7 +78,8 @@ def make_loss(scene, cfg, n_steps):
 
     def loss(rd):
         params = scene.params._replace(rd=rd)
-        carry = init_carry(scene.state, scene.tags, params, 1e9, observer=_MeanU())
+        carry = init_carry(scene.state, scene.tags, params, 1e9,
+                           observer=MeanVelocityObserver())
         mc = mx = jnp.zeros((), jnp.int32)
         for _ in range(blocks):
             carry = chunk(carry, params)
@@ -85,25 +87,6 @@ def make_loss(scene, cfg, n_steps):
         return carry.accum["sum"] / carry.accum["time"], (carry.flags, mc, mx)
 
     return loss, n_real
-
-
-class _MeanU:
-    """dt-weighted sum of the depth-mean velocity (hashable, all instances equal)."""
-
-    def __hash__(self):
-        return 1
-
-    def __eq__(self, other):
-        return isinstance(other, _MeanU)
-
-    def init(self, state, tags, params):
-        z = jnp.zeros((), state.rho.dtype)
-        return {"sum": z, "time": z}
-
-    def update(self, acc, state, tags, params, rates, dt, t_left):
-        fluid = (tags.kind == FLUID) & tags.active
-        ubar = jnp.sum(jnp.where(fluid, state.vel[:, 0], 0.0)) / jnp.sum(fluid)
-        return {"sum": acc["sum"] + dt * ubar, "time": acc["time"] + dt}
 
 
 def _rss():

@@ -24,27 +24,8 @@ import jax
 import jax.numpy as jnp
 from step_throughput import make_scene  # benchmarks/, on the path when run as a script
 
+from jaxsph.diagnostics import MeanVelocityObserver
 from jaxsph.integrate import init_carry, make_chunk
-from jaxsph.state import FLUID
-
-
-class MeanU:
-    """dt-weighted sum of the depth-mean velocity (hashable; all instances equal)."""
-
-    def __hash__(self):
-        return 7
-
-    def __eq__(self, other):
-        return isinstance(other, MeanU)
-
-    def init(self, state, tags, params):
-        z = jnp.zeros((), state.rho.dtype)
-        return {"sum": z, "time": z}
-
-    def update(self, acc, state, tags, params, rates, dt, t_left):
-        fluid = (tags.kind == FLUID) & tags.active
-        ubar = jnp.sum(jnp.where(fluid, state.vel[:, 0], 0.0)) / jnp.sum(fluid)
-        return {"sum": acc["sum"] + dt * ubar, "time": acc["time"] + dt}
 
 
 def program_bytes(compiled) -> int:
@@ -59,7 +40,7 @@ def forward_bytes(scene, blocks: int) -> int:
 
 
 def gradient_bytes(scene, blocks: int, remat: bool) -> int:
-    obs = MeanU()
+    obs = MeanVelocityObserver()
     chunk = make_chunk(scene.cfg, blocks, observer=obs, remat=remat)
 
     def loss(rd):

@@ -43,9 +43,9 @@ import time
 import numpy as np
 
 LEVELS = ("continuum", "lattice", "2d-periodic", "2d-inflow-outflow")
-FIELDS = ("test_id", "level", "dp", "length_over_h", "sim_time", "wall_s", "cpu_s", "particles",
-          "particle_steps", "peak_rss_mb", "rd", "U_model", "U_data", "U_rel_error", "mae",
-          "mae_rel", "dudrd", "rd_cal", "steady", "status")
+FIELDS = ("test_id", "level", "dp", "length_over_h", "scheme", "sim_time", "wall_s", "cpu_s",
+          "particles", "particle_steps", "peak_rss_mb", "rd", "U_model", "U_data", "U_rel_error",
+          "mae", "mae_rel", "dudrd", "rd_cal", "steady", "status")
 
 
 def _peak_rss_mb() -> float:
@@ -112,7 +112,8 @@ def _run_columns(level, specs, dp):
     return rows
 
 
-def _run_2d(level, specs, dp, duration, window, length_factor):
+def _run_2d(level, specs, dp, duration, window, length_factor, integrator="predictor-corrector",
+            cfl=0.25):
     from jaxsph import diagnostics, status
     from jaxsph.batch import stack
     from jaxsph.diagnostics import ProfileObserver
@@ -131,11 +132,13 @@ def _run_2d(level, specs, dp, duration, window, length_factor):
             if len(specs) > 1:
                 raise ValueError("2d-inflow-outflow runs one test per process")
             scenes.append(open_channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
-                                       sphere_diameter=0.024, velocity=vel))
+                                       sphere_diameter=0.024, velocity=vel, cfl=cfl,
+                                       integrator=integrator))
         else:
             scenes.append(channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
                                   length=length_factor * s.depth,
-                                  length_max=length_factor * hmax, depth_max=hmax, velocity=vel))
+                                  length_max=length_factor * hmax, depth_max=hmax, velocity=vel,
+                                  cfl=cfl, integrator=integrator))
     batch = scenes[0] if len(scenes) == 1 else stack(scenes)
     obs = ProfileObserver(n_bins=int(round(1.05 * hmax / dp)), window=window)
     log = {"t": [], "u": []}
@@ -185,7 +188,8 @@ def child(args) -> None:
     if level in ("continuum", "lattice"):
         rows = _run_columns(level, specs, dp)
     else:
-        rows = _run_2d(level, specs, dp, args.time, args.window, args.length)
+        rows = _run_2d(level, specs, dp, args.time, args.window, args.length, args.integrator,
+                       args.cfl)
     cpu = (_cpu_s() - cpu0) / len(specs)
     dudr = _column_sensitivity(specs, dp)
     rss = _peak_rss_mb()
@@ -193,11 +197,19 @@ def child(args) -> None:
         rd_cal = s.rd + (s.bulk_velocity - r["U_model"]) / g
         r.update({"test_id": s.test_id, "level": level, "dp": dp,
                   "length_over_h": args.length if level == "2d-periodic" else "",
+                  "scheme": scheme_name(args) if level.startswith("2d") else "",
                   "peak_rss_mb": rss, "cpu_s": cpu, "rd": s.rd, "U_data": s.bulk_velocity,
                   "U_rel_error": (r["U_model"] - s.bulk_velocity) / s.bulk_velocity,
                   "dudrd": float(g), "rd_cal": float(rd_cal),
                   "backend": jax.default_backend()})
         print("ROW " + json.dumps(r), flush=True)
+
+
+def scheme_name(args) -> str:
+    """'' for the spec's scheme (predictor-corrector, C = 0.25), else e.g. 'leapfrog C=1'."""
+    if args.integrator == "predictor-corrector" and args.cfl == 0.25:
+        return ""
+    return f"{args.integrator} C={args.cfl:g}"
 
 
 def _all_tests():
@@ -231,7 +243,8 @@ def measure(args) -> None:
             for tests in groups:
                 cmd = [sys.executable, __file__, "--child", "--levels", level, "--dps", str(dp),
                        "--tests", ",".join(tests), "--time", str(args.time), "--window",
-                       str(args.window), "--length", str(args.length)]
+                       str(args.window), "--length", str(args.length), "--integrator",
+                       args.integrator, "--cfl", str(args.cfl)]
                 print(f"[{datetime.datetime.now():%H:%M:%S}] {level} d_p = {dp} m,"
                       f" {len(tests)} test(s)", flush=True)
                 proc = subprocess.run(cmd, capture_output=True, text=True)
@@ -247,6 +260,7 @@ def measure(args) -> None:
                     continue
                 for r in got:
                     key = f"{r['test_id']}|{level}|{dp}|{r['length_over_h']}"
+                    key += f"|{r['scheme']}" if r.get("scheme") else ""
                     if "series" in r:
                         series[key] = r.pop("series")
                     if "profile" in r:  # the last window's profiles (u, du/dz, tau_xz, nu_t)
@@ -276,9 +290,10 @@ def _num(r, k):
 
 
 def _series(series, r):
-    key = f"{r['test_id']}|{r['level']}|{r['dp']}|{r['length_over_h']}"
+    tail = f"|{r['scheme']}" if r.get("scheme") else ""
+    key = f"{r['test_id']}|{r['level']}|{r['dp']}|{r['length_over_h']}" + tail
     if key not in series:  # keys were written with the child's float formatting
-        key = f"{r['test_id']}|{r['level']}|{float(r['dp'])}|{r['length_over_h']}"
+        key = f"{r['test_id']}|{r['level']}|{float(r['dp'])}|{r['length_over_h']}" + tail
     return series.get(key)
 
 
@@ -327,16 +342,18 @@ def summarise(rows, series=None, window=2.0):
                 finest[t] = r
     groups = {}
     for r in ok:
-        groups.setdefault((r["level"], _num(r, "dp"), r["length_over_h"]), []).append(r)
+        groups.setdefault((r["level"], _num(r, "dp"), r["length_over_h"], r.get("scheme") or ""),
+                          []).append(r)
     out = []
-    for (level, dp, lh), rs in sorted(groups.items(), key=lambda kv: (LEVELS.index(kv[0][0]),
-                                                                       -kv[0][1])):
+    for (level, dp, lh, scheme), rs in sorted(groups.items(),
+                                              key=lambda kv: (LEVELS.index(kv[0][0]), -kv[0][1],
+                                                              kv[0][3])):
         d_u = [abs(r["U_cmp"] - finest[r["test_id"]]["U_cmp"]) / finest[r["test_id"]]["U_cmp"]
                for r in rs if r["test_id"] in finest]
         d_rd = [abs(r["rd_cal_cmp"] - finest[r["test_id"]]["rd_cal_cmp"])
                 for r in rs if r["test_id"] in finest]
         out.append({
-            "level": level, "dp": dp, "length_over_h": lh, "tests": len(rs),
+            "level": level, "dp": dp, "length_over_h": lh, "scheme": scheme, "tests": len(rs),
             "wall_s_per_test": float(np.mean([_num(r, "wall_s") for r in rs])),
             "cpu_s_per_test": float(np.mean([_num(r, "cpu_s") for r in rs])),
             "particle_steps_per_test": float(np.mean([_num(r, "particle_steps") for r in rs])),
@@ -392,6 +409,7 @@ def report(args) -> None:
             s = summary[i]
             a.scatter(*pts[i], color=colours[s["level"]])
             lh = f", L={s['length_over_h']}H" if s["length_over_h"] else ""
+            lh += f", {s['scheme']}" if s["scheme"] else ""
             a.annotate(f"{s['level']} {1e3 * s['dp']:g} mm{lh}", pts[i], fontsize=7,
                        xytext=(3, 3), textcoords="offset points")
         front = [good[j] for j in pareto([pts[i] for i in good])]
@@ -411,6 +429,7 @@ def report(args) -> None:
         print(json.dumps(s))
     if args.fidelity_out:
         bounds = [{"level": s["level"], "dp": s["dp"], "length_over_h": s["length_over_h"],
+                   "scheme": s["scheme"],
                    "cpu_s_per_test": s["cpu_s_per_test"],
                    "error_bound": s["U_diff_vs_finest_2d_max"], "tests": s["vs_tests"]}
                   for s in summary if np.isfinite(s["U_diff_vs_finest_2d_max"])]
@@ -442,6 +461,7 @@ def convergence_figure(rows, series, out):
             lab = f"{r['level']} {1e3 * _num(r, 'dp'):g} mm"
             if r["level"].startswith("2d") and s is not None:
                 lh = f", L = {float(r['length_over_h']):g} H" if r["length_over_h"] else ""
+                lh += f", {r['scheme']}" if r.get("scheme") else ""
                 ax.plot(s[0], s[1], label=lab + lh)
             elif r["level"] == "lattice":
                 ax.axhline(_num(r, "U_model"), ls=":", lw=1, color="grey")
@@ -465,6 +485,9 @@ def main(argv=None):
     ap.add_argument("--time", type=float, default=8.0, help="2D: simulated seconds")
     ap.add_argument("--window", type=float, default=2.0, help="2D: averaging window [s]")
     ap.add_argument("--length", type=float, default=4.0, help="2D periodic: L / H")
+    ap.add_argument("--integrator", default="predictor-corrector",
+                    help="2D: predictor-corrector (the spec's) or leapfrog")
+    ap.add_argument("--cfl", type=float, default=0.25, help="2D: Courant number")
     ap.add_argument("--out", default="benchmarks/results")
     ap.add_argument("--append", action="store_true", help="add rows to the existing CSV")
     ap.add_argument("--report", action="store_true", help="chart and summarise the CSV")

@@ -175,3 +175,18 @@ def log_law_reconstruction(*, depth, u_star, bulk_velocity, n: int = 2000):
         if hi / lo - 1 < 1e-12:
             break
     return float(np.sqrt(lo * hi))
+
+
+@dataclasses.dataclass(frozen=True)
+class MeanVelocityObserver:
+    """dt-weighted sum of the depth-mean velocity of the fluid and the time it covers: the loss
+    of the gradient-horizon and memory benchmarks, sum / time (static and hashable)."""
+
+    def init(self, state, tags, params):
+        z = jnp.zeros((), state.rho.dtype)
+        return {"sum": z, "time": z}
+
+    def update(self, acc, state, tags, params, rates, dt, t_left):
+        fluid = (tags.kind == FLUID) & tags.active
+        ubar = jnp.sum(jnp.where(fluid, state.vel[:, 0], 0.0)) / jnp.sum(fluid)
+        return {"sum": acc["sum"] + dt * ubar, "time": acc["time"] + dt}

@@ -51,7 +51,7 @@ def load(path=None) -> dict:
 
 
 def _buildable(entry) -> bool:
-    if entry["level"] not in RUN_NAMES:
+    if entry["level"] not in RUN_NAMES or entry.get("scheme"):  # the commands' own scheme only
         return False
     if entry["level"].startswith("2d"):
         lh = entry.get("length_over_h")
