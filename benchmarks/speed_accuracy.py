@@ -419,8 +419,13 @@ def report(args) -> None:
         a.set_xlabel("CPU time per test [s] (compilation included)")
         a.set_ylabel(label)
         a.legend(fontsize=8)
-    ref = ", ".join(f"{t}: 2D d_p {1e3 * _num(r, 'dp'):g} mm at t = {t_common[t]:g} s"
-                    for t, r in sorted(finest.items())) or "-"
+    by_kind = {}  # the finest 2D result of each test, grouped by what it is
+    for t, r in sorted(finest.items()):
+        scheme = f" ({r['scheme']})" if r.get("scheme") else ""
+        by_kind.setdefault(f"2D d_p {1e3 * _num(r, 'dp'):g} mm{scheme} at t = {t_common[t]:g} s",
+                           []).append(t)
+    ref = "; ".join((ts[0] if len(ts) == 1 else f"{len(ts)} tests") + ": " + kind
+                    for kind, ts in by_kind.items()) or "-"
     fig.suptitle(f"speed against accuracy (reference {ref}); {machine}", fontsize=9)
     fig.savefig(os.path.join(args.out, "speed_accuracy.png"), dpi=120, bbox_inches="tight")
     convergence_figure(rows, series, args.out)
@@ -449,7 +454,11 @@ def convergence_figure(rows, series, out):
     """Depth-mean velocity against time of every 2D run, with the columns' steady values."""
     import matplotlib.pyplot as plt
 
-    tests = sorted({r["test_id"] for r in rows if r["level"].startswith("2d")})
+    n2d = {}
+    for r in rows:
+        if r["level"].startswith("2d") and r.get("status") == "ok":
+            n2d[r["test_id"]] = n2d.get(r["test_id"], 0) + 1
+    tests = sorted(t for t, k in n2d.items() if k >= 3)  # the tests with a resolution study
     if not tests:
         return
     fig, axes = plt.subplots(1, len(tests), figsize=(6 * len(tests), 4), squeeze=False)
