@@ -165,7 +165,6 @@ def simulate(
     target = sharding.padded_size(size, mesh)
     if mesh is not None:
         carry = sharding.shard(sharding.pad_batch(carry, size, target), mesh)
-        tags = sharding.shard(sharding.pad_batch(tags, size, target), mesh)
         params = sharding.shard(sharding.pad_batch(params, size, target), mesh)
         time_offset = np.broadcast_to(np.asarray(time_offset, float), (size,))
         time_offset = np.concatenate([time_offset, np.repeat(time_offset[:1], target - size)])
@@ -202,7 +201,6 @@ def simulate(
             grown = grow(cfg, new, cap)
             if grown.capacity != cfg.capacity:  # more slots: pad the chunk's start to match
                 carry = pad_slots(carry, cfg.capacity, grown.capacity, batched)
-                tags = carry.tags
             cfg = grown
             continue  # rerun the same chunk from its start with the larger configuration
         elapsed = np.asarray(new.elapsed, np.float64)
