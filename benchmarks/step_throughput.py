@@ -60,23 +60,36 @@ def _ready(carry):
     return carry
 
 
-def time_steps(scene, *, blocks: int, chunks: int, repeats: int):
-    """Median seconds per step of `chunks` chunks of `blocks` blocks, and the config used."""
-    cfg = scene.cfg
-    tags, params = scene.tags, scene.params
-    carry0 = init_carry(scene.state, tags, params, 1.0e6)  # t_left: never the limiting factor
+def clean_warm_chunk(cfg, blocks: int, carry0, params, before_attempt=None):
+    """Compiles and runs one chunk from carry0, growing the capacities after an overflow (as
+    simulate() would) until a chunk runs clean; raises if the scene became unstable.
+
+    Returns (fn, warm, cfg, seconds): the compiled chunk, its clean output, the configuration it
+    needed, and the seconds of the last attempt (compile + first run). `before_attempt()` is
+    called before each attempt (e.g. to reset counters of what the tracing does).
+    """
     while True:
+        if before_attempt is not None:
+            before_attempt()
         fn = compiled_chunk(cfg, blocks, None, False)
         t0 = time.perf_counter()
-        warm = _ready(fn(carry0, params))  # compile + first run, not timed
-        compile_s = time.perf_counter() - t0
+        warm = _ready(fn(carry0, params))
+        seconds = time.perf_counter() - t0
         flags = int(warm.flags)
-        if flags & status.CAPACITY:  # resize outside the timing, as simulate() would
+        if flags & status.CAPACITY:
             cfg = grow(cfg, warm, flags)
             continue
         if flags:
             raise RuntimeError(f"benchmark scene became unstable: {status.describe(flags)}")
-        break
+        return fn, warm, cfg, seconds
+
+
+def time_steps(scene, *, blocks: int, chunks: int, repeats: int):
+    """Median seconds per step of `chunks` chunks of `blocks` blocks, and the config used."""
+    tags, params = scene.tags, scene.params
+    carry0 = init_carry(scene.state, tags, params, 1.0e6)  # t_left: never the limiting factor
+    # compile + first run, not timed
+    fn, warm, cfg, compile_s = clean_warm_chunk(scene.cfg, blocks, carry0, params)
     steps_per_chunk = blocks * cfg.shepard_every
     times = []
     for _ in range(repeats):

@@ -77,9 +77,9 @@ def main(argv=None):
     import numpy as np
 
     import jaxsph.integrate
+    from benchmarks.step_throughput import clean_warm_chunk
     from jaxsph import status
     from jaxsph.integrate import init_carry
-    from jaxsph.simulate import compiled_chunk, grow
     from jaxsph.state import Config
 
     cfg_kw = {}
@@ -112,18 +112,8 @@ def main(argv=None):
     cfg, params = scene.cfg, scene.params
     carry0 = init_carry(scene.state, scene.tags, params, 1.0e6)
     t0 = time.perf_counter()
-    while True:
-        calls.update(step=0, other=0)
-        fn = compiled_chunk(cfg, args.blocks, None, False)
-        warm = fn(carry0, params)
-        jax.block_until_ready(warm.state)
-        flags = int(warm.flags)
-        if flags & status.CAPACITY:  # resize outside the timing, as simulate() would
-            cfg = grow(cfg, warm, flags)
-            continue
-        if flags:
-            raise RuntimeError(f"benchmark scene became unstable: {status.describe(flags)}")
-        break
+    fn, warm, cfg, _ = clean_warm_chunk(cfg, args.blocks, carry0, params,
+                                        before_attempt=lambda: calls.update(step=0, other=0))
     compile_s = time.perf_counter() - t0
     # The chunk traces its step body once: the calls made by the step function while tracing are
     # its evaluations per step; any other call (the leapfrog's F^n at a chunk's start) runs once
