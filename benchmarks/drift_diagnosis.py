@@ -14,10 +14,10 @@ band are printed for comparison. Writes drift_<test>.csv under --out.
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 
 import numpy as np
+from common import write_rows  # benchmarks/common.py
 
 from jaxsph import columns, diagnostics
 from jaxsph.cases import calibrated_rd
@@ -76,13 +76,7 @@ def main(argv=None):
         rows.append(row)
         print(row, flush=True)
         carry = res_carry(res, obs, scene)
-    os.makedirs(args.out, exist_ok=True)
-    path = os.path.join(args.out, f"drift_{args.test}.csv")
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    print("wrote", path)
+    print("wrote", write_rows(os.path.join(args.out, f"drift_{args.test}.csv"), rows))
 
 
 def res_carry(res, obs, scene):

@@ -12,11 +12,11 @@ depend on these; writes drift_sensitivity_<test>.csv under --out.
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import time
 
 import numpy as np
+from common import write_rows  # benchmarks/common.py
 
 from jaxsph import diagnostics
 from jaxsph.cases import calibrated_rd
@@ -63,13 +63,7 @@ def main(argv=None):
                     if x <= args.time + 1e-9})
         rows.append(row)
         print(row, flush=True)
-    os.makedirs(args.out, exist_ok=True)
-    path = os.path.join(args.out, f"drift_sensitivity_{args.test}.csv")
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    print("wrote", path)
+    print("wrote", write_rows(os.path.join(args.out, f"drift_sensitivity_{args.test}.csv"), rows))
 
 
 if __name__ == "__main__":

@@ -32,7 +32,6 @@ serves every length. Writes gradient_horizon.csv and gradient_horizon.png under 
 from __future__ import annotations
 
 import argparse
-import csv
 import functools
 import os
 import resource
@@ -46,6 +45,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from common import write_rows  # noqa: E402  (benchmarks/common.py)
 
 from jaxsph import columns, status  # noqa: E402
 from jaxsph.diagnostics import MeanVelocityObserver  # noqa: E402
@@ -209,10 +209,7 @@ def main(argv=None):
         rows.append(row)
         print({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()},
               flush=True)
-    with open(os.path.join(args.out, "gradient_horizon.csv"), "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_rows(os.path.join(args.out, "gradient_horizon.csv"), rows)
     plot(rows, eps_list, os.path.join(args.out, "gradient_horizon.png"),
          title=f"{args.test}, d_p = {args.dp * 1e3:g} mm, {scene.cfg.capacity} particles,"
                f" R_d = {args.rd * 1e3:g} mm, float64")

@@ -21,6 +21,7 @@ import os
 import time
 
 import numpy as np
+from common import write_rows  # benchmarks/common.py
 
 from jaxsph import status
 from jaxsph.runner import ChannelSpec, run_channels
@@ -101,12 +102,7 @@ def main(argv=None):
         if key not in longest or float(r["time"]) >= float(longest[key]["time"]):
             longest[key] = r
     rows = list(longest.values())
-    path = os.path.join(args.out, "stability_map.csv")
-    fields = list(dict.fromkeys(k for r in rows for k in r))
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields, restval="")
-        w.writeheader()
-        w.writerows(rows)
+    path = write_rows(os.path.join(args.out, "stability_map.csv"), rows)
     import matplotlib
 
     matplotlib.use("Agg")

@@ -14,10 +14,10 @@ stress against the linear tau_0 (1 - z/H) (Eq. 22) as a ratio of depth averages 
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 
 import numpy as np
+from common import write_rows  # benchmarks/common.py
 
 from jaxsph import diagnostics
 from jaxsph.cases import SPHERE_DIAMETER, get_case
@@ -81,12 +81,7 @@ def main(argv=None):
                              "status": res["summaries"][0]["status"]})
                 curves[(tid, model, "2D")] = (zz[keep], uu[keep], tt[keep])
                 print(rows[-1], flush=True)
-    fields = sorted({k for r in rows for k in r}, key=lambda k: list(rows[0]).index(k)
-                    if k in rows[0] else 99)
-    with open(os.path.join(args.out, "turbulence_models.csv"), "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
-        w.writeheader()
-        w.writerows(rows)
+    write_rows(os.path.join(args.out, "turbulence_models.csv"), rows)
     import matplotlib
 
     matplotlib.use("Agg")
