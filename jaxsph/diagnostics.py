@@ -46,6 +46,7 @@ class ProfileObserver:
             "window": jnp.asarray(min(self.window, 1e30), dt),
             "weight": jnp.zeros((), dt),
             "count": zb, "u": zb, "dudz": zb, "tau_xz": zb, "drag": zb, "nu_t": zb,
+            "w": zb, "uw": zb,
             "station_u": zs, "station_n": zs,
         }
 
@@ -67,6 +68,9 @@ class ProfileObserver:
         new["weight"] = acc["weight"] + w
         new["count"] = acc["count"] + binned(jnp.ones_like(u))
         new["u"] = acc["u"] + binned(u)
+        vz = state.vel[:, 1]
+        new["w"] = acc["w"] + binned(vz)
+        new["uw"] = acc["uw"] + binned(u * vz)
         new["dudz"] = acc["dudz"] + binned(rates.grad_u[:, 1])
         new["tau_xz"] = acc["tau_xz"] + binned(rates.tau[:, 1])
         new["drag"] = acc["drag"] + binned(rates.drag[:, 0])
@@ -83,7 +87,9 @@ def profiles(accum, params, observer: ProfileObserver | None = None) -> dict:
     """Averaged profiles from an accumulator (numpy; works for a batch with a leading axis).
 
     Returns a dict with z (bin centres) [m] and the bin means of u [m/s], du/dz [1/s],
-    tau_xz / rho [m^2/s^2] (SPS shear stress), drag [m/s^2] and nu_t [m^2/s]; `station_u`, the
+    tau_xz / rho [m^2/s^2] (SPS shear stress), drag [m/s^2] and nu_t [m^2/s]; `reynolds_xz`,
+    the resolved (particle) Reynolds stress -<u'w'> = -(<uw> - <u><w>) [m^2/s^2], the momentum
+    that the particles' own velocity fluctuations carry across a level; `station_u`, the
     time-averaged mean velocity at x = 0.25 L, 0.5 L, 0.75 L; and `weight`, the averaged time [s].
     """
     obs = observer or ProfileObserver(n_bins=int(np.shape(accum["count"])[-1]))
@@ -94,7 +100,8 @@ def profiles(accum, params, observer: ProfileObserver | None = None) -> dict:
     count = acc["count"]
     with np.errstate(invalid="ignore", divide="ignore"):
         out = {k: np.where(count > 0, acc[k] / count, np.nan)
-               for k in ("u", "dudz", "tau_xz", "drag", "nu_t")}
+               for k in ("u", "dudz", "tau_xz", "drag", "nu_t", "w", "uw")}
+        out["reynolds_xz"] = -(out.pop("uw") - out["u"] * out.pop("w"))
         out["station_u"] = acc["station_u"] / acc["station_n"]
     out["z"] = centres
     out["count"] = count / np.maximum(acc["weight"], 1e-300)[..., None]

@@ -1,0 +1,40 @@
+"""The profile observer's resolved Reynolds stress, on velocities whose covariance is known."""
+
+import numpy as np
+import pytest
+
+from jaxsph import diagnostics as dg
+from jaxsph.physics.rates import Rates
+from jaxsph.state import FLUID, State, Tags
+
+
+def test_reynolds_stress_is_minus_the_velocity_covariance_per_bin():
+    """Bin 0 holds u = 0.3 + 0.02 s, w = -0.01 s with s = +-1 (covariance -2e-4, so the stress
+    -<u'w'> is +2e-4); bin 1 holds uncorrelated fluctuations (stress 0). Two updates of unequal
+    dt weights must give the same result, the weights being the same in every bin."""
+    depth, n_bins = 0.04, 2
+    obs = dg.ProfileObserver(n_bins=n_bins, z_extent=1.0)
+    s = np.array([1.0, -1.0, 1.0, -1.0])
+    z = np.r_[np.full(4, 0.005), np.full(4, 0.03)]
+    u = np.r_[0.3 + 0.02 * s, 0.5 + 0.02 * s]
+    w = np.r_[-0.01 * s, 0.01 * np.array([1.0, 1.0, -1.0, -1.0])]
+    n = z.size
+    state = State(pos=np.stack([np.linspace(0, 0.07, n), z], 1), vel=np.stack([u, w], 1),
+                  rho=np.full(n, 1000.0))
+    tags = Tags(kind=np.full(n, FLUID, np.int32), active=np.ones(n, bool))
+    zero = np.zeros(n)
+    rates = Rates(drho=zero, acc=np.zeros((n, 2)), nu_t=zero, grad_u=np.zeros((n, 4)),
+                  tau=np.zeros((n, 3)), drag=np.zeros((n, 2)))
+
+    class P:  # the only parameters the observer reads
+        pass
+
+    params = P()
+    params.depth, params.length = depth, 0.08
+    acc = obs.init(state, tags, params)
+    for dt in (1e-3, 3e-3):
+        acc = obs.update(acc, state, tags, params, rates, dt, 0.0)
+    prof = dg.profiles(acc, params, obs)
+    assert prof["reynolds_xz"][0] == pytest.approx(2e-4, rel=1e-5)
+    assert abs(prof["reynolds_xz"][1]) < 1e-9
+    np.testing.assert_allclose(prof["u"], [0.3, 0.5], rtol=1e-6)
