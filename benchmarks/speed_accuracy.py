@@ -165,7 +165,7 @@ def _run_2d(level, specs, dp, duration, window, length_factor, integrator="predi
         mae, mae_rel = _accuracy(s, z[sel], u[sel])
         steady, _, _ = diagnostics.steady_state(t_all[:, i], u_all[:, i], window)
         prof_i = {k: np.atleast_2d(prof[k])[i][sel].tolist()
-                  for k in ("z", "u", "dudz", "tau_xz", "nu_t")}
+                  for k in ("z", "u", "dudz", "tau_xz", "nu_t", "reynolds_xz")}
         rows.append({"U_model": ubar, "mae": mae, "mae_rel": mae_rel, "steady": bool(steady),
                      "profile": prof_i,
                      "status": status.describe(int(flags[i])), "particles": int(n_active[i]),
@@ -269,10 +269,18 @@ def measure(args) -> None:
                           f" {100 * r['U_rel_error']:+.1f} %), MAE/U {100 * r['mae_rel']:.1f} %,"
                           f" steady {r['steady']}, {r['wall_s']:.1f} s, {r['status']}",
                           flush=True)
-                    rows.append({k: r.get(k, "") for k in FIELDS})
+                    rows = [q for q in rows if _config_key(q) != _config_key(r)]  # a rerun
+                    rows.append({k: r.get(k, "") for k in FIELDS})  # supersedes its old row
                 _write(out_csv, rows)
                 with open(series_json, "w") as f:
                     json.dump(series, f)
+
+
+def _config_key(r):
+    """What identifies a measured configuration of one test (the simulated time does not)."""
+    lh = r.get("length_over_h") or ""
+    return (r["test_id"], r["level"], float(r["dp"]), float(lh) if lh != "" else "",
+            r.get("scheme") or "")
 
 
 def _write(path, rows):
