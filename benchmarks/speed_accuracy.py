@@ -297,57 +297,46 @@ def _num(r, k):
         return float("nan")
 
 
-def _series(series, r):
+def _series_key(series, r):
+    """The key of a row's U(t) series in the series file (None if it has none)."""
     tail = f"|{r['scheme']}" if r.get("scheme") else ""
-    key = f"{r['test_id']}|{r['level']}|{r['dp']}|{r['length_over_h']}" + tail
-    if key not in series:  # keys were written with the child's float formatting
-        key = f"{r['test_id']}|{r['level']}|{float(r['dp'])}|{r['length_over_h']}" + tail
-    return series.get(key)
+    for dp in (r["dp"], float(r["dp"])):  # keys were written with the child's float formatting
+        key = f"{r['test_id']}|{r['level']}|{dp}|{r['length_over_h']}" + tail
+        if key in series:
+            return key
+    return None
 
 
-def comparable_u(rows, series, window):
-    """U of each row for comparisons across levels: a column's steady value; for a 2D run, the
-    mean of its depth-mean velocity over the same window [T - window, T] for all 2D runs of a
-    test, T the shortest 2D run of that test (the 2D runs are not steady, so they are compared
-    at equal simulated times)."""
-    t_common = {}
-    for r in rows:
-        if r["level"].startswith("2d") and _series(series, r) is not None:
-            t_common[r["test_id"]] = min(t_common.get(r["test_id"], np.inf), _num(r, "sim_time"))
-    out = []
-    for r in rows:
-        u = _num(r, "U_model")
-        s = _series(series, r)
-        if r["level"].startswith("2d") and s is not None:
-            t, v = np.asarray(s[0]), np.asarray(s[1])
-            t_end = t_common[r["test_id"]]
-            sel = (t > t_end - window) & (t <= t_end + 1e-9)
-            u = float(np.mean(v[sel])) if sel.any() else float("nan")
-        out.append(u)
-    return out, t_common
+def _series(series, r):
+    key = _series_key(series, r)
+    return series[key] if key else None
 
 
-def summarise(rows, series=None, window=2.0):
-    """One row per (level, d_p, L/H): mean cost and errors over its tests, and each test's
-    U and R_cal differences from the finest 2D result available for that test (compared at
-    equal simulated times, see `comparable_u`)."""
-    ok = [r for r in rows if r.get("status") == "ok"]
-    u_cmp, t_common = comparable_u(ok, series or {}, window)
-    for r, u in zip(ok, u_cmp, strict=True):
-        r["U_cmp"] = u
-        if np.isfinite(u) and r["level"].startswith("2d"):  # R_cal from the equal-time U
-            g = _num(r, "dudrd")
-            if not np.isfinite(g):  # rows written before dU/dR_d was stored
-                g = (_num(r, "U_data") - _num(r, "U_model")) / (_num(r, "rd_cal") - _num(r, "rd"))
-            r["rd_cal_cmp"] = _num(r, "rd") + (_num(r, "U_data") - u) / g
-        else:
-            r["rd_cal_cmp"] = _num(r, "rd_cal")
+def is_steady(r) -> bool:
+    return str(r.get("steady")) == "True"
+
+
+def reference_2d(rows):
+    """The reference of each test: its finest 2D run that passed the 2 % steady test at its end
+    (the longer run where two share a d_p). Transient 2D runs are never a reference."""
     finest = {}
-    for r in ok:
-        if r["level"].startswith("2d") and np.isfinite(r["U_cmp"]):
-            t = r["test_id"]
-            if t not in finest or _num(r, "dp") < _num(finest[t], "dp"):
-                finest[t] = r
+    for r in rows:
+        if not (r["level"].startswith("2d") and is_steady(r) and np.isfinite(_num(r, "U_model"))):
+            continue
+        t = r["test_id"]
+        key = (_num(r, "dp"), -_num(r, "sim_time"))
+        if t not in finest or key < (_num(finest[t], "dp"), -_num(finest[t], "sim_time")):
+            finest[t] = r
+    return finest
+
+
+def summarise(rows):
+    """One row per (level, d_p, L/H, scheme): mean cost and errors over its tests, and each
+    test's U and R_cal differences from the finest steady 2D result of that test
+    (`reference_2d`). Every U is the row's own: a column's steady value, a 2D run's mean over
+    its last window (for a transient run, a snapshot: its `steady_fraction` says so)."""
+    ok = [r for r in rows if r.get("status") == "ok"]
+    finest = reference_2d(ok)
     groups = {}
     for r in ok:
         groups.setdefault((r["level"], _num(r, "dp"), r["length_over_h"], r.get("scheme") or ""),
@@ -356,12 +345,12 @@ def summarise(rows, series=None, window=2.0):
     for (level, dp, lh, scheme), rs in sorted(groups.items(),
                                               key=lambda kv: (LEVELS.index(kv[0][0]), -kv[0][1],
                                                               kv[0][3])):
-        d_u = [abs(r["U_cmp"] - finest[r["test_id"]]["U_cmp"]) / finest[r["test_id"]]["U_cmp"]
-               for r in rs if r["test_id"] in finest]
-        d_rd = [abs(r["rd_cal_cmp"] - finest[r["test_id"]]["rd_cal_cmp"])
-                for r in rs if r["test_id"] in finest]
+        ref = [(r, finest[r["test_id"]]) for r in rs if r["test_id"] in finest]
+        d_u = [abs(_num(r, "U_model") - _num(f, "U_model")) / _num(f, "U_model") for r, f in ref]
+        d_rd = [abs(_num(r, "rd_cal") - _num(f, "rd_cal")) for r, f in ref]
         out.append({
             "level": level, "dp": dp, "length_over_h": lh, "scheme": scheme, "tests": len(rs),
+            "sim_time": float(np.max([_num(r, "sim_time") for r in rs])),
             "wall_s_per_test": float(np.mean([_num(r, "wall_s") for r in rs])),
             "cpu_s_per_test": float(np.mean([_num(r, "cpu_s") for r in rs])),
             "particle_steps_per_test": float(np.mean([_num(r, "particle_steps") for r in rs])),
@@ -371,9 +360,51 @@ def summarise(rows, series=None, window=2.0):
             "U_diff_vs_finest_2d_max": float(np.max(d_u)) if d_u else float("nan"),
             "rd_cal_diff_vs_finest_2d_mm": 1e3 * float(np.max(d_rd)) if d_rd else float("nan"),
             "vs_tests": len(d_u),
-            "steady_fraction": float(np.mean([str(r["steady"]) == "True" for r in rs])),
+            "steady_fraction": float(np.mean([is_steady(r) for r in rs])),
         })
-    return out, finest, t_common
+    return out, finest
+
+
+def stress_shares(test_id, prof, lo=0.2, hi=0.8):
+    """Mid-depth (lo < z/H < hi) means of the SPS stress and of the resolved Reynolds stress as
+    fractions of the linear total stress g H S0 (1 - z/H) that a steady uniform flow must carry,
+    and the mid-depth eddy viscosity [m^2/s]. NaN where the profile lacks a quantity."""
+    from jaxsph.cases import get_case
+    from jaxsph.diagnostics import linear_stress
+
+    case = get_case(test_id)
+    z = np.asarray(prof["z"], float)
+    sel = (z > lo * case.depth) & (z < hi * case.depth)
+    total = linear_stress(z[sel], depth=case.depth, slope=case.slope)
+
+    def share(key):
+        if key not in prof:
+            return float("nan")
+        return float(np.mean(np.asarray(prof[key], float)[sel] / total))
+
+    return {"sps_share": share("tau_xz"), "reynolds_share": share("reynolds_xz"),
+            "nu_t_mid": float(np.mean(np.asarray(prof["nu_t"], float)[sel]))}
+
+
+def resolution_table(rows, series):
+    """The 2D periodic runs of each test by d_p: U, its error against the measured U, the
+    linearised calibrated R_d, whether it was steady, and the mid-depth stress shares."""
+    out = []
+    for r in rows:
+        if r.get("status") != "ok" or r["level"] != "2d-periodic":
+            continue
+        key = _series_key(series, r)
+        row = {"test_id": r["test_id"], "dp": _num(r, "dp"), "length_over_h": r["length_over_h"],
+               "scheme": r.get("scheme") or "spec", "sim_time": _num(r, "sim_time"),
+               "steady": is_steady(r), "U": _num(r, "U_model"),
+               "U_rel_error": _num(r, "U_rel_error"), "rd": _num(r, "rd"),
+               "rd_cal": _num(r, "rd_cal")}
+        prof = series.get(key + "|profile") if key else None
+        row.update(stress_shares(r["test_id"], prof) if prof else
+                   {"sps_share": float("nan"), "reynolds_share": float("nan"),
+                    "nu_t_mid": float("nan")})
+        out.append(row)
+    return sorted(out, key=lambda q: (q["test_id"], q["scheme"], -q["dp"]))
 
 
 def pareto(points):
@@ -393,7 +424,7 @@ def report(args) -> None:
     if os.path.exists(series_path):
         with open(series_path) as f:
             series = json.load(f)
-    summary, finest, t_common = summarise(rows, series, args.window)
+    summary, finest = summarise(rows)
     path = os.path.join(args.out, "speed_accuracy_summary.csv")
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(summary[0]))
@@ -415,28 +446,43 @@ def report(args) -> None:
         good = [i for i, p in enumerate(pts) if np.all(np.isfinite(p))]
         for i in good:
             s = summary[i]
-            a.scatter(*pts[i], color=colours[s["level"]])
+            steady = s["steady_fraction"] == 1.0
+            a.scatter(*pts[i], color=colours[s["level"]] if steady else "none",
+                      edgecolors=colours[s["level"]])
             lh = f", L={s['length_over_h']}H" if s["length_over_h"] else ""
             lh += f", {s['scheme']}" if s["scheme"] else ""
             a.annotate(f"{s['level']} {1e3 * s['dp']:g} mm{lh}", pts[i], fontsize=7,
                        xytext=(3, 3), textcoords="offset points")
+        good = [i for i in good if summary[i]["steady_fraction"] == 1.0]  # front: steady only
         front = [good[j] for j in pareto([pts[i] for i in good])]
         a.plot([pts[i][0] for i in front], [pts[i][1] for i in front], "k--", lw=1,
                label="Pareto front")
         a.set_xscale("log")
         a.set_xlabel("CPU time per test [s] (compilation included)")
         a.set_ylabel(label)
+        a.scatter([], [], color="none", edgecolors="grey", label="2D, not steady (snapshot)")
         a.legend(fontsize=8)
     by_kind = {}  # the finest 2D result of each test, grouped by what it is
     for t, r in sorted(finest.items()):
         scheme = f" ({r['scheme']})" if r.get("scheme") else ""
-        by_kind.setdefault(f"2D d_p {1e3 * _num(r, 'dp'):g} mm{scheme} at t = {t_common[t]:g} s",
-                           []).append(t)
+        by_kind.setdefault(f"2D d_p {1e3 * _num(r, 'dp'):g} mm{scheme}, steady at"
+                           f" t = {_num(r, 'sim_time'):g} s", []).append(t)
     ref = "; ".join((ts[0] if len(ts) == 1 else f"{len(ts)} tests") + ": " + kind
                     for kind, ts in by_kind.items()) or "-"
     fig.suptitle(f"speed against accuracy (reference {ref}); {machine}", fontsize=9)
     fig.savefig(os.path.join(args.out, "speed_accuracy.png"), dpi=120, bbox_inches="tight")
     convergence_figure(rows, series, args.out)
+    res = resolution_table(rows, series)
+    if res:
+        from common import write_rows  # benchmarks/common.py
+
+        write_rows(os.path.join(args.out, "speed_accuracy_resolution.csv"), res)
+        print("2D periodic runs by d_p (shares of g H S0 (1 - z/H) over 0.2 < z/H < 0.8):")
+        for q in res:
+            print(f"  {q['test_id']} {1e3 * q['dp']:g} mm {q['scheme']:>16} t={q['sim_time']:g} s"
+                  f" steady={q['steady']!s:5} U={q['U']:.4f} ({100 * q['U_rel_error']:+.1f} %)"
+                  f" R_cal={1e3 * q['rd_cal']:.1f} mm SPS {q['sps_share']:.2f}"
+                  f" Reynolds {q['reynolds_share']:.2f}")
     print(f"wrote {path} and speed_accuracy.png")
     for s in summary:
         print(json.dumps(s))
@@ -445,13 +491,14 @@ def report(args) -> None:
                    "scheme": s["scheme"],
                    "cpu_s_per_test": s["cpu_s_per_test"],
                    "error_bound": s["U_diff_vs_finest_2d_max"], "tests": s["vs_tests"]}
-                  for s in summary if np.isfinite(s["U_diff_vs_finest_2d_max"])]
+                  for s in summary if np.isfinite(s["U_diff_vs_finest_2d_max"])
+                  and s["steady_fraction"] == 1.0]  # a transient has no steady error to bound
         doc = {"source": "python benchmarks/speed_accuracy.py --report (this file is its output)",
                "measured": f"{datetime.date.today()}, {machine}",
                "error": "max over the measured tests of |U - U_2D,finest| / U_2D,finest,"
-                        " U the depth-mean velocity, 2D runs from the column start compared"
-                        f" over the same window of {args.window:g} s (not steady); reference: "
-                        + ref,
+                        " U the depth-mean velocity (a 2D run's mean over its last window,"
+                        " after it passed the 2 % steady test); reference: the finest steady"
+                        " 2D run of each test: " + ref,
                "levels": bounds}
         with open(args.fidelity_out, "w") as f:
             json.dump(doc, f, indent=1)
