@@ -120,15 +120,18 @@ def depth_mean_velocity(state, tags):
 def steady_state(times, values, window: float, tol: float = 0.02):
     """The 2 % steady-state test of spec section 7 on a time series.
 
-    The series is cut into successive windows of `window` seconds; the flow is steady once the
-    window means differ by less than `tol` (relative). Returns (steady, t_steady, changes), with
-    t_steady the end of the first window that passed (nan if none did).
+    The series is cut into successive windows of `window` seconds, counted back from its last
+    time (so that the last window is the one a run's profiles average over, and no tail of the
+    run escapes the test); the flow is steady once the window means differ by less than `tol`
+    (relative). Returns (steady, t_steady, changes), with t_steady the end of the first window
+    that passed (nan if none did).
     """
     t = np.asarray(times, float)
     v = np.asarray(values, float)
     if t.size == 0:
         return False, float("nan"), np.array([])
-    edges = np.arange(t[0], t[-1] + 1e-12, window)
+    n_windows = int(np.floor((t[-1] - t[0]) / window + 1e-9))
+    edges = t[-1] - window * np.arange(n_windows, -1, -1)
     means = []
     for a, b in zip(edges[:-1], edges[1:], strict=False):
         sel = (t > a) & (t <= b)

@@ -38,3 +38,14 @@ def test_reynolds_stress_is_minus_the_velocity_covariance_per_bin():
     assert prof["reynolds_xz"][0] == pytest.approx(2e-4, rel=1e-5)
     assert abs(prof["reynolds_xz"][1]) < 1e-9
     np.testing.assert_allclose(prof["u"], [0.3, 0.5], rtol=1e-6)
+
+
+def test_steady_test_windows_end_at_the_last_time():
+    """A 10 % drop in the last 4.5 s of a 40 s series must fail the 2 % test with 5 s windows
+    (windows counted from the start would end at 35.2 s and miss it); a flat series passes."""
+    t = np.arange(1, 201) * 0.2
+    v = np.where(t > 35.5, 0.9, 1.0)
+    steady, _, changes = dg.steady_state(t, v, 5.0)
+    assert not steady and changes[-1] > 0.05
+    steady, t_steady, _ = dg.steady_state(t, np.ones_like(t), 5.0)
+    assert steady and t_steady == pytest.approx(15.0)
