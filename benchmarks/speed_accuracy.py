@@ -424,6 +424,12 @@ def report(args) -> None:
     if os.path.exists(series_path):
         with open(series_path) as f:
             series = json.load(f)
+    from jaxsph.diagnostics import steady_state
+
+    for r in rows:  # one steady test for all 2D runs: --window, windows ending at the run's end
+        s = _series(series, r) if r["level"].startswith("2d") else None
+        if s is not None:
+            r["steady"] = steady_state(s[0], s[1], args.window)[0]
     summary, finest = summarise(rows)
     path = os.path.join(args.out, "speed_accuracy_summary.csv")
     with open(path, "w", newline="") as f:
@@ -472,6 +478,7 @@ def report(args) -> None:
     fig.suptitle(f"speed against accuracy (reference {ref}); {machine}", fontsize=9)
     fig.savefig(os.path.join(args.out, "speed_accuracy.png"), dpi=120, bbox_inches="tight")
     convergence_figure(rows, series, args.out)
+    steady_figure(rows, series, args.out, args.window)
     res = resolution_table(rows, series)
     if res:
         from common import write_rows  # benchmarks/common.py
@@ -503,6 +510,38 @@ def report(args) -> None:
         with open(args.fidelity_out, "w") as f:
             json.dump(doc, f, indent=1)
         print(f"wrote {args.fidelity_out}")
+
+
+def steady_figure(rows, series, out, window):
+    """U(t) / U_measured of every long 2D periodic run (at least four windows), one panel per
+    (d_p, scheme), the two windows of the final steady test shaded: the evidence that the
+    averaging window is steady (solid line: passed the 2 % test; dashed: did not)."""
+    import matplotlib.pyplot as plt
+
+    panels = {}
+    for r in rows:
+        s = _series(series, r)
+        if (r["level"] == "2d-periodic" and r.get("status") == "ok" and s is not None
+                and _num(r, "sim_time") >= 4 * window):
+            panels.setdefault((-_num(r, "dp"), r.get("scheme") or "spec scheme"), []).append((r, s))
+    if not panels:
+        return
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.2), squeeze=False)
+    for ax, ((neg_dp, scheme), runs) in zip(axes[0], sorted(panels.items()), strict=True):
+        t_end = max(_num(r, "sim_time") for r, _ in runs)
+        ax.axvspan(t_end - 2 * window, t_end - window, color="0.92")
+        ax.axvspan(t_end - window, t_end, color="0.85")
+        for i, (r, (t, u)) in enumerate(sorted(runs, key=lambda q: q[0]["test_id"])):
+            ax.plot(t, np.asarray(u) / _num(r, "U_data"), color=f"C{i % 10}", lw=1,
+                    ls="-" if is_steady(r) else "--", label=r["test_id"])
+        ax.axhline(1.0, color="k", lw=0.8)
+        n_ok = sum(is_steady(r) for r, _ in runs)
+        ax.set_title(f"2D periodic, d_p = {-1e3 * neg_dp:g} mm, {scheme}: {n_ok} of {len(runs)}"
+                     f" steady (2 %, {window:g} s windows)", fontsize=9)
+        ax.set_xlabel("simulated time [s] (from the lattice column's steady state)")
+        ax.set_ylabel("U / U measured")
+        ax.legend(fontsize=6, ncol=2)
+    fig.savefig(os.path.join(out, "speed_accuracy_steady.png"), dpi=120, bbox_inches="tight")
 
 
 def convergence_figure(rows, series, out):
@@ -546,8 +585,9 @@ def main(argv=None):
     ap.add_argument("--levels", default="continuum,lattice")
     ap.add_argument("--dps", default="0.005,0.004,0.003,0.002")
     ap.add_argument("--tests", default="all")
-    ap.add_argument("--time", type=float, default=8.0, help="2D: simulated seconds")
-    ap.add_argument("--window", type=float, default=2.0, help="2D: averaging window [s]")
+    ap.add_argument("--time", type=float, default=40.0, help="2D: simulated seconds")
+    ap.add_argument("--window", type=float, default=5.0,
+                    help="2D: averaging window and the steady test's window [s]")
     ap.add_argument("--length", type=float, default=4.0, help="2D periodic: L / H")
     ap.add_argument("--integrator", default="predictor-corrector",
                     help="2D: predictor-corrector (the spec's) or leapfrog")
