@@ -46,15 +46,25 @@ def build_parser() -> argparse.ArgumentParser:
     _add_physics_options(r)
     r.add_argument("--boundary", default="periodic", choices=["periodic", "inflow-outflow"],
                    help="streamwise ends (default periodic, enough for a uniform flow)")
-    r.add_argument("--time", type=float, default=2.0, help="simulated time in s (default 2)")
+    r.add_argument("--time", type=float, default=None,
+                   help="simulated time in s (default 2; with --fidelity auto choosing the 2D"
+                        " solver, the measured run's)")
     r.add_argument("--average-from", type=float, default=None,
                    help="start of the averaging window in s (default: half of --time)")
-    r.add_argument("--cfl", type=float, default=0.25, help="Courant number C (default 0.25)")
+    r.add_argument("--cfl", type=float, default=None,
+                   help="Courant number C (default 0.25; see --integrator)")
+    r.add_argument("--integrator", default=None, choices=["predictor-corrector", "leapfrog"],
+                   help="time stepping: the spec's predictor-corrector (default; stable to C ="
+                        " 0.5) or kick-drift-kick leapfrog (one rate evaluation per step, stable"
+                        " to C = 1; periodic ends only); both measured in benchmarks/")
+    r.add_argument("--length", type=float, default=None,
+                   help="periodic channel length L in units of the depth H (default 4)")
     r.add_argument("--sound-speed", type=float, default=16.0,
                    help="numerical sound speed c_0 in m/s (default 16)")
-    r.add_argument("--init", default="log-law", choices=["rest", "log-law", "column"],
+    r.add_argument("--init", default=None, choices=["rest", "log-law", "column"],
                    help="initial velocity: at rest, the log law, or the reduced column model's "
-                        "steady profile (default log-law)")
+                        "steady profile (default log-law; with --fidelity auto choosing the 2D"
+                        " solver, column, as measured)")
     r.add_argument("--fidelity", default="sph", choices=["auto", "column", "lattice", "sph"],
                    help="model level: 2D particles (sph, default), a reduced 1D column model, or"
                         " auto: the cheapest measured level and d_p within --tolerance")
@@ -138,7 +148,18 @@ def _run(args) -> int:
             raise BadInput(str(e)) from None
         print(fidelity.describe(choice))
         args.fidelity, args.dp = fidelity.RUN_NAMES[choice.level], choice.dp
+        if choice.integrator is not None:
+            _run_as_measured(args, choice)
     dp = 0.004 if args.dp is None else args.dp
+    duration = 2.0 if args.time is None else args.time
+    init = args.init or "log-law"
+    cfg_kw = {"cfl": 0.25 if args.cfl is None else args.cfl, "sound_speed": args.sound_speed}
+    if args.integrator not in (None, "predictor-corrector"):  # (the default is left out of the
+        cfg_kw["integrator"] = args.integrator  # inputs, so that older run files still resume)
+    length = 4.0 if args.length is None else args.length
+    if args.length is not None and args.boundary != "periodic":
+        raise BadInput("--length sets the periodic channel's length; the inflow-outflow channel"
+                       " has its own layout, so drop --length")
     out = args.out or f"run_{name}.h5"
     dtype = jnp.float64 if args.dtype == "float64" else jnp.float32
     if args.fidelity in ("column", "lattice"):
@@ -154,11 +175,10 @@ def _run(args) -> int:
         return EXIT_OK
     try:
         res = run_channels(
-            specs, dp=dp, duration=args.time, average_from=args.average_from,
-            sphere_diameter=args.sphere_diameter, init=args.init, turbulence=args.turbulence,
-            boundary=args.boundary,
-            cfg_kw={"cfl": args.cfl, "sound_speed": args.sound_speed}, out=out,
-            resume=args.resume, dtype=dtype, quiet=args.quiet,
+            specs, dp=dp, duration=duration, average_from=args.average_from,
+            sphere_diameter=args.sphere_diameter, init=init, turbulence=args.turbulence,
+            boundary=args.boundary, cfg_kw=cfg_kw, out=out, resume=args.resume, dtype=dtype,
+            quiet=args.quiet, length_over_h=length,
         )
     except (ValueError, FileNotFoundError) as e:
         raise BadInput(str(e)) from None
@@ -180,6 +200,30 @@ def _run(args) -> int:
               f"--sound-speed; the state before the failure is in {out}.", file=sys.stderr)
         return EXIT_UNSTABLE
     return EXIT_OK
+
+
+def _run_as_measured(args, choice) -> None:
+    """Fills the options the user left unset with how the chosen 2D entry was measured, and
+    says which set options differ from it (its error bound then holds less well)."""
+    measured = {"integrator": choice.integrator, "cfl": choice.cfl,
+                "length": choice.length_over_h, "init": "column", "time": choice.sim_time}
+    if choice.sim_time and choice.window and args.time is None and args.average_from is None:
+        measured["average_from"] = choice.sim_time - choice.window
+    differs = []
+    for key, value in measured.items():
+        if value is None:
+            continue
+        given = getattr(args, key)
+        if given is None:
+            setattr(args, key, value)
+        elif given != value:
+            differs.append(f"--{key.replace('_', '-')} {given} (measured: {value:g})"
+                           if isinstance(value, float) else
+                           f"--{key.replace('_', '-')} {given} (measured: {value})")
+    if args.boundary != "periodic":
+        differs.append(f"--boundary {args.boundary} (measured: periodic)")
+    if differs:
+        print("note: the error bound was measured otherwise than this run: " + ", ".join(differs))
 
 
 def _print_table(rows, name):

@@ -26,6 +26,12 @@ from jaxsph.physics.rates import Rates, compute_rates, drift_rates, shepard_dens
 from jaxsph.state import BED, FLUID, Config, Params, State, Tags
 
 
+LEAPFROG_OPEN_ENDS = (
+    "the leapfrog integrator carries each particle's last rates from step to step, which open"
+    " boundaries invalidate when they move particles; use integrator='predictor-corrector'"
+    " (--integrator predictor-corrector) with inflow/outflow ends")
+
+
 class Carry(NamedTuple):
     """What a chunk carries from step to step (per scene)."""
 
@@ -180,9 +186,7 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
 
     leapfrog = cfg.integrator == "leapfrog"
     if leapfrog and boundary is not None:
-        raise ValueError("the leapfrog integrator carries each particle's last rates from step to"
-                         " step, which open boundaries invalidate when they move particles; use"
-                         " integrator='predictor-corrector' with inflow/outflow ends")
+        raise ValueError(LEAPFROG_OPEN_ENDS)
 
     def one_step(nbrs, params):
         def body(cl, _):

@@ -92,11 +92,16 @@ BOUNDARIES = ("periodic", "inflow-outflow")
 
 
 def build_scenes(specs, *, dp, sphere_diameter, init, turbulence, cfg_kw, dtype,
-                 boundary: str = "periodic"):
+                 boundary: str = "periodic", length_over_h: float = 4.0):
+    """The scenes of `specs` (periodic channels of length `length_over_h` x H, or open
+    channels), at the chosen initial velocity."""
+    if not length_over_h > 0:
+        raise ValueError(f"--length {length_over_h} must be a positive multiple of the depth"
+                         " (e.g. 4: L = 4 H)")
     for s in specs:
         check_channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
-                      sphere_diameter=sphere_diameter, length=4 * s.depth)
-    lmax = max(4 * s.depth for s in specs)
+                      sphere_diameter=sphere_diameter, length=length_over_h * s.depth)
+    lmax = max(length_over_h * s.depth for s in specs)
     hmax = max(s.depth for s in specs)
     if boundary not in BOUNDARIES:
         raise ValueError(f"unknown --boundary {boundary!r}; expected one of {BOUNDARIES}")
@@ -115,7 +120,8 @@ def build_scenes(specs, *, dp, sphere_diameter, init, turbulence, cfg_kw, dtype,
                                        turbulence=turbulence, dtype=dtype, **cfg_kw))
             continue
         scenes.append(channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
-                              sphere_diameter=sphere_diameter, velocity=vel, length_max=lmax,
+                              sphere_diameter=sphere_diameter, velocity=vel,
+                              length=length_over_h * s.depth, length_max=lmax,
                               depth_max=hmax, turbulence=turbulence, dtype=dtype, **cfg_kw))
     return scenes
 
@@ -139,6 +145,7 @@ def run_channels(
     blocks_per_chunk: int = 4,
     dtype=None,
     quiet: bool = False,
+    length_over_h: float = 4.0,
 ) -> dict:
     """Runs one or several channels (several: one vmapped batch) and returns the results.
 
@@ -153,6 +160,7 @@ def run_channels(
       resume: an earlier run's file to continue from.
       n_bins: profile bins over 1.05 H (default: one per particle row of the shallowest channel).
       steady_window: length of the successive windows of the 2 % steady-state test [s].
+      length_over_h: periodic channel length L / H.
 
     Returns:
       dict with the final state, profiles, time series, summary per channel and the Result.
@@ -170,8 +178,11 @@ def run_channels(
               "average_from": average_from, "sphere_diameter": sphere_diameter, "init": init,
               "turbulence": turbulence, "boundary": boundary, "cfg_kw": cfg_kw, "n_bins": n_bins,
               "dtype": str(jnp.dtype(dtype or jnp.zeros(()).dtype))}
+    if length_over_h != 4.0:  # (only when set: files of runs before the option still resume)
+        inputs["length_over_h"] = length_over_h
     scenes = build_scenes(specs, dp=dp, sphere_diameter=sphere_diameter, init=init,
-                          turbulence=turbulence, cfg_kw=cfg_kw, dtype=dtype, boundary=boundary)
+                          turbulence=turbulence, cfg_kw=cfg_kw, dtype=dtype, boundary=boundary,
+                          length_over_h=length_over_h)
     scene = scenes[0] if len(scenes) == 1 else stack(scenes)
     observer = ProfileObserver(n_bins=n_bins, window=duration - average_from)
 

@@ -20,6 +20,10 @@ COARSE = dict(dp=0.004, init="log-law", quiet=True, blocks_per_chunk=1)
         (["run", "S004H41"], "unknown test id 'S004H41'"),
         (["run", "S004H50", "--time", "1", "--average-from", "2"], "not inside the run"),
         (["run", "S004H50", "--all"], "exactly one of"),
+        (["run", "S004H50", "--length", "2", "--boundary", "inflow-outflow"], "drop --length"),
+        (["run", "S004H50", "--length", "-1"], "positive multiple of the depth"),
+        (["run", "S004H50", "--integrator", "leapfrog", "--boundary", "inflow-outflow"],
+         "leapfrog"),
     ],
 )
 def test_bad_input_exits_2_with_a_message_before_compiling(argv, message, capsys, monkeypatch):

@@ -381,6 +381,10 @@ def open_channel(
     rows = dz * np.arange(1, nzf + 1)
     probe_cfg = Config(dp=dp, capacity=1, nx_cells=3, nz_cells=1, z_min=0.0, periodic=False,
                        **cfg_kw)
+    if probe_cfg.integrator == "leapfrog":
+        from jaxsph.integrate import LEAPFROG_OPEN_ENDS
+
+        raise ValueError(LEAPFROG_OPEN_ENDS)
     h, cut = probe_cfg.h, probe_cfg.cutoff
     ext = LAYERS + int(np.ceil(kernels.SUPPORT * h / dx))
 
