@@ -497,7 +497,9 @@ def report(args) -> None:
         bounds = [{"level": s["level"], "dp": s["dp"], "length_over_h": s["length_over_h"],
                    "scheme": s["scheme"],
                    "cpu_s_per_test": s["cpu_s_per_test"],
-                   "error_bound": s["U_diff_vs_finest_2d_max"], "tests": s["vs_tests"]}
+                   "error_bound": s["U_diff_vs_finest_2d_max"], "tests": s["vs_tests"],
+                   **({"sim_time": s["sim_time"], "window": args.window}
+                      if s["level"].startswith("2d") else {})}
                   for s in summary if np.isfinite(s["U_diff_vs_finest_2d_max"])
                   and s["steady_fraction"] == 1.0]  # a transient has no steady error to bound
         doc = {"source": "python benchmarks/speed_accuracy.py --report (this file is its output)",

@@ -49,7 +49,8 @@ def resolve_model(args, depth: float | None = None) -> tuple[str, list[str]]:
         if model is not None:
             raise BadInput(f"give either --model {model} or --fidelity auto, not both")
         try:
-            choice = fidelity.choose(args.tolerance, dp=args.dp, depth=depth)
+            choice = fidelity.choose(args.tolerance, dp=args.dp, depth=depth,
+                                     command="calibrate")
         except fidelity.FidelityError as e:
             raise BadInput(str(e)) from None
         notes.append(fidelity.describe(choice))

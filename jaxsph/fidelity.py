@@ -1,10 +1,13 @@
 """`--fidelity auto`: the cheapest model level and resolution whose measured error is small enough.
 
 The error bounds are measured, not assumed: `benchmarks/speed_accuracy.py --report` writes
-`jaxsph/data/fidelity.json`, one entry per (model level, d_p, L/H) with its CPU cost per test and
-its error, the largest relative difference of the depth-mean velocity from the finest 2D result
-over the tests both were run on. `choose` picks, among the entries a command can build, the
-cheapest whose error is within the user's tolerance, and says which it picked and why.
+`jaxsph/data/fidelity.json`, one entry per (model level, d_p, L/H, time-stepping scheme) with its
+CPU cost per test and its error, the largest relative difference of the depth-mean velocity from
+the finest steady 2D result over the tests both were run on. `choose` picks, among the entries a
+command can build, the cheapest whose error is within the user's tolerance, and says which it
+picked and why. A 2D entry also says how it was run (its scheme, L/H, and a steady run of
+`sim_time` seconds from the lattice column's profile, averaged over the last `window` seconds):
+`jaxsph run --fidelity auto` runs it that way unless the user set those options.
 """
 
 from __future__ import annotations
@@ -17,7 +20,8 @@ from importlib import resources
 # model level in the study -> the name `jaxsph run --fidelity` and `jaxsph calibrate --model` use
 RUN_NAMES = {"continuum": "column", "lattice": "lattice", "2d-periodic": "sph"}
 CALIBRATE_NAMES = {"continuum": "continuum", "lattice": "lattice", "2d-periodic": "sph"}
-BUILT_LENGTH = 4.0  # L / H of the channels that `run` and `calibrate` build
+BUILT_LENGTH = 4.0  # L / H of the channels that `calibrate` builds (`run` builds any: --length)
+COMMANDS = ("run", "calibrate")
 
 
 class FidelityError(ValueError):
@@ -32,6 +36,28 @@ class Choice:
     cpu_s_per_test: float
     tests: int  # tests the bound was measured on
     reason: str
+    # how a 2D entry was measured (None for the columns): scheme, L / H, simulated time and
+    # averaging window of the steady run, started from the lattice column's profile
+    integrator: str | None = None
+    cfl: float | None = None
+    length_over_h: float | None = None
+    sim_time: float | None = None
+    window: float | None = None
+
+
+def parse_scheme(scheme: str) -> tuple[str, float | None]:
+    """(integrator, Courant number) of a study's scheme label: '' is the spec's scheme
+    (predictor-corrector at the commands' default C), 'leapfrog C=1' a leapfrog at C = 1."""
+    if not scheme:
+        return "predictor-corrector", None
+    name, _, c = scheme.partition(" C=")
+    from jaxsph.state import INTEGRATORS
+
+    if name not in INTEGRATORS or not c:
+        raise FidelityError(f"unknown scheme {scheme!r} in the bounds table; expected ''"
+                            f" or '<integrator> C=<Courant number>', integrator one of"
+                            f" {', '.join(INTEGRATORS)}")
+    return name, float(c)
 
 
 def load(path=None) -> dict:
@@ -50,17 +76,24 @@ def load(path=None) -> dict:
     return json.loads(text)
 
 
-def _buildable(entry) -> bool:
-    if entry["level"] not in RUN_NAMES or entry.get("scheme"):  # the commands' own scheme only
+def _buildable(entry, command: str) -> bool:
+    """Whether `command` can build the entry as it was measured. `run` builds every periodic 2D
+    configuration (any --length, --integrator, --cfl); `calibrate` builds the 2D solver with
+    the spec's scheme at L = BUILT_LENGTH H only."""
+    if entry["level"] not in RUN_NAMES:
         return False
-    if entry["level"].startswith("2d"):
-        lh = entry.get("length_over_h")
-        return lh not in ("", None) and math.isclose(float(lh), BUILT_LENGTH)
-    return True
+    if not entry["level"].startswith("2d"):
+        return True
+    lh = entry.get("length_over_h")
+    if lh in ("", None):
+        return False
+    if command == "run":
+        return True
+    return not entry.get("scheme") and math.isclose(float(lh), BUILT_LENGTH)
 
 
 def choose(tolerance: float, *, dp: float | None = None, depth: float | None = None,
-           table: dict | None = None) -> Choice:
+           table: dict | None = None, command: str = "run") -> Choice:
     """The cheapest buildable entry whose measured error bound is <= tolerance.
 
     Args:
@@ -70,16 +103,19 @@ def choose(tolerance: float, *, dp: float | None = None, depth: float | None = N
       depth: the shallowest flow depth to be modelled [m]: only entries whose d_p gives it at
         least `scenes.MIN_ROWS` particle rows.
       table: the bounds (default: `load()`).
+      command: "run" or "calibrate", which decides what can be built (`_buildable`).
     Raises:
       FidelityError: bad tolerance, or no entry at this d_p.
     """
     if not (tolerance > 0 and math.isfinite(tolerance)):
         raise FidelityError(f"--tolerance {tolerance} must be a positive fraction, e.g. 0.05 for"
                             " 5 %")
+    if command not in COMMANDS:
+        raise ValueError(f"command {command!r} is not one of {COMMANDS}")
     from jaxsph.scenes import MIN_ROWS
 
     table = load() if table is None else table
-    entries = [e for e in table["levels"] if _buildable(e)
+    entries = [e for e in table["levels"] if _buildable(e, command)
                and (dp is None or math.isclose(float(e["dp"]), dp, rel_tol=1e-6))
                and (depth is None or round(depth / float(e["dp"])) >= MIN_ROWS)]
     if not entries:
@@ -101,14 +137,30 @@ def choose(tolerance: float, *, dp: float | None = None, depth: float | None = N
                     " measured")
     else:
         best = min(entries, key=lambda e: e["error_bound"])
-        why = (f"no measured level that this command builds (columns, 2D with L = "
-               f"{BUILT_LENGTH:g} H) is within the tolerance {100 * tolerance:g} %; this is the"
-               f" most accurate of them ({100 * best['error_bound']:.2g} %; error = {ref})")
+        builds = ("columns, periodic 2D" if command == "run" else
+                  f"columns, 2D with the spec's scheme and L = {BUILT_LENGTH:g} H")
+        why = (f"no measured level that this command builds ({builds}) is within the tolerance"
+               f" {100 * tolerance:g} %; this is the most accurate of them"
+               f" ({100 * best['error_bound']:.2g} %; error = {ref})")
+    how = {}
+    if best["level"].startswith("2d"):
+        integrator, cfl = parse_scheme(best.get("scheme") or "")
+        how = {"integrator": integrator, "cfl": cfl,
+               "length_over_h": float(best["length_over_h"]),
+               "sim_time": best.get("sim_time"), "window": best.get("window")}
     return Choice(level=best["level"], dp=float(best["dp"]), error_bound=best["error_bound"],
-                  cpu_s_per_test=best["cpu_s_per_test"], tests=best["tests"], reason=why)
+                  cpu_s_per_test=best["cpu_s_per_test"], tests=best["tests"], reason=why, **how)
 
 
 def describe(choice: Choice) -> str:
     name = {"continuum": "continuum column", "lattice": "SPH lattice column",
             "2d-periodic": "2D particle solver (periodic ends)"}[choice.level]
-    return f"fidelity auto: {name} at d_p = {1e3 * choice.dp:g} mm, {choice.reason}"
+    text = f"fidelity auto: {name} at d_p = {1e3 * choice.dp:g} mm, {choice.reason}"
+    if choice.integrator is not None:
+        cfl = "the default C" if choice.cfl is None else f"C = {choice.cfl:g}"
+        text += (f". Measured with the {choice.integrator} integrator at {cfl},"
+                 f" L = {choice.length_over_h:g} H")
+        if choice.sim_time:
+            text += (f", a steady run of {choice.sim_time:g} s from the lattice column's"
+                     f" profile averaged over its last {choice.window:g} s")
+    return text

@@ -20,32 +20,70 @@ TABLE = {
         {"level": "2d-periodic", "dp": 0.004, "length_over_h": 4.0, "cpu_s_per_test": 300.0,
          "error_bound": 0.02, "tests": 1},
         {"level": "2d-periodic", "dp": 0.003, "length_over_h": 2.0, "cpu_s_per_test": 200.0,
-         "error_bound": 0.01, "tests": 1},  # a domain length the commands do not build
+         "error_bound": 0.01, "tests": 1},  # a domain length `calibrate` does not build
+        {"level": "2d-periodic", "dp": 0.005, "length_over_h": 2.0, "scheme": "leapfrog C=1",
+         "cpu_s_per_test": 50.0, "error_bound": 0.04, "tests": 1, "sim_time": 40.0,
+         "window": 5.0},  # a scheme `calibrate` does not build
     ],
 }
 
 
-@pytest.mark.parametrize("tol, level, dp", [(0.5, "continuum", 0.002), (0.1, "lattice", 0.004),
-                                            (0.07, "lattice", 0.002),
-                                            (0.05, "2d-periodic", 0.004)])
-def test_the_cheapest_level_within_the_tolerance_is_chosen(tol, level, dp):
-    c = fidelity.choose(tol, table=TABLE)
+@pytest.mark.parametrize("command, tol, level, dp", [
+    ("run", 0.5, "continuum", 0.002), ("run", 0.1, "lattice", 0.004),
+    ("run", 0.07, "lattice", 0.002), ("run", 0.05, "2d-periodic", 0.005),
+    ("run", 0.03, "2d-periodic", 0.003), ("calibrate", 0.05, "2d-periodic", 0.004)])
+def test_the_cheapest_level_within_the_tolerance_is_chosen(command, tol, level, dp):
+    c = fidelity.choose(tol, table=TABLE, command=command)
     assert (c.level, c.dp) == (level, dp)
     assert c.error_bound <= tol
     assert "cheapest" in c.reason and f"{100 * tol:g} %" in c.reason
 
 
+def test_a_2d_choice_says_how_it_was_measured():
+    c = fidelity.choose(0.05, table=TABLE)
+    assert (c.integrator, c.cfl, c.length_over_h, c.sim_time, c.window) == (
+        "leapfrog", 1.0, 2.0, 40.0, 5.0)
+    text = fidelity.describe(c)
+    assert "leapfrog integrator at C = 1, L = 2 H, a steady run of 40 s" in text
+    spec = fidelity.choose(0.05, table=TABLE, command="calibrate")
+    assert (spec.integrator, spec.cfl, spec.length_over_h) == ("predictor-corrector", None, 4.0)
+    assert fidelity.choose(0.5, table=TABLE).integrator is None  # a column has no scheme
+    with pytest.raises(fidelity.FidelityError, match="unknown scheme"):
+        fidelity.parse_scheme("euler C=1")
+
+
+def test_run_fills_the_unset_options_with_the_measured_ones(capsys):
+    import argparse
+
+    from jaxsph.cli import _run_as_measured
+
+    c = fidelity.choose(0.05, table=TABLE)
+    args = argparse.Namespace(integrator=None, cfl=None, length=None, init=None, time=None,
+                              average_from=None, boundary="periodic")
+    _run_as_measured(args, c)
+    assert (args.integrator, args.cfl, args.length, args.init, args.time, args.average_from) == (
+        "leapfrog", 1.0, 2.0, "column", 40.0, 35.0)
+    assert capsys.readouterr().out == ""
+    args = argparse.Namespace(integrator=None, cfl=0.25, length=None, init="rest", time=10.0,
+                              average_from=None, boundary="periodic")
+    _run_as_measured(args, c)  # what the user set stays, and the differences are said
+    assert (args.cfl, args.init, args.time, args.average_from) == (0.25, "rest", 10.0, None)
+    out = capsys.readouterr().out
+    assert "--cfl 0.25 (measured: 1)" in out and "--init rest (measured: column)" in out
+
+
 def test_a_tolerance_nothing_meets_gives_the_most_accurate_level_and_says_so():
-    c = fidelity.choose(0.001, table=TABLE)
-    # the L = 2H entry is more accurate but cannot be built by the commands (L = 4H)
+    c = fidelity.choose(0.001, table=TABLE, command="calibrate")
+    # the L = 2H entry is more accurate but `calibrate` cannot build it (L = 4H)
     assert (c.level, c.dp) == ("2d-periodic", 0.004)
     assert "no measured level that this command builds" in c.reason
+    assert fidelity.choose(0.001, table=TABLE).dp == 0.003  # `run` builds any L
 
 
 def test_a_fixed_dp_restricts_the_choice_and_bad_input_is_explained():
     assert fidelity.choose(0.5, dp=0.004, table=TABLE).level == "lattice"
     with pytest.raises(fidelity.FidelityError, match="no measured model level at d_p"):
-        fidelity.choose(0.5, dp=0.005, table=TABLE)
+        fidelity.choose(0.5, dp=0.006, table=TABLE)
     with pytest.raises(fidelity.FidelityError, match="positive fraction"):
         fidelity.choose(-1.0, table=TABLE)
 
