@@ -25,7 +25,6 @@ from jaxsph import neighbors, status
 from jaxsph.physics.rates import Rates, compute_rates, drift_rates, shepard_density
 from jaxsph.state import BED, FLUID, Config, Params, State, Tags
 
-
 LEAPFROG_OPEN_ENDS = (
     "the leapfrog integrator carries each particle's last rates from step to step, which open"
     " boundaries invalidate when they move particles; use integrator='predictor-corrector'"
