@@ -161,7 +161,9 @@ def _run_2d(level, specs, dp, duration, window, length_factor, integrator="predi
         u, z, cnt = np.atleast_2d(prof["u"])[i], np.atleast_2d(prof["z"])[i], \
             np.atleast_2d(prof["count"])[i]
         sel = np.isfinite(u) & (cnt > 0) & (z <= s.depth)
-        ubar = float(np.sum(u[sel] * cnt[sel]) / np.sum(cnt[sel]))
+        # U is the mean velocity of all fluid particles, Q / H, over the last window (the
+        # profile's bins stop at H and would leave out the fastest particles above it)
+        ubar = window_mean(t_all[:, i], u_all[:, i], window)
         mae, mae_rel = _accuracy(s, z[sel], u[sel])
         steady, _, _ = diagnostics.steady_state(t_all[:, i], u_all[:, i], window)
         prof_i = {k: np.atleast_2d(prof[k])[i][sel].tolist()
@@ -173,6 +175,12 @@ def _run_2d(level, specs, dp, duration, window, length_factor, integrator="predi
                      "wall_s": wall / len(specs), "sim_time": duration,
                      "series": [t_all[:, i].tolist(), u_all[:, i].tolist()]})
     return rows
+
+
+def window_mean(t, u, window) -> float:
+    """Mean of a run's depth-mean velocity series over its last `window` seconds."""
+    t, u = np.asarray(t, float), np.asarray(u, float)
+    return float(np.mean(u[t > t[-1] - window]))
 
 
 def child(args) -> None:
@@ -426,10 +434,16 @@ def report(args) -> None:
             series = json.load(f)
     from jaxsph.diagnostics import steady_state
 
-    for r in rows:  # one steady test for all 2D runs: --window, windows ending at the run's end
+    for r in rows:  # one steady test and one U for all 2D runs, from their U(t) series
         s = _series(series, r) if r["level"].startswith("2d") else None
         if s is not None:
-            r["steady"] = steady_state(s[0], s[1], args.window)[0]
+            r["steady"] = steady_state(s[0], s[1], args.window)[0]  # windows end at the end
+            g = _num(r, "dudrd")
+            if not np.isfinite(g):  # rows written before dU/dR_d was stored
+                g = (_num(r, "U_data") - _num(r, "U_model")) / (_num(r, "rd_cal") - _num(r, "rd"))
+            u = window_mean(s[0], s[1], args.window)  # Q / H over the last window
+            r["U_model"], r["U_rel_error"] = u, (u - _num(r, "U_data")) / _num(r, "U_data")
+            r["rd_cal"] = _num(r, "rd") + (_num(r, "U_data") - u) / g
     summary, finest = summarise(rows)
     path = os.path.join(args.out, "speed_accuracy_summary.csv")
     with open(path, "w", newline="") as f:
