@@ -49,3 +49,41 @@ def test_steady_test_windows_end_at_the_last_time():
     assert not steady and changes[-1] > 0.05
     steady, t_steady, _ = dg.steady_state(t, np.ones_like(t), 5.0)
     assert steady and t_steady == pytest.approx(15.0)
+
+
+@pytest.mark.parametrize("turbulence", ["none", "mixing-length"])
+def test_plane_shear_stress_of_a_lattice_in_simple_shear(turbulence):
+    """u = gamma z on the lattice: across mid-depth planes the laminar pair stress is nu_0 gamma
+    (SPH on a lattice, to a few per cent), the SPS pair stress is the particles' own tau_xz /
+    rho there, and pressure carries none (its pair forces cancel by the lattice's symmetry);
+    the weight above a plane is g sin(theta) times the water above it."""
+    import jax
+
+    import jaxsph
+    from conftest import SMALL_CHANNEL
+    from jaxsph import neighbors
+    from jaxsph.physics.rates import compute_rates, plane_shear_stress
+
+    gamma = 5.0
+    scene = jaxsph.channel(**SMALL_CHANNEL, velocity=lambda z: gamma * z, turbulence=turbulence)
+    s, t, p, cfg = scene.state, scene.tags, scene.params, scene.cfg
+    nbrs = neighbors.build(s.pos, t.active, p.length, cfg)
+    planes = np.array([0.017, 0.021, 0.025])  # between rows, away from bed and surface
+    out = jax.jit(plane_shear_stress, static_argnums=4)(s, t, nbrs, p, cfg, planes)
+    lam = np.asarray(out["laminar"])
+    np.testing.assert_allclose(lam, 1e-6 * gamma, rtol=0.05)
+    rates = compute_rates(s, t, nbrs, p, cfg)
+    z = np.asarray(s.pos[:, 1])
+    fluid = np.asarray(t.kind) == 0
+    sps = np.asarray(out["sps"])
+    for z0, got in zip(planes, sps, strict=True):
+        near = fluid & (np.abs(z - z0) < SMALL_CHANNEL["dp"])  # the two rows beside the plane
+        want = float(np.mean(np.asarray(rates.tau[:, 1])[near]))
+        if turbulence == "none":
+            assert want == 0 and got == 0
+        else:
+            assert got == pytest.approx(want, rel=0.1) and want > 10 * 1e-6 * gamma
+    assert np.max(np.abs(np.asarray(out["pressure"]))) < 1e-3 * np.min(lam)
+    g_x = 9.81 * np.sin(np.arctan(SMALL_CHANNEL["slope"]))
+    depth_above = SMALL_CHANNEL["depth"] - SMALL_CHANNEL["dp"] * np.floor(planes / 0.004)
+    np.testing.assert_allclose(np.asarray(out["weight_above"]), g_x * depth_above, rtol=1e-6)
