@@ -86,6 +86,35 @@ def run_one(spec, dp, args):
     return rows
 
 
+def figure(rows, path):
+    """Each term's share of the weight above against z/H, one panel per d_p (last window), the
+    lattice start's sum dotted."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    dps = sorted({r["dp"] for r in rows}, reverse=True)
+    fig, axes = plt.subplots(1, len(dps), figsize=(5 * len(dps), 4.2), squeeze=False)
+    for ax, dp in zip(axes[0], dps, strict=True):
+        for when, style in (("first", ":"), ("last", "-")):
+            rs = [r for r in rows if r["dp"] == dp and r["window"] == when]
+            z = np.array([r["z_over_h"] for r in rs])
+            w = np.array([r["weight_above"] for r in rs])
+            keys = ("sum",) if when == "first" else ("pressure", "sps", "laminar", "reynolds",
+                                                     "sum")
+            for k in keys:
+                ax.plot(np.array([r[k] for r in rs]) / w, z, style, lw=2 if k == "sum" else 1,
+                        label=f"{k} ({'lattice start' if when == 'first' else 'last window'})")
+        ax.axvline(1.0, color="k", lw=0.8)
+        ax.set_title(f"{rows[0]['test_id']}, d_p = {1e3 * dp:g} mm: shear stress / weight above",
+                     fontsize=9)
+        ax.set_xlabel("share of g_x x (water above the plane)")
+        ax.set_ylabel("z / H")
+        ax.legend(fontsize=7)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -97,13 +126,26 @@ def main(argv=None):
     ap.add_argument("--integrator", default="leapfrog")
     ap.add_argument("--cfl", type=float, default=1.0)
     ap.add_argument("--out", default="benchmarks/results")
+    ap.add_argument("--figure-only", action="store_true",
+                    help="redraw the figure from the CSV written before")
     args = ap.parse_args(argv)
+    if args.figure_only:
+        import csv
+
+        path = os.path.join(args.out, f"stress_budget_{args.test}.csv")
+        with open(path) as f:
+            rows = [{k: v if k in ("test_id", "window", "status") else float(v)
+                     for k, v in r.items()} for r in csv.DictReader(f)]
+        figure(rows, os.path.splitext(path)[0] + ".png")
+        return
     spec = ChannelSpec.from_case(args.test, rd=calibrated_rd(args.test))
     rows = []
     for dp in (float(v) for v in args.dps.split(",")):
         rows += run_one(spec, dp, args)
         path = write_rows(os.path.join(args.out, f"stress_budget_{args.test}.csv"), rows)
-    print(f"wrote {path}")
+    png = os.path.splitext(path)[0] + ".png"
+    figure(rows, png)
+    print(f"wrote {path} and {png}")
 
 
 if __name__ == "__main__":
