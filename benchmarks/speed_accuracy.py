@@ -341,8 +341,9 @@ def reference_2d(rows):
 def summarise(rows):
     """One row per (level, d_p, L/H, scheme): mean cost and errors over its tests, and each
     test's U and R_cal differences from the finest steady 2D result of that test
-    (`reference_2d`). Every U is the row's own: a column's steady value, a 2D run's mean over
-    its last window (for a transient run, a snapshot: its `steady_fraction` says so)."""
+    (`reference_2d`), over the tests where the row itself is steady (`vs_tests` of them; a
+    transient run's U is a snapshot, not the level's answer). Every U is the row's own: a
+    column's steady value, a 2D run's mean over its last window."""
     ok = [r for r in rows if r.get("status") == "ok"]
     finest = reference_2d(ok)
     groups = {}
@@ -353,7 +354,8 @@ def summarise(rows):
     for (level, dp, lh, scheme), rs in sorted(groups.items(),
                                               key=lambda kv: (LEVELS.index(kv[0][0]), -kv[0][1],
                                                               kv[0][3])):
-        ref = [(r, finest[r["test_id"]]) for r in rs if r["test_id"] in finest]
+        # the error of a level is that of its steady answers: transient rows are left out
+        ref = [(r, finest[r["test_id"]]) for r in rs if r["test_id"] in finest and is_steady(r)]
         d_u = [abs(_num(r, "U_model") - _num(f, "U_model")) / _num(f, "U_model") for r, f in ref]
         d_rd = [abs(_num(r, "rd_cal") - _num(f, "rd_cal")) for r, f in ref]
         out.append({
@@ -471,16 +473,18 @@ def report(args) -> None:
                       edgecolors=colours[s["level"]])
             lh = f", L={s['length_over_h']}H" if s["length_over_h"] else ""
             lh += f", {s['scheme']}" if s["scheme"] else ""
+            if not steady:
+                lh += f" ({round(s['steady_fraction'] * s['tests'])}/{s['tests']} steady)"
             a.annotate(f"{s['level']} {1e3 * s['dp']:g} mm{lh}", pts[i], fontsize=7,
                        xytext=(3, 3), textcoords="offset points")
-        good = [i for i in good if summary[i]["steady_fraction"] == 1.0]  # front: steady only
         front = [good[j] for j in pareto([pts[i] for i in good])]
         a.plot([pts[i][0] for i in front], [pts[i][1] for i in front], "k--", lw=1,
                label="Pareto front")
         a.set_xscale("log")
         a.set_xlabel("CPU time per test [s] (compilation included)")
         a.set_ylabel(label)
-        a.scatter([], [], color="none", edgecolors="grey", label="2D, not steady (snapshot)")
+        a.scatter([], [], color="none", edgecolors="grey",
+                  label="2D, not steady in every test (error over its steady tests)")
         a.legend(fontsize=8)
     by_kind = {}  # the finest 2D result of each test, grouped by what it is
     for t, r in sorted(finest.items()):
@@ -514,8 +518,7 @@ def report(args) -> None:
                    "error_bound": s["U_diff_vs_finest_2d_max"], "tests": s["vs_tests"],
                    **({"sim_time": s["sim_time"], "window": args.window}
                       if s["level"].startswith("2d") else {})}
-                  for s in summary if np.isfinite(s["U_diff_vs_finest_2d_max"])
-                  and s["steady_fraction"] == 1.0]  # a transient has no steady error to bound
+                  for s in summary if np.isfinite(s["U_diff_vs_finest_2d_max"])]
         doc = {"source": "python benchmarks/speed_accuracy.py --report (this file is its output)",
                "measured": f"{datetime.date.today()}, {machine}",
                "error": "max over the measured tests of |U - U_2D,finest| / U_2D,finest,"
