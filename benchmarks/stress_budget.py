@@ -86,6 +86,17 @@ def run_one(spec, dp, args):
     return rows
 
 
+def read_rows(path):
+    """The rows of an earlier run's CSV (numbers as floats), or [] if there is none."""
+    import csv
+
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return [{k: v if k in ("test_id", "window", "status") else float(v)
+                 for k, v in r.items()} for r in csv.DictReader(f)]
+
+
 def figure(rows, path):
     """Each term's share of the weight above against z/H, one panel per d_p (last window), the
     lattice start's sum dotted."""
@@ -130,17 +141,14 @@ def main(argv=None):
                     help="redraw the figure from the CSV written before")
     args = ap.parse_args(argv)
     if args.figure_only:
-        import csv
-
         path = os.path.join(args.out, f"stress_budget_{args.test}.csv")
-        with open(path) as f:
-            rows = [{k: v if k in ("test_id", "window", "status") else float(v)
-                     for k, v in r.items()} for r in csv.DictReader(f)]
-        figure(rows, os.path.splitext(path)[0] + ".png")
+        figure(read_rows(path), os.path.splitext(path)[0] + ".png")
         return
     spec = ChannelSpec.from_case(args.test, rd=calibrated_rd(args.test))
-    rows = []
-    for dp in (float(v) for v in args.dps.split(",")):
+    dps = [float(v) for v in args.dps.split(",")]
+    rows = read_rows(os.path.join(args.out, f"stress_budget_{args.test}.csv"))
+    rows = [r for r in rows if r["dp"] not in dps]  # a rerun of a d_p replaces its rows
+    for dp in dps:
         rows += run_one(spec, dp, args)
         path = write_rows(os.path.join(args.out, f"stress_budget_{args.test}.csv"), rows)
     png = os.path.splitext(path)[0] + ".png"
