@@ -113,7 +113,10 @@ def _run_columns(level, specs, dp):
 
 
 def _run_2d(level, specs, dp, duration, window, length_factor, integrator="predictor-corrector",
-            cfl=0.25):
+            cfl=0.25, perturb=0.0):
+    """The 2D runs of `specs` as one batch (see the module docstring); perturb > 0 moves member
+    i's fluid particles by perturb x d_p x N(0, 1) (seed i) first, so that identical members
+    become independent realisations of the same flow (an ensemble)."""
     from jaxsph import diagnostics, status
     from jaxsph.batch import stack
     from jaxsph.diagnostics import ProfileObserver
@@ -139,6 +142,17 @@ def _run_2d(level, specs, dp, duration, window, length_factor, integrator="predi
                                   length=length_factor * s.depth,
                                   length_max=length_factor * hmax, depth_max=hmax, velocity=vel,
                                   cfl=cfl, integrator=integrator))
+    if perturb > 0:
+        import dataclasses
+
+        from jaxsph.state import FLUID
+
+        for i, sc in enumerate(scenes):
+            fluid = np.asarray(sc.tags.kind == FLUID) & np.asarray(sc.tags.active)
+            noise = np.random.default_rng(i).normal(size=np.shape(sc.state.pos))
+            pos = np.asarray(sc.state.pos) + perturb * dp * noise * fluid[:, None]
+            scenes[i] = dataclasses.replace(sc, state=sc.state._replace(
+                pos=np.asarray(pos, np.asarray(sc.state.pos).dtype)))
     batch = scenes[0] if len(scenes) == 1 else stack(scenes)
     obs = ProfileObserver(n_bins=int(round(1.05 * hmax / dp)), window=window)
     log = {"t": [], "u": []}
