@@ -440,6 +440,28 @@ def pareto(points):
     return sorted(idx, key=lambda i: points[i][0])
 
 
+def reference_spread(out):
+    """The relative realisation spread (standard deviation / mean of U) of the 2D reference, from
+    the ensembles of `rd_sweep_2d.py --members` under `out` (the largest if there are several),
+    and where it comes from; (0, '') if no ensemble was run."""
+    import glob
+
+    best, where = 0.0, ""
+    for path in sorted(glob.glob(os.path.join(out, "rd_sweep_*_ensemble.csv"))):
+        with open(path) as f:
+            rows = list(csv.DictReader(f))
+        groups = {}
+        for r in rows:
+            groups.setdefault(r["rd"], []).append(_num(r, "U_model"))
+        for rd, us in groups.items():
+            if len(us) > 1 and np.std(us, ddof=1) / np.mean(us) > best:
+                best = float(np.std(us, ddof=1) / np.mean(us))
+                where = (f"{os.path.basename(path)}: {len(us)} realisations of"
+                         f" {rows[0]['test_id']} at d_p = {1e3 * _num(rows[0], 'dp'):g} mm,"
+                         f" R_d = {1e3 * float(rd):g} mm")
+    return best, where
+
+
 def report(args) -> None:
     with open(os.path.join(args.out, "speed_accuracy.csv")) as f:
         rows = list(csv.DictReader(f))
@@ -533,12 +555,15 @@ def report(args) -> None:
                    **({"sim_time": s["sim_time"], "window": args.window}
                       if s["level"].startswith("2d") else {})}
                   for s in summary if np.isfinite(s["U_diff_vs_finest_2d_max"])]
+        spread, spread_from = reference_spread(args.out)
         doc = {"source": "python benchmarks/speed_accuracy.py --report (this file is its output)",
                "measured": f"{datetime.date.today()}, {machine}",
                "error": "max over the measured tests of |U - U_2D,finest| / U_2D,finest,"
                         " U the depth-mean velocity (a 2D run's mean over its last window,"
                         " after it passed the 2 % steady test); reference: the finest steady"
                         " 2D run of each test: " + ref,
+               "reference_spread": spread,
+               "reference_spread_from": spread_from,
                "levels": bounds}
         with open(args.fidelity_out, "w") as f:
             json.dump(doc, f, indent=1)

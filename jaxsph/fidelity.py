@@ -32,7 +32,7 @@ class FidelityError(ValueError):
 class Choice:
     level: str  # the study's level name (continuum, lattice, 2d-periodic)
     dp: float  # [m]
-    error_bound: float  # measured max |U - U_2D,finest| / U_2D,finest
+    error_bound: float  # measured max |U - U_2D,finest| / U_2D,finest + the reference's spread
     cpu_s_per_test: float
     tests: int  # tests the bound was measured on
     reason: str
@@ -124,31 +124,45 @@ def choose(tolerance: float, *, dp: float | None = None, depth: float | None = N
             where += f" with at least {MIN_ROWS} rows over H = {depth} m"
         raise FidelityError(f"no measured model level{where} in the speed-accuracy table;"
                             " drop --dp or choose the model level yourself")
-    meets = [e for e in entries if e["error_bound"] <= tolerance]
+    # the reference is one realisation of a chaotic 2D flow: its measured spread between
+    # realisations is added to every bound (a difference smaller than it is not resolved)
+    spread = float(table.get("reference_spread", 0.0))
+
+    def bound(e):
+        return e["error_bound"] + spread
+
+    def said(e):
+        text = f"{100 * bound(e):.2g} %"
+        if spread:
+            text += (f" = {100 * e['error_bound']:.2g} % measured + {100 * spread:.2g} %"
+                     " realisation spread of the 2D reference")
+        return text
+
+    meets = [e for e in entries if bound(e) <= tolerance]
     ref = table.get("error", "the finest 2D result")
     if meets:
         best = min(meets, key=lambda e: e["cpu_s_per_test"])
         why = (f"the cheapest of {len(meets)} measured level(s) within the tolerance"
-               f" {100 * tolerance:g} %: measured error {100 * best['error_bound']:.2g} %"
+               f" {100 * tolerance:g} %: error bound {said(best)}"
                f" ({best['cpu_s_per_test']:.3g} CPU-s per test, {best['tests']} test(s);"
                f" error = {ref})")
         if best["error_bound"] == 0:
             why += ("; this is the reference itself, whose own discretisation error is not"
                     " measured")
     else:
-        best = min(entries, key=lambda e: e["error_bound"])
+        best = min(entries, key=bound)
         builds = ("columns, periodic 2D" if command == "run" else
                   f"columns, 2D with the spec's scheme and L = {BUILT_LENGTH:g} H")
         why = (f"no measured level that this command builds ({builds}) is within the tolerance"
                f" {100 * tolerance:g} %; this is the most accurate of them"
-               f" ({100 * best['error_bound']:.2g} %; error = {ref})")
+               f" (error bound {said(best)}; error = {ref})")
     how = {}
     if best["level"].startswith("2d"):
         integrator, cfl = parse_scheme(best.get("scheme") or "")
         how = {"integrator": integrator, "cfl": cfl,
                "length_over_h": float(best["length_over_h"]),
                "sim_time": best.get("sim_time"), "window": best.get("window")}
-    return Choice(level=best["level"], dp=float(best["dp"]), error_bound=best["error_bound"],
+    return Choice(level=best["level"], dp=float(best["dp"]), error_bound=bound(best),
                   cpu_s_per_test=best["cpu_s_per_test"], tests=best["tests"], reason=why, **how)
 
 

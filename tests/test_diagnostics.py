@@ -58,9 +58,9 @@ def test_plane_shear_stress_of_a_lattice_in_simple_shear(turbulence):
     rho there, and pressure carries none (its pair forces cancel by the lattice's symmetry);
     the weight above a plane is g sin(theta) times the water above it."""
     import jax
+    from conftest import SMALL_CHANNEL
 
     import jaxsph
-    from conftest import SMALL_CHANNEL
     from jaxsph import neighbors
     from jaxsph.physics.rates import compute_rates, plane_shear_stress
 

@@ -117,3 +117,16 @@ def test_the_shipped_bounds_are_measured_entries():
         assert e["cpu_s_per_test"] > 0 and e["tests"] >= 1
     # the finest 2D result is the reference: its own bound is zero, every other is larger
     assert min(e["error_bound"] for e in levels) == 0
+
+
+def test_the_reference_spread_is_added_to_every_bound():
+    """With a 2D reference whose realisations spread by 3 %, the 4 mm lattice (8 %) no longer
+    meets a 10 % tolerance (it did without the spread), and the reason says why."""
+    assert fidelity.choose(0.1, table=TABLE).dp == 0.004
+    table = dict(TABLE, reference_spread=0.03)
+    c = fidelity.choose(0.1, table=table)
+    assert (c.level, c.dp) == ("lattice", 0.002)  # 6 % + 3 % <= 10 %, the cheapest left
+    assert c.error_bound == pytest.approx(0.09)
+    assert "3 % realisation spread" in c.reason
+    c = fidelity.choose(0.02, table=table)  # nothing within 2 %: the most accurate, said so
+    assert c.dp == 0.003 and "no measured level" in c.reason
