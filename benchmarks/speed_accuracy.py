@@ -529,7 +529,10 @@ def report(args) -> None:
                            f" t = {_num(r, 'sim_time'):g} s", []).append(t)
     ref = "; ".join((ts[0] if len(ts) == 1 else f"{len(ts)} tests") + ": " + kind
                     for kind, ts in by_kind.items()) or "-"
-    fig.suptitle(f"speed against accuracy (reference {ref}); {machine}", fontsize=9)
+    import textwrap
+
+    fig.suptitle(textwrap.fill(f"speed against accuracy (reference {ref}); {machine}", 140),
+                 fontsize=9)
     fig.savefig(os.path.join(args.out, "speed_accuracy.png"), dpi=120, bbox_inches="tight")
     convergence_figure(rows, series, args.out)
     steady_figure(rows, series, args.out, args.window)
@@ -572,8 +575,9 @@ def report(args) -> None:
 
 def steady_figure(rows, series, out, window):
     """U(t) / U_measured of every long 2D periodic run (at least four windows), one panel per
-    (d_p, scheme), the two windows of the final steady test shaded: the evidence that the
-    averaging window is steady (solid line: passed the 2 % test; dashed: did not)."""
+    (d_p, scheme), each run's averaging window drawn thick: the evidence that the averaging
+    window is steady (solid line: passed the 2 % test against the window before; dashed: did
+    not)."""
     import matplotlib.pyplot as plt
 
     panels = {}
@@ -586,16 +590,17 @@ def steady_figure(rows, series, out, window):
         return
     fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.2), squeeze=False)
     for ax, ((neg_dp, scheme), runs) in zip(axes[0], sorted(panels.items()), strict=True):
-        t_end = max(_num(r, "sim_time") for r, _ in runs)
-        ax.axvspan(t_end - 2 * window, t_end - window, color="0.92")
-        ax.axvspan(t_end - window, t_end, color="0.85")
         for i, (r, (t, u)) in enumerate(sorted(runs, key=lambda q: q[0]["test_id"])):
-            ax.plot(t, np.asarray(u) / _num(r, "U_data"), color=f"C{i % 10}", lw=1,
-                    ls="-" if is_steady(r) else "--", label=r["test_id"])
+            t, u = np.asarray(t), np.asarray(u) / _num(r, "U_data")
+            colour = plt.get_cmap("tab20")(i % 20)
+            ax.plot(t, u, color=colour, lw=0.8, ls="-" if is_steady(r) else "--",
+                    label=r["test_id"])
+            last = t > t[-1] - window  # the averaging window, thick
+            ax.plot(t[last], u[last], color=colour, lw=2.5)
         ax.axhline(1.0, color="k", lw=0.8)
         n_ok = sum(is_steady(r) for r, _ in runs)
         ax.set_title(f"2D periodic, d_p = {-1e3 * neg_dp:g} mm, {scheme}: {n_ok} of {len(runs)}"
-                     f" steady (2 %, {window:g} s windows)", fontsize=9)
+                     f" steady\n(2 %, {window:g} s windows; thick: the last)", fontsize=9)
         ax.set_xlabel("simulated time [s] (from the lattice column's steady state)")
         ax.set_ylabel("U / U measured")
         ax.legend(fontsize=6, ncol=2)
