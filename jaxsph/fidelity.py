@@ -139,23 +139,23 @@ def choose(tolerance: float, *, dp: float | None = None, depth: float | None = N
         return text
 
     meets = [e for e in entries if bound(e) <= tolerance]
-    ref = table.get("error", "the finest 2D result")
+    ref = ("the error is against the finest steady 2D run of each test; the measured errors and"
+           " their reference: jaxsph/data/fidelity.json")
     if meets:
         best = min(meets, key=lambda e: e["cpu_s_per_test"])
         why = (f"the cheapest of {len(meets)} measured level(s) within the tolerance"
                f" {100 * tolerance:g} %: error bound {said(best)}"
-               f" ({best['cpu_s_per_test']:.3g} CPU-s per test, {best['tests']} test(s);"
-               f" error = {ref})")
-        if best["error_bound"] == 0:
-            why += ("; this is the reference itself, whose own discretisation error is not"
-                    " measured")
+               f" ({best['cpu_s_per_test']:.3g} CPU-s per test, {best['tests']} test(s); {ref})")
     else:
         best = min(entries, key=bound)
         builds = ("columns, periodic 2D" if command == "run" else
                   f"columns, 2D with the spec's scheme and L = {BUILT_LENGTH:g} H")
         why = (f"no measured level that this command builds ({builds}) is within the tolerance"
                f" {100 * tolerance:g} %; this is the most accurate of them"
-               f" (error bound {said(best)}; error = {ref})")
+               f" (error bound {said(best)}; {ref})")
+    if best["error_bound"] == 0:
+        why += (f"; this is the reference itself ({best['tests']} test(s)), whose own"
+                " discretisation error is not measured")
     how = {}
     if best["level"].startswith("2d"):
         integrator, cfl = parse_scheme(best.get("scheme") or "")
