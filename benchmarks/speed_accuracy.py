@@ -628,7 +628,7 @@ def convergence_figure(rows, series, out):
             if r["level"].startswith("2d") and s is not None:
                 lh = f", L = {float(r['length_over_h']):g} H" if r["length_over_h"] else ""
                 lh += f", {r['scheme']}" if r.get("scheme") else ""
-                ax.plot(s[0], s[1], label=lab + lh)
+                ax.plot(s[0], s[1], label=lab + lh, color=plt.get_cmap("tab20")(len(ax.lines) % 20))
             elif r["level"] == "lattice":
                 ax.axhline(_num(r, "U_model"), ls=":", lw=1, color="grey")
         ax.axhline(_num(next(r for r in rows if r["test_id"] == tid), "U_data"), color="k",
