@@ -1,9 +1,15 @@
 """Speed against accuracy: every model level at several resolutions, on the flume tests.
 
     python benchmarks/speed_accuracy.py --levels continuum,lattice --dps 0.005,0.004,0.003,0.002
-    python benchmarks/speed_accuracy.py --levels 2d-periodic --tests S004H40 \
-        --dps 0.005,0.004,0.003 --time 8 --length 2 --append
+    python benchmarks/speed_accuracy.py --levels 2d-periodic --dps 0.005,0.004 --time 40 \
+        --window 5 --length 2 --integrator leapfrog --cfl 1 --append   # twelve tests, 52 min
+    python benchmarks/speed_accuracy.py --levels 2d-periodic --tests S002H60 --dps 0.003,0.002 \
+        --time 40 --window 5 --length 2 --integrator leapfrog --cfl 1 --append
+    # then, one test at a time, --time 80 for every run that failed the steady test at 40 s
     python benchmarks/speed_accuracy.py --report          # chart + table from what was measured
+
+(The measured results in benchmarks/results were made this way, together with older 6 to 10 s
+runs of the spec's predictor-corrector, which stay in the table as transients.)
 
 Each (level, d_p, L/H) configuration runs in its own Python process (so that its wall time, its
 compilations and its peak memory are its own) on the tests given, all tests of one configuration
