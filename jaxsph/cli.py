@@ -217,9 +217,8 @@ def _run_as_measured(args, choice) -> None:
         if given is None:
             setattr(args, key, value)
         elif given != value:
-            differs.append(f"--{key.replace('_', '-')} {given} (measured: {value:g})"
-                           if isinstance(value, float) else
-                           f"--{key.replace('_', '-')} {given} (measured: {value})")
+            shown = f"{value:g}" if isinstance(value, float) else value
+            differs.append(f"--{key.replace('_', '-')} {given} (measured: {shown})")
     if args.boundary != "periodic":
         differs.append(f"--boundary {args.boundary} (measured: periodic)")
     if differs:
