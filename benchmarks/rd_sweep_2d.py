@@ -27,7 +27,6 @@ from common import write_rows  # benchmarks/common.py
 from speed_accuracy import _cpu_s, _run_2d  # the study's 2D runs, reused
 
 from jaxsph.cases import calibrated_rd
-from jaxsph.diagnostics import steady_state
 from jaxsph.runner import ChannelSpec
 
 
@@ -73,13 +72,12 @@ def main(argv=None):
     u_data = specs[0].bulk_velocity
     rows = []
     for rd, r in zip(rds, res, strict=True):
-        t, u = r["series"]
         rows.append({"test_id": args.test, "dp": args.dp, "rd": rd, "perturb": args.perturb,
                      "sim_time": args.time,
                      "scheme": f"{args.integrator} C={args.cfl:g}", "length_over_h": args.length,
                      "U_model": r["U_model"], "U_data": u_data,
                      "U_rel_error": (r["U_model"] - u_data) / u_data,
-                     "steady": steady_state(t, u, args.window)[0], "status": r["status"],
+                     "steady": r["steady"], "status": r["status"],
                      "cpu_s_batch": cpu, "wall_s_batch": wall})
         print(f"R_d = {1e3 * rd:5.1f} mm: U = {r['U_model']:.4f} m/s"
               f" ({100 * rows[-1]['U_rel_error']:+.1f} % against the measured {u_data:.4f}),"
