@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from jaxsph import neighbors, status
+from jaxsph import ghosts, status
 from jaxsph.physics.rates import Rates, compute_rates, drift_rates, shepard_density
 from jaxsph.state import BED, FLUID, Config, Params, State, Tags
 
@@ -71,6 +71,23 @@ def _wrap(state: State, params: Params, cfg: Config) -> State:
         return state
     x = jnp.mod(state.pos[:, 0], params.length)
     return state._replace(pos=state.pos.at[:, 0].set(x))
+
+
+def shift(state: State, rates: Rates, moving, dt, params: Params, cfg: Config) -> State:
+    """Particle shifting of scheme "consistent" (Lind et al. 2012): dr = -A h u_ref dt grad C
+    for fluid particles, grad C = sum_b V_b grad_a W_ab (`Rates.grad_c`), with a fixed u_ref
+    (`Config.shift_velocity`) and a smooth cap at shift_cap d_p per step,
+    dr / sqrt(1 + |dr|^2 / cap^2), so that gradients pass through it. With surface ghosts grad C
+    is complete at the surface, so no surface particle is treated apart. Without this the
+    corrected pressure gradient is unstable on any disordered arrangement (a still, noisy column
+    blew up within 20 to 30 steps in issue 13's prototype). Identity for scheme "k17"."""
+    if not cfg.consistent or cfg.shift_a == 0:
+        return state
+    d = -cfg.shift_a * cfg.h * cfg.shift_velocity * dt * rates.grad_c
+    cap = cfg.shift_cap * cfg.dp
+    d = d / jnp.sqrt(1.0 + jnp.sum(d * d, -1, keepdims=True) / cap**2)
+    pos = jnp.where(moving[:, None], state.pos + d, state.pos)
+    return _wrap(state._replace(pos=pos), params, cfg)
 
 
 def unstable_flags(state: State, tags: Tags, cfg: Config):
@@ -132,7 +149,7 @@ def make_step(cfg: Config):
         r1 = compute_rates(half, tags, nbrs, params, cfg)
         mid = _advance(half, state, r1, moving, evolving, 0.5 * dt)
         new = State(*(2.0 * m - s for m, s in zip(mid, state, strict=True)))
-        return _wrap(new, params, cfg), dt, r1
+        return shift(_wrap(new, params, cfg), r1, moving, dt, params, cfg), dt, r1
 
     def leapfrog(state: State, tags: Tags, nbrs, params: Params, t_left, last=None):
         moving, _ = masks(tags)
@@ -142,7 +159,7 @@ def make_step(cfg: Config):
         drift = _wrap(State(pos, vel, state.rho), params, cfg)
         rho, r1 = drift_rates(drift, tags, nbrs, params, cfg, dt)
         vel = jnp.where(moving[:, None], vel + 0.5 * dt * r1.acc, vel)
-        return drift._replace(vel=vel, rho=rho), dt, r1
+        return shift(drift._replace(vel=vel, rho=rho), r1, moving, dt, params, cfg), dt, r1
 
     return leapfrog if cfg.integrator == "leapfrog" else predictor_corrector
 
@@ -223,12 +240,11 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
 
     def sub_block(cl, sub_index, params):
         c, last = cl
-        nbrs = neighbors.build(c.state.pos, c.tags.active, params.length, cfg)
+        nbrs = ghosts.build(c.state.pos, c.tags, params, cfg)
         c = c._replace(placed=jnp.zeros_like(c.placed))
         (c, last), _ = lax.scan(one_step(nbrs, params), (c, last), None, length=m)
         keep = c.tags.active & ~c.placed
-        flags = c.flags | nbrs.flags | neighbors.skin_flag(c.state.pos, nbrs, keep, params.length,
-                                                           cfg)
+        flags = c.flags | nbrs.flags | ghosts.skin_flag(c.state.pos, keep, nbrs, params, cfg)
         # Shepard filter with this (still valid) list at the end of each block. The branch index
         # is the scan's own counter, the same for every member of a vmapped batch, so the cond
         # stays a branch under vmap and the filter costs one density sum per block, not per
@@ -239,7 +255,10 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
             rho_f = shepard_density(state, c.tags, nbrs, params, cfg)
             return jnp.where(alive, rho_f, state.rho)
 
-        rho = lax.cond(sub_index == subs - 1, shepard, lambda state: state.rho, c.state)
+        if cfg.consistent:  # density diffusion takes the filter's place
+            rho = c.state.rho
+        else:
+            rho = lax.cond(sub_index == subs - 1, shepard, lambda state: state.rho, c.state)
         return c._replace(
             state=c.state._replace(rho=rho),
             flags=flags,
@@ -254,7 +273,7 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
         carry between chunks keeps its structure); None for the predictor-corrector."""
         if not leapfrog:
             return None
-        nbrs = neighbors.build(c.state.pos, c.tags.active, params.length, cfg)
+        nbrs = ghosts.build(c.state.pos, c.tags, params, cfg)
         return compute_rates(c.state, c.tags, nbrs, params, cfg)
 
     def chunk(c: Carry, params: Params) -> Carry:

@@ -32,6 +32,10 @@ class NeighborList(NamedTuple):
       flags: int32 scalar, status.CELL_OVERFLOW | status.NEIGHBOR_OVERFLOW as they occurred.
       max_count: int32 scalar, the largest neighbour count found (to size a regrown list).
       max_cell: int32 scalar, the fullest cell's count (to size a regrown grid).
+      ghost_src: int32 [G] sources of the surface ghosts appended after the N particles (idx is
+        then [K, N] with indices over the N + G slots, ref_pos [N + G, 2]; see ghosts.py), or
+        None without ghosts.
+      ghost_active: bool [G], the ghost slots in use, or None.
     """
 
     idx: jax.Array
@@ -39,6 +43,8 @@ class NeighborList(NamedTuple):
     flags: jax.Array
     max_count: jax.Array
     max_cell: jax.Array
+    ghost_src: jax.Array | None = None
+    ghost_active: jax.Array | None = None
 
 
 def minimum_image(dx, length, periodic: bool):
@@ -73,7 +79,7 @@ def cell_coordinates(pos, length, cfg: Config):
     return ix, iz, nxu
 
 
-def build(pos, active, length, cfg: Config) -> NeighborList:
+def build(pos, active, length, cfg: Config, n_targets: int | None = None) -> NeighborList:
     """Builds the neighbour list of all active particles.
 
     Args:
@@ -81,8 +87,12 @@ def build(pos, active, length, cfg: Config) -> NeighborList:
       active: bool [N]; inactive slots neither have nor are neighbours.
       length: periodic length L (traced scalar).
       cfg: static configuration (grid shape, capacities, cutoff).
+      n_targets: list only the neighbours of the first n_targets slots (all N are still
+        candidates): idx is then [K, n_targets]. For surface ghosts, which are neighbours but
+        need no list of their own.
     """
     n = pos.shape[0]
+    nt = n if n_targets is None else n_targets
     cap, k_max = cfg.cell_capacity, cfg.max_neighbors
     nz = cfg.nz_cells
     n_cells = cfg.nx_cells * nz
@@ -99,31 +109,32 @@ def build(pos, active, length, cfg: Config) -> NeighborList:
         slot[None, :] < count[:, None], order[jnp.clip(start[:, None] + slot, 0, n - 1)], n
     ).astype(jnp.int32)  # [n_cells + 1, cap]
 
+    ix_t, iz_t, pos_t, act_t = ix[:nt], iz[:nt], pos[:nt], active[:nt]
     offsets = jnp.array([-1, 0, 1], dtype=jnp.int32)
-    nix = ix[:, None] + offsets  # [N, 3]
+    nix = ix_t[:, None] + offsets  # [N, 3]
     if cfg.periodic:
         nix_ok = jnp.ones_like(nix, dtype=bool)
         nix = jnp.mod(nix, nxu)
     else:
         nix_ok = (nix >= 0) & (nix < cfg.nx_cells)
-    niz = iz[:, None] + offsets
+    niz = iz_t[:, None] + offsets
     niz_ok = (niz >= 0) & (niz < nz)
     ncell = nix[:, :, None] * nz + niz[:, None, :]
     ncell = jnp.where(nix_ok[:, :, None] & niz_ok[:, None, :], ncell, n_cells)
-    cand = table[ncell.reshape(n, 9)].reshape(n, 9 * cap)
+    cand = table[ncell.reshape(nt, 9)].reshape(nt, 9 * cap)
 
     pc = pos[jnp.minimum(cand, n - 1)]  # [N, 9 cap, 2], one gather of both coordinates
-    dx = minimum_image(pos[:, None, 0] - pc[..., 0], length, cfg.periodic)
-    dz = pos[:, None, 1] - pc[..., 1]
+    dx = minimum_image(pos_t[:, None, 0] - pc[..., 0], length, cfg.periodic)
+    dz = pos_t[:, None, 1] - pc[..., 1]
     r2 = dx * dx + dz * dz
-    ok = (cand < n) & (cand != jnp.arange(n)[:, None]) & (r2 < cfg.cutoff**2) & active[:, None]
+    ok = (cand < n) & (cand != jnp.arange(nt)[:, None]) & (r2 < cfg.cutoff**2) & act_t[:, None]
 
     # compaction to the fixed width: the k-th kept candidate goes to column k (column K is a dump)
     rank = jnp.cumsum(ok, axis=1, dtype=jnp.int32) - 1
     counts = rank[:, -1] + 1
     target = jnp.where(ok & (rank < k_max), rank, k_max)
-    rows = jnp.broadcast_to(jnp.arange(n)[:, None], cand.shape)
-    idx = jnp.full((n, k_max + 1), n, dtype=jnp.int32).at[rows, target].set(cand)[:, :k_max]
+    rows = jnp.broadcast_to(jnp.arange(nt)[:, None], cand.shape)
+    idx = jnp.full((nt, k_max + 1), n, dtype=jnp.int32).at[rows, target].set(cand)[:, :k_max]
     idx = idx.T  # neighbour-major for the force sums
 
     flags = jnp.where(max_cell > cap, status.CELL_OVERFLOW, 0) | jnp.where(

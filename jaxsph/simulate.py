@@ -81,6 +81,8 @@ def grow(cfg: Config, carry: Carry, flags: int) -> Config:
             changes["skin"] = cfg.skin * 1.5
     if flags & status.BUFFER_EXHAUSTED:  # more slots: the host pads the carry to match
         changes["capacity"] = cfg.capacity + max(16, cfg.capacity // 8)
+    if flags & status.GHOST_OVERFLOW:
+        changes["ghost_capacity"] = cfg.ghost_capacity + max(16, cfg.ghost_capacity // 4)
     if flags & status.PROBE_OVERFLOW:
         raise RuntimeError("the inlet probes' pre-selection overflowed; rebuild the open channel "
                            "with a larger probe capacity")
@@ -179,6 +181,12 @@ def simulate(
     fail_time = np.full(shape, np.nan)
     fail_step = np.full(shape, -1, np.int64)
     regrowths = 0
+    # rebuild_every comes back up once the particles move slowly again (a disordered start
+    # relaxes by shifting within the first second or so, and would otherwise leave the list
+    # rebuilt every step for the rest of the run): after `wait` clean chunks the next larger
+    # divisor is tried; a chunk that then exceeds the skin is rerun at the old interval (not
+    # counted as a regrowth) and the wait doubles
+    base_rebuild, clean, wait, before_try = cfg.rebuild_every, 0, 4, None
     while True:
         running = (t_end - t_now > 1e-12 * np.maximum(1.0, t_end)) & (
             (flags_all & status.UNSTABLE) == 0
@@ -191,6 +199,10 @@ def simulate(
         new = fn(carry, params)
         flags = np.asarray(new.flags)
         cap = int(np.bitwise_or.reduce(flags.ravel() & status.CAPACITY)) if flags.size else 0
+        if cap and before_try is not None and cap == status.SKIN_EXCEEDED:
+            cfg, before_try, clean, wait = before_try, None, 0, 2 * wait
+            continue  # rerun the chunk at the interval that worked
+        before_try = None
         if cap:
             regrowths += 1
             if regrowths > max_regrowths:
@@ -213,6 +225,12 @@ def simulate(
         t_now = t_now + elapsed
         flags_all |= flags
         carry = new
+        clean += 1
+        if cfg.rebuild_every < base_rebuild and clean >= wait:
+            larger = [d for d in range(cfg.rebuild_every + 1, base_rebuild + 1)
+                      if cfg.shepard_every % d == 0]
+            before_try, clean = cfg, 0
+            cfg = cfg.replace(rebuild_every=larger[0])
         if callback is not None:
             cut = (lambda a: a[:size]) if batched else (lambda a: a)  # noqa: E731
             callback({"time": cut(t_now.copy()), "steps": cut(steps.copy()),

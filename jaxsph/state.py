@@ -25,6 +25,7 @@ FLUID = 0
 BED = 1  # fixed dummy particles (bed or wall), zero velocity, density by Eq. 16
 INFLOW = 2  # inflow buffer particles (equations not solved)
 OUTFLOW = 3  # outflow buffer particles (equations not solved)
+GHOST = 4  # mirror images above a flat free surface (only inside a rate evaluation; see ghosts.py)
 
 RHO0 = 1000.0  # reference density of water [kg/m^3]
 NU0 = 1.0e-6  # kinematic viscosity of water [m^2/s]
@@ -132,6 +133,7 @@ def make_params(
 
 
 INTEGRATORS = ("predictor-corrector", "leapfrog")
+SCHEMES = ("k17", "consistent")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,6 +166,19 @@ class Config:
       integrator: "predictor-corrector" (the spec's Monaghan 1989 scheme, two evaluations of
         the rates per step) or "leapfrog" (kick-drift-kick, one evaluation per step: about twice
         the steps per second; see `integrate.make_step` and benchmarks/stability_map.py).
+      scheme: "k17", the reference study's scheme (spec sections 2 and 6: symmetric pressure
+        term, Shepard filter every shepard_every steps), or "consistent" (spec section 10): the
+        pressure and velocity gradients in kernel-gradient-corrected form (Bonet & Lok 1999),
+        delta-SPH density diffusion with the hydrostatic correction (Antuono et al. 2010,
+        Fourtakas et al. 2019) instead of the Shepard filter, and particle shifting (Lind et al.
+        2012). See `physics.rates` and benchmarks/consistency.py for what each part does.
+      ghost_capacity: slots for mirror ghosts above the flat free surface of a periodic channel
+        (0: none). With ghosts every fluid kernel sum is complete; see `ghosts.py`.
+      delta: delta-SPH coefficient (scheme "consistent").
+      shift_a: shifting coefficient A of dr = -A h u_ref dt grad C (scheme "consistent").
+      shift_cap: largest shift per step in units of d_p (a smooth cap).
+      shift_velocity: u_ref [m/s] of the shifting, a fixed scale (not the local velocity), so
+        that a still or slow region is regularised as strongly as a fast one.
     """
 
     dp: float
@@ -188,9 +203,21 @@ class Config:
     eta2_factor: float = 0.01
     density_bound: float = 0.05
     integrator: str = "predictor-corrector"
+    scheme: str = "k17"
+    ghost_capacity: int = 0
+    delta: float = 0.1
+    shift_a: float = 20.0
+    shift_cap: float = 0.2
+    shift_velocity: float = 0.2
 
     def __post_init__(self):
         check_turbulence_model(self.turbulence)
+        if self.scheme not in SCHEMES:
+            raise ValueError(f"unknown scheme {self.scheme!r}; expected one of"
+                             f" {', '.join(SCHEMES)}")
+        if self.ghost_capacity and not self.periodic:
+            raise ValueError("surface ghosts mirror a flat free surface, which only a periodic"
+                             " channel has; use ghost_capacity = 0 with inflow/outflow ends")
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"unknown integrator {self.integrator!r}; expected one of"
                              f" {', '.join(INTEGRATORS)}")
@@ -219,6 +246,10 @@ class Config:
     @property
     def z_max(self) -> float:
         return self.z_min + self.nz_cells * self.cutoff
+
+    @property
+    def consistent(self) -> bool:
+        return self.scheme == "consistent"
 
     def replace(self, **changes) -> Config:
         return dataclasses.replace(self, **changes)

@@ -15,8 +15,10 @@ DENSITY_BOUND = 1 << 4  # |rho / rho0 - 1| exceeded Config.density_bound
 LEFT_DOMAIN = 1 << 5  # a particle left the neighbour grid's box
 BUFFER_EXHAUSTED = 1 << 6  # no inactive slot was left for a new inflow particle
 PROBE_OVERFLOW = 1 << 7  # more fluid particles near the inlet probes than the pre-selection holds
+GHOST_OVERFLOW = 1 << 8  # more fluid particles near the free surface than there are ghost slots
 
-CAPACITY = CELL_OVERFLOW | NEIGHBOR_OVERFLOW | SKIN_EXCEEDED | BUFFER_EXHAUSTED | PROBE_OVERFLOW
+CAPACITY = (CELL_OVERFLOW | NEIGHBOR_OVERFLOW | SKIN_EXCEEDED | BUFFER_EXHAUSTED | PROBE_OVERFLOW
+            | GHOST_OVERFLOW)
 UNSTABLE = NONFINITE | DENSITY_BOUND | LEFT_DOMAIN
 
 _NAMES = {
@@ -28,6 +30,7 @@ _NAMES = {
     LEFT_DOMAIN: "a particle left the domain",
     BUFFER_EXHAUSTED: "no free slot left for a new inflow particle",
     PROBE_OVERFLOW: "the inlet probes' pre-selection of fluid particles overflowed",
+    GHOST_OVERFLOW: "more fluid particles near the free surface than surface-ghost slots",
 }
 
 

@@ -15,7 +15,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxsph import kernels
+from jaxsph import ghosts, kernels
 from jaxsph.neighbors import NeighborList, minimum_image
 from jaxsph.physics import pressure, roughness, turbulence, viscosity
 from jaxsph.state import BED, FLUID, INFLOW, OUTFLOW, Config, Params, State, Tags
@@ -43,14 +43,18 @@ class Rates(NamedTuple):
     grad_u: jax.Array  # [N, 4]: du/dx, du/dz, dw/dx, dw/dz
     tau: jax.Array  # [N, 3] SPS stress / rho: xx, xz, zz
     drag: jax.Array  # [N, 2] roughness drag acceleration
+    grad_c: jax.Array | None = None  # [N, 2] sum_b V_b grad_a W_ab (scheme "consistent")
 
 
-def pair_geometry(pos, nbrs: NeighborList, length, cfg: Config) -> Pairs:
-    n = pos.shape[0]
+def pair_geometry(pos, nbrs: NeighborList, length, cfg: Config, pos_nb=None) -> Pairs:
+    """Pair geometry of the list's targets `pos` [N, 2]; their neighbours' indices run over
+    `pos_nb` [N + G, 2] (the particles and their surface ghosts), by default `pos` itself."""
+    pos_nb = pos if pos_nb is None else pos_nb
+    n = pos_nb.shape[0]
     j = jnp.minimum(nbrs.idx, n - 1)  # [K, N]
     x, z = pos[:, 0], pos[:, 1]
-    rx = minimum_image(x - x[j], length, cfg.periodic)
-    rz = z - z[j]
+    rx = minimum_image(x - pos_nb[:, 0][j], length, cfg.periodic)
+    rz = z - pos_nb[:, 1][j]
     r2 = rx * rx + rz * rz
     h = cfg.h
     valid = (nbrs.idx < n) & (r2 < (kernels.SUPPORT * h) ** 2)
@@ -59,14 +63,16 @@ def pair_geometry(pos, nbrs: NeighborList, length, cfg: Config) -> Pairs:
     return Pairs(j=j, rx=rx, rz=rz, r2=r2, f=f, valid=valid)
 
 
-def velocity_gradient(vel, volume, pairs: Pairs):
+def velocity_gradient(vel, volume, pairs: Pairs, vel_nb=None):
     """(du_i/dx_j)_a = sum_b V_b (u_b - u_a)_i (grad_a W_ab)_j, V_b = m_b / rho_b.
 
-    Returns [N, 4] (du/dx, du/dz, dw/dx, dw/dz) and the pair velocity differences u_b - u_a.
+    vel [N, 2] of the targets; vel_nb and volume those of the neighbour slots (vel_nb default
+    vel). Returns [N, 4] (du/dx, du/dz, dw/dx, dw/dz) and the pair velocity differences u_b - u_a.
     """
+    vel_nb = vel if vel_nb is None else vel_nb
     u, w = vel[:, 0], vel[:, 1]
-    du = u[pairs.j] - u
-    dw = w[pairs.j] - w
+    du = vel_nb[:, 0][pairs.j] - u
+    dw = vel_nb[:, 1][pairs.j] - w
     wgt = volume[pairs.j] * pairs.f
     gx, gz = wgt * pairs.rx, wgt * pairs.rz
     grad = jnp.stack(
@@ -91,28 +97,103 @@ def drift_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cf
     return _rates(state, tags, nbrs, params, cfg, dt)
 
 
-def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config, dt):
+def correction_matrix(volume, pairs: Pairs, apply):
+    """Kernel gradient correction L_a = M_a^-1, M_a = sum_b V_b (x_b - x_a) (x) grad_a W_ab
+    (Bonet & Lok 1999), as [N, 3] (L_xx, L_xz, L_zz; M is symmetric since grad W is along r).
+
+    L sum_b V_b (phi_b - phi_a) grad_a W_ab is then exact for any linear phi, on any arrangement.
+    Where `apply` is False, or M is ill-conditioned (det M < 0.25 where a complete support gives
+    about 1: an isolated particle), L is the identity, so the raw sum is used; the switch is a
+    `where`, which gradients pass through.
+    """
+    wgt = -volume[pairs.j] * pairs.f
+    mxx = jnp.sum(wgt * pairs.rx * pairs.rx, 0)
+    mxz = jnp.sum(wgt * pairs.rx * pairs.rz, 0)
+    mzz = jnp.sum(wgt * pairs.rz * pairs.rz, 0)
+    det = mxx * mzz - mxz * mxz
+    ok = apply & (det > 0.25)
+    inv = 1.0 / jnp.where(ok, det, 1.0)
+    one = jnp.ones_like(det)
+    return jnp.stack([jnp.where(ok, mzz * inv, one), jnp.where(ok, -mxz * inv, 0.0),
+                      jnp.where(ok, mxx * inv, one)], -1)
+
+
+def corrected(corr, gx, gz):
+    """L (gx, gz) for a raw gradient sum (gx, gz) [N] each."""
+    return corr[:, 0] * gx + corr[:, 1] * gz, corr[:, 1] * gx + corr[:, 2] * gz
+
+
+def density_diffusion(rho, rho_nb, volume, pairs: Pairs, params: Params, cfg: Config):
+    """delta-SPH density diffusion D_a = 2 delta h c_0 sum_b psi_ab (x_b - x_a).grad_a W_ab
+    V_b / |x_ab|^2 (Molteni & Colagrossi 2009, Antuono et al. 2010) with the hydrostatic part of
+    the density difference taken out, psi_ab = (rho_b - rho_a) - (rho^H_b - rho^H_a) (Fourtakas
+    et al. 2019), so that a hydrostatic column is not diffused towards uniform density;
+    rho^H_b - rho^H_a = rho_0 g_n (z_a - z_b) / c_0^2 for P = c_0^2 (rho - rho_0).
+    Since grad_a W_ab = F_ab r_ab, (x_b - x_a).grad_a W_ab / |r|^2 = -F_ab."""
+    g_n = -params.gravity[..., 1]
+    psi = (rho_nb[pairs.j] - rho) - cfg.rho0 * g_n * pairs.rz / cfg.sound_speed**2
+    return -2.0 * cfg.delta * cfg.h * cfg.sound_speed * jnp.sum(volume[pairs.j] * psi * pairs.f, 0)
+
+
+def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config, dt,
+           split: bool = False):
     """Evaluates Eqs. 16 and 17 for every particle; with dt, also advances the density (above).
 
     Fluid particles get the full momentum equation; bed (dummy) particles get only the continuity
     equation (their velocity is zero and fixed) and carry no SPS stress (the spec's **Choice**);
-    buffer particles get nothing (their equations are not solved).
+    buffer particles get nothing (their equations are not solved). With surface ghosts
+    (`ghosts.py`) the sums run over the particles and their mirror images, and the rates are
+    returned for the particles only.
 
-    The pressure and SPS terms are summed as one stress: with s = (tau - P I) / rho^2,
+    Scheme "k17" (spec sections 2 and 6): the pressure and SPS terms are summed as one stress:
+    with s = (tau - P I) / rho^2,
     -sum m (P_a/rho_a^2 + P_b/rho_b^2) grad W + sum m (tau_a/rho_a^2 + tau_b/rho_b^2) . grad W
     = sum m (s_a + s_b) . grad W, the same sums in one pass with three gathered components.
+
+    Scheme "consistent" (spec section 10) replaces, for fluid particles,
+    - the velocity gradient by its corrected form L_a sum_b V_b (u_b - u_a) (x) grad_a W_ab (used
+      by continuity and the SPS strain rate);
+    - the pressure term by -(1 / rho_a) L_a sum_b V_b (P_b - P_a) grad_a W_ab, exact for a linear
+      (hydrostatic) pressure on any arrangement, where the symmetric term leaves a zero-order
+      residue of order P / h that is far larger than the g S0 that drives the flow;
+    - the Shepard filter by delta-SPH density diffusion (`density_diffusion`);
+    and returns grad C_a = sum_b V_b grad_a W_ab for the particle shifting of `integrate`.
+    The SPS stress and laminar viscosity keep their symmetric forms (spec Eqs. 17, 12).
+
+    With split=True also returns a dict of each particle's acceleration by term ("pressure",
+    "sps", "laminar", "drag"; gravity is params.gravity), for momentum budgets.
     """
+    ghosts_on = cfg.ghost_capacity > 0
+    # targets: the N particles; neighbours: the N particles and, with ghosts, their G images
+    # (suffix _nb: arrays over the neighbour slots, gathered with pairs.j)
+    src = nbrs.ghost_src
+    ext = ghosts.extend(state, tags, nbrs, params, cfg)[0] if ghosts_on else state
     pos, vel, rho = state
     fluid = (tags.kind == FLUID) & tags.active
     solid = (tags.kind == BED) & tags.active
-    pairs = pair_geometry(pos, nbrs, params.length, cfg)
+    pairs = pair_geometry(pos, nbrs, params.length, cfg, ext.pos)
+    j = pairs.j
     m = params.mass
 
     # pass 1: velocity gradient -> continuity and SPS stress
-    grad_u, du, dw = velocity_gradient(vel, m / rho, pairs)
+    volume_nb = m / ext.rho
+    grad_u, du, dw = velocity_gradient(vel, volume_nb, pairs, ext.vel)
+    grad_c = None
+    if cfg.consistent:
+        corr = correction_matrix(volume_nb, pairs, fluid)
+        dudx, dudz = corrected(corr, grad_u[:, 0], grad_u[:, 1])
+        dwdx, dwdz = corrected(corr, grad_u[:, 2], grad_u[:, 3])
+        grad_u = jnp.stack([dudx, dudz, dwdx, dwdz], -1)
+        wgt = volume_nb[j] * pairs.f
+        grad_c = jnp.stack([jnp.sum(wgt * pairs.rx, 0), jnp.sum(wgt * pairs.rz, 0)], -1)
     drho = jnp.where(fluid | solid, -rho * (grad_u[:, 0] + grad_u[:, 3]), 0.0)
+    if cfg.consistent and cfg.delta > 0:
+        drho = drho + jnp.where(
+            fluid, density_diffusion(rho, ext.rho, volume_nb, pairs, params, cfg), 0.0)
+    rho_nb = ext.rho
     if dt is not None:
         rho = rho + dt * drho  # drho is zero where the density does not evolve
+        rho_nb = ghosts.mirror_density(rho, src, cfg) if ghosts_on else rho
     strain = turbulence.strain_rate_magnitude(*grad_u.T)
     nu_t = turbulence.eddy_viscosity(
         cfg.turbulence, strain, pos[:, 1], depth=params.depth, dp=cfg.dp,
@@ -123,24 +204,39 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
     buffer = ((tags.kind == INFLOW) | (tags.kind == OUTFLOW)) & tags.active
     nu_t = jnp.where(fluid | buffer, nu_t, 0.0)
     tau = jnp.stack(turbulence.sps_stress_over_rho(nu_t, *grad_u.T), -1)  # tau / rho
+    # a ghost carries its source's stress, the shear stress reversed
+    tau_nb = jnp.concatenate([tau, tau[src] * jnp.asarray(ghosts.TAU_PARITY, tau.dtype)]) if ghosts_on \
+        else tau
 
     # pass 2: momentum, pressure + SPS as one stress, laminar viscosity beside it
     p = pressure.equation_of_state(rho, rho0=cfg.rho0, c0=cfg.sound_speed)
-    p_r2 = p / (rho * rho)
-    inv_rho = 1.0 / rho
+    p_nb = pressure.equation_of_state(rho_nb, rho0=cfg.rho0, c0=cfg.sound_speed)
+    inv_rho, inv_rho_nb = 1.0 / rho, 1.0 / rho_nb
+    if cfg.consistent:
+        p_r2, p_r2_nb = jnp.zeros_like(p), jnp.zeros_like(p_nb)
+    else:
+        p_r2, p_r2_nb = p * inv_rho * inv_rho, p_nb * inv_rho_nb * inv_rho_nb
     sxx = tau[:, 0] * inv_rho - p_r2
     sxz = tau[:, 1] * inv_rho
     szz = tau[:, 2] * inv_rho - p_r2
-    j = pairs.j
-    cxx, cxz, czz = sxx + sxx[j], sxz + sxz[j], szz + szz[j]
+    sxx_nb = tau_nb[:, 0] * inv_rho_nb - p_r2_nb
+    sxz_nb = tau_nb[:, 1] * inv_rho_nb
+    szz_nb = tau_nb[:, 2] * inv_rho_nb - p_r2_nb
+    cxx, cxz, czz = sxx + sxx_nb[j], sxz + sxz_nb[j], szz + szz_nb[j]
     vc = viscosity.laminar_pair_coefficient(
-        rho, rho[j], pairs.r2, nu=params.nu, eta2=cfg.eta2_factor * cfg.h**2
+        rho, rho_nb[j], pairs.r2, nu=params.nu, eta2=cfg.eta2_factor * cfg.h**2
     )
     mf = m * pairs.f
     # u_ab = u_a - u_b = -du
     ax = jnp.sum(mf * (cxx * pairs.rx + cxz * pairs.rz - vc * du), 0)
     az = jnp.sum(mf * (cxz * pairs.rx + czz * pairs.rz - vc * dw), 0)
     acc = jnp.stack([ax, az], -1) + params.gravity
+    acc_p = None
+    if cfg.consistent:
+        wp = (m / rho_nb)[j] * (p_nb[j] - p) * pairs.f
+        gpx, gpz = corrected(corr, jnp.sum(wp * pairs.rx, 0), jnp.sum(wp * pairs.rz, 0))
+        acc_p = -jnp.stack([gpx, gpz], -1) * inv_rho[:, None]
+        acc = acc + acc_p
 
     if cfg.drag:
         drag = roughness.drag_acceleration(
@@ -150,21 +246,72 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
         drag = jnp.zeros_like(vel)
     drag = jnp.where(fluid[:, None], drag, 0.0)
     acc = jnp.where(fluid[:, None], acc + drag, 0.0)
-    return rho, Rates(drho=drho, acc=acc, nu_t=nu_t, grad_u=grad_u, tau=tau, drag=drag)
+    out = Rates(drho=drho, acc=acc, nu_t=nu_t, grad_u=grad_u, tau=tau, drag=drag, grad_c=grad_c)
+    if not split:
+        return rho, out
+    if acc_p is None:
+        c_p = p_r2 + p_r2_nb[j]
+        acc_p = jnp.stack([-jnp.sum(mf * c_p * pairs.rx, 0), -jnp.sum(mf * c_p * pairs.rz, 0)], -1)
+        s_xx, s_zz = tau[:, 0] * inv_rho, tau[:, 2] * inv_rho
+        c_xx = s_xx + (tau_nb[:, 0] * inv_rho_nb)[j]
+        c_zz = s_zz + (tau_nb[:, 2] * inv_rho_nb)[j]
+    else:
+        c_xx, c_zz = cxx, czz
+    terms = {
+        "pressure": acc_p,
+        "sps": jnp.stack([jnp.sum(mf * (c_xx * pairs.rx + cxz * pairs.rz), 0),
+                          jnp.sum(mf * (cxz * pairs.rx + c_zz * pairs.rz), 0)], -1),
+        "laminar": jnp.stack([jnp.sum(-mf * vc * du, 0), jnp.sum(-mf * vc * dw, 0)], -1),
+        "drag": drag,
+    }
+    terms = {k: jnp.where(fluid[:, None], v, 0.0) for k, v in terms.items()}
+    return rho, out, terms
+
+
+def acceleration_terms(state: State, tags: Tags, nbrs: NeighborList, params: Params,
+                       cfg: Config):
+    """Each particle's acceleration by term: a dict of [N, 2] arrays "pressure", "sps",
+    "laminar" and "drag" (fluid particles; gravity, params.gravity, is the rest of Rates.acc)."""
+    return _rates(state, tags, nbrs, params, cfg, None, split=True)[2]
+
+
+def layer_shear_stress(state: State, tags: Tags, nbrs: NeighborList, params: Params,
+                       cfg: Config, planes):
+    """The shear stress each term carries into the layer of fluid above each plane, for any
+    scheme: tau_k(z0) / rho_0 = -sum_{a fluid, z_a >= z0} m a_x^k / (rho_0 L), the x-force per
+    unit bed length that term k exerts on the fluid above z0, reversed (what that fluid exerts on
+    the rest). For pairwise antisymmetric forces (scheme "k17") the forces within the layer cancel
+    and this is `plane_shear_stress`; the corrected pressure term of scheme "consistent" is not
+    pairwise, and this is the form in which its budget still closes: a steady uniform flow has
+    sum_k tau_k(z0) + the Reynolds stress = g_x (mass above z0) / (rho_0 L), "weight_above".
+
+    Returns a dict of [P] arrays: "pressure", "sps", "laminar", "drag" and "weight_above".
+    """
+    terms = acceleration_terms(state, tags, nbrs, params, cfg)
+    fluid = (tags.kind == FLUID) & tags.active
+    z = state.pos[:, 1]
+    planes = jnp.asarray(planes, z.dtype)
+    above = fluid[None, :] & (z[None, :] >= planes[:, None])  # [P, N]
+    scale = params.mass / (cfg.rho0 * params.length)
+    out = {k: -scale * jnp.sum(jnp.where(above, a[None, :, 0], 0.0), 1) for k, a in terms.items()}
+    out["weight_above"] = params.gravity[0] * scale * jnp.sum(above, 1)
+    return out
 
 
 def shepard_density(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config):
     """Shepard filter rho_a = sum_b m_b W_ab / sum_b (m_b / rho_b) W_ab, the sums including b = a.
 
-    Applied to fluid and bed particles; buffer particles keep their density.
+    Applied to fluid and bed particles; buffer particles keep their density. With surface
+    ghosts the sums include them.
     """
+    ext = ghosts.extend(state, tags, nbrs, params, cfg)[0] if cfg.ghost_capacity else state
     pos, _, rho = state
-    pairs = pair_geometry(pos, nbrs, params.length, cfg)
+    pairs = pair_geometry(pos, nbrs, params.length, cfg, ext.pos)
     h = cfg.h
     wab = jnp.where(pairs.valid, kernels.w(jnp.sqrt(jnp.where(pairs.valid, pairs.r2, 0.0)), h), 0.0)
     w0 = kernels.w(jnp.zeros((), rho.dtype), h)
     num = w0 + jnp.sum(wab, 0)  # uniform mass: m cancels
-    den = w0 / rho + jnp.sum(wab / rho[pairs.j], 0)
+    den = w0 / rho + jnp.sum(wab / ext.rho[pairs.j], 0)
     apply = tags.active & ((tags.kind == FLUID) | (tags.kind == BED))
     return jnp.where(apply, num / den, rho)
 
@@ -185,6 +332,9 @@ def plane_shear_stress(state: State, tags: Tags, nbrs: NeighborList, params: Par
     "weight_above", g_x times the fluid mass above the plane per unit length over rho_0 (what a
     steady flow's total stress must equal).
     """
+    if cfg.ghost_capacity or cfg.consistent:
+        raise ValueError("plane_shear_stress sums pairwise forces of the k17 scheme without"
+                         " ghosts; use layer_shear_stress for this configuration")
     pos, vel, rho = state
     fluid = (tags.kind == FLUID) & tags.active
     pairs = pair_geometry(pos, nbrs, params.length, cfg)

@@ -1,0 +1,113 @@
+"""Mirror ghost particles above the flat free surface of a periodic uniform channel.
+
+A fluid particle near the free surface has no neighbours above it, so its kernel sums are
+incomplete: the corrected gradients of the consistent scheme become ill-conditioned there and
+blow up (measured in issue 13's prototypes within 8 to 34 steps). In a periodic uniform flow the
+surface is flat, at z_s = H + dz / 2 (the lattice's top row sits at H and carries dz of water), so
+its neighbours can be supplied by mirror images: a ghost of each fluid particle within the
+neighbour cutoff below z_s sits at (x, 2 z_s - z) with
+
+- density 2 rho_0 - rho (pressure odd, P = 0 on the surface),
+- velocity (u, w), both even (with w reversed the continuity sum is no longer the negative adjoint
+  of the pressure gradient across the surface, and a channel blew up within 46 steps),
+- SPS shear stress odd, normal SPS stresses even (the surface carries no shear).
+
+The ghosts live in `Config.ghost_capacity` fixed slots appended after the particles, only inside
+a neighbour list and a rate evaluation: the state never holds them. They are neighbours but have
+no neighbour list of their own (the list is [K, N]: its indices run over the N + G slots), so a
+rate evaluation costs only the extra pairs across the surface. Their sources are chosen at
+each neighbour rebuild as the highest fluid particles (`lax.top_k`), and their positions, velocities
+and densities follow the sources at every evaluation. If a fluid particle within the cutoff below
+the surface found no slot, the list sets status.GHOST_OVERFLOW and the host grows the slots.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax import lax
+
+from jaxsph import neighbors, status
+from jaxsph.neighbors import NeighborList
+from jaxsph.state import FLUID, GHOST, Config, Params, State, Tags
+
+# sign of each SPS component (tau_xx, tau_xz, tau_zz) on a ghost
+TAU_PARITY = (1.0, -1.0, 1.0)
+
+
+def surface_elevation(depth, dp: float):
+    """z_s = H + dz / 2 with dz = H / round(H / d_p), the lattice's row spacing (scenes.channel):
+    the top row at z = H carries dz of water, so the fluid's weight per unit area, rho_0 H, is the
+    hydrostatic pressure on the bed row z = 0 with P = 0 at z_s."""
+    rows = jnp.maximum(jnp.round(depth / dp), 1.0)
+    return depth * (1.0 + 0.5 / rows)
+
+
+def ghost_slots(nx: int, cfg: Config) -> int:
+    """Slots for a channel of up to nx columns: the rows within the cutoff below the surface
+    (rows at least 0.95 d_p apart, as round(H / d_p) >= 10 rows make them), one spare row, and a
+    quarter more for rows that are not level. It depends on nx and d_p only, so that the scenes
+    of one batch, sized by their largest length, share it."""
+    rows = int(cfg.cutoff / (0.95 * cfg.dp)) + 2
+    return int(1.25 * nx * rows) + 8
+
+
+def select(pos, tags: Tags, params: Params, cfg: Config):
+    """The ghost sources: indices [G] of the highest fluid particles, which of them lie within
+    the list cutoff below the surface (bool [G]), and the overflow flag."""
+    g = cfg.ghost_capacity
+    n = pos.shape[0]
+    if g >= n:
+        raise ValueError(f"ghost_capacity = {g} must be smaller than the {n} particle slots")
+    z_s = surface_elevation(params.depth, cfg.dp)
+    fluid = (tags.kind == FLUID) & tags.active
+    z = lax.stop_gradient(jnp.where(fluid, pos[:, 1], -jnp.inf))
+    top, src = lax.top_k(z, g + 1)
+    band = z_s - cfg.cutoff
+    active = top[:g] > band
+    flag = jnp.where(top[g] > band, status.GHOST_OVERFLOW, 0).astype(jnp.int32)
+    return src[:g].astype(jnp.int32), active, flag
+
+
+def mirror_positions(pos_src, params: Params, cfg: Config):
+    z_s = surface_elevation(params.depth, cfg.dp)
+    return jnp.stack([pos_src[:, 0], 2.0 * z_s - pos_src[:, 1]], -1)
+
+
+def extend(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config):
+    """The state and tags with the ghosts of `nbrs` appended (N + G slots)."""
+    src = nbrs.ghost_src
+    gpos = mirror_positions(state.pos[src], params, cfg)
+    gvel = state.vel[src]
+    grho = 2.0 * cfg.rho0 - state.rho[src]
+    ext = State(jnp.concatenate([state.pos, gpos]), jnp.concatenate([state.vel, gvel]),
+                jnp.concatenate([state.rho, grho]))
+    kind = jnp.concatenate([tags.kind, jnp.full(src.shape, GHOST, tags.kind.dtype)])
+    return ext, Tags(kind, jnp.concatenate([tags.active, nbrs.ghost_active]))
+
+
+def mirror_density(rho, src, cfg: Config):
+    """The densities of the particles [N] and their ghosts [G] (after a density update)."""
+    return jnp.concatenate([rho, 2.0 * cfg.rho0 - rho[src]])
+
+
+def build(pos, tags: Tags, params: Params, cfg: Config) -> NeighborList:
+    """The neighbour list of the particles and, with ghost slots, of their surface ghosts."""
+    if not cfg.ghost_capacity:
+        return neighbors.build(pos, tags.active, params.length, cfg)
+    src, gact, flag = select(pos, tags, params, cfg)
+    pos_e = jnp.concatenate([pos, mirror_positions(pos[src], params, cfg)])
+    nb = neighbors.build(pos_e, jnp.concatenate([tags.active, gact]), params.length, cfg,
+                         n_targets=pos.shape[0])
+    return nb._replace(flags=nb.flags | flag, ghost_src=src, ghost_active=gact)
+
+
+def skin_flag(pos, keep, nbrs: NeighborList, params: Params, cfg: Config):
+    """neighbors.skin_flag over the particles and their ghosts (a ghost moves as its source does,
+    mirrored, which a common shift of the particles alone does not cover). The list's ref_pos
+    holds all N + G slots."""
+    if not cfg.ghost_capacity:
+        return neighbors.skin_flag(pos, nbrs, keep, params.length, cfg)
+    src = nbrs.ghost_src
+    pos_e = jnp.concatenate([pos, mirror_positions(pos[src], params, cfg)])
+    keep_e = jnp.concatenate([keep, nbrs.ghost_active & keep[src]])
+    return neighbors.skin_flag(pos_e, nbrs, keep_e, params.length, cfg)
