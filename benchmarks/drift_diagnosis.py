@@ -47,7 +47,7 @@ def main(argv=None):
     vel = initial_velocity(spec, "column", dp=args.dp, sphere_diameter=0.024,
                            turbulence="mixing-length")
     scene = channel(depth=h, slope=spec.slope, rd=spec.rd, dp=args.dp, length=args.length * h,
-                    velocity=vel)
+                    velocity=vel, scheme="k17")  # the reference scheme's drift
     params = make_params(rd=spec.rd, slope=spec.slope, depth=h, length=4 * h, mass=1.0,
                          sphere_diameter=0.024)
     col = columns.steady_profile(params, columns.ColumnConfig(model="lattice", dp=args.dp))

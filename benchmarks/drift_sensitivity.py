@@ -45,7 +45,7 @@ def main(argv=None):
         integ, cfl, shep = run.split(":")
         scene = channel(depth=spec.depth, slope=spec.slope, rd=spec.rd, dp=args.dp,
                         length=2 * spec.depth, velocity=vel, integrator=integ, cfl=float(cfl),
-                        shepard_every=int(shep))
+                        shepard_every=int(shep), scheme="k17")
         log = []
 
         def on_chunk(info, log=log):

@@ -184,7 +184,7 @@ def main(argv=None):
     vel = initial_velocity(spec, "column", dp=args.dp, sphere_diameter=0.024,
                            turbulence=turbulence)
     scene = channel(depth=spec.depth, slope=spec.slope, rd=spec.rd, dp=args.dp, velocity=vel,
-                    length=args.length)
+                    length=args.length, scheme="k17")  # (as measured in its CSV)
     n_fluid = int(np.sum(np.asarray(scene.tags.kind) == FLUID))
     print(f"{args.test}: H = {spec.depth} m, d_p = {args.dp} m, {scene.cfg.capacity} particles"
           f" ({n_fluid} fluid), R_d = {args.rd} m", flush=True)

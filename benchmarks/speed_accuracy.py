@@ -147,7 +147,8 @@ def _run_2d(level, specs, dp, duration, window, length_factor, integrator="predi
             scenes.append(channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
                                   length=length_factor * s.depth,
                                   length_max=length_factor * hmax, depth_max=hmax, velocity=vel,
-                                  cfl=cfl, integrator=integrator))
+                                  cfl=cfl, integrator=integrator,
+                                  scheme="k17"))  # (the shipped fidelity bounds are k17's)
     if perturb > 0:
         import dataclasses
 

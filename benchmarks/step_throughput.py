@@ -45,13 +45,14 @@ U0 = 0.5  # m/s, initial uniform streamwise velocity
 EVALUATIONS = {"predictor-corrector": 2, "leapfrog": 1}  # rate evaluations per step
 
 
-def make_scene(target: int, integrator: str = "predictor-corrector"):
-    """A periodic channel with about `target` particles (columns of ROWS particles)."""
+def make_scene(target: int, integrator: str = "predictor-corrector", scheme: str = "k17"):
+    """A periodic channel with about `target` particles (columns of ROWS particles); the
+    reference study's scheme unless `scheme` says otherwise (the README's figures are its)."""
     columns = max(int(round(target / ROWS)), 10)
     return jaxsph.channel(
         depth=DEPTH, slope=0.004, rd=0.012, dp=DP, length=columns * DP,
         velocity=lambda z: U0 * np.ones_like(z), turbulence="mixing-length", drag=True,
-        integrator=integrator,
+        integrator=integrator, scheme=scheme,
     )
 
 

@@ -39,7 +39,8 @@ def run_one(spec, dp, args):
     vel = initial_velocity(spec, "column", dp=dp, sphere_diameter=0.024,
                            turbulence="mixing-length")
     scene = channel(depth=h, slope=spec.slope, rd=spec.rd, dp=dp, length=args.length * h,
-                    velocity=vel, cfl=args.cfl, integrator=args.integrator)
+                    velocity=vel, cfl=args.cfl, integrator=args.integrator,
+                    scheme="k17")  # its pair-crossing budget is that of the k17 pair forces
     planes = h * np.linspace(0.1, 0.9, 17)
     n_bins = int(round(1.05 * h / dp))
     obs = diagnostics.ProfileObserver(n_bins=n_bins, window=args.window)

@@ -201,6 +201,7 @@ class SphModel:
       gradient_bucket: the same for the differentiated rollouts of a descent (1: no padding; a
         descent has its own compiled program anyway, and each padded member costs a rollout).
       cfl, sound_speed: the particle solver's Courant number and c_0 [m/s].
+      scheme: the 2D scheme (`jaxsph.Config.scheme`): "consistent" (default) or "k17".
     """
 
     dp: float = 0.004
@@ -212,6 +213,7 @@ class SphModel:
     gradient_bucket: int = 1
     cfl: float = 0.25
     sound_speed: float = 16.0
+    scheme: str = "consistent"
 
     name = "sph"
     differentiable = True
@@ -282,7 +284,8 @@ class SphModel:
                  for r, h, s in zip(rd, t.depth, t.slope, strict=True)]
         scenes = build_scenes(specs, dp=self.dp, sphere_diameter=float(t.sphere_diameter[0]),
                               init="column", turbulence=self.turbulence,
-                              cfg_kw={"cfl": self.cfl, "sound_speed": self.sound_speed},
+                              cfg_kw={"cfl": self.cfl, "sound_speed": self.sound_speed,
+                                      "scheme": self.scheme},
                               dtype=self._dtype())
         return scenes[0] if len(scenes) == 1 else stack(scenes)
 

@@ -57,6 +57,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="time stepping: the spec's predictor-corrector (default; stable to C ="
                         " 0.5) or kick-drift-kick leapfrog (one rate evaluation per step, stable"
                         " to C = 1; periodic ends only); both measured in benchmarks/")
+    r.add_argument("--scheme", default=None, choices=["consistent", "k17"],
+                   help="2D scheme: consistent (default with periodic ends: corrected pressure"
+                        " and velocity gradients, surface ghosts, density diffusion, shifting;"
+                        " spec section 10) or k17, the reference study's (default with"
+                        " inflow/outflow ends, the only one they support yet)")
     r.add_argument("--length", type=float, default=None,
                    help="periodic channel length L in units of the depth H (default 4)")
     r.add_argument("--sound-speed", type=float, default=16.0,
@@ -148,6 +153,8 @@ def _run(args) -> int:
             raise BadInput(str(e)) from None
         print(fidelity.describe(choice))
         args.fidelity, args.dp = fidelity.RUN_NAMES[choice.level], choice.dp
+        if args.fidelity == "sph" and args.scheme is None:
+            args.scheme = "k17"  # the shipped bounds were measured with the reference scheme
         if choice.integrator is not None:
             _run_as_measured(args, choice)
     dp = 0.004 if args.dp is None else args.dp
@@ -156,6 +163,12 @@ def _run(args) -> int:
     cfg_kw = {"cfl": 0.25 if args.cfl is None else args.cfl, "sound_speed": args.sound_speed}
     if args.integrator not in (None, "predictor-corrector"):  # (the default is left out of the
         cfg_kw["integrator"] = args.integrator  # inputs, so that older run files still resume)
+    scheme = args.scheme or ("consistent" if args.boundary == "periodic" else "k17")
+    if scheme == "consistent" and args.boundary != "periodic":
+        raise BadInput("--scheme consistent mirrors the flat free surface of a periodic channel;"
+                       " with --boundary inflow-outflow use --scheme k17")
+    if args.boundary == "periodic":  # (open channels have one scheme: left out of their inputs,
+        cfg_kw["scheme"] = scheme  # so that their older run files still resume)
     length = 4.0 if args.length is None else args.length
     if args.length is not None and args.boundary != "periodic":
         raise BadInput("--length sets the periodic channel's length; the inflow-outflow channel"

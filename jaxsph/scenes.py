@@ -19,6 +19,7 @@ from collections.abc import Callable
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsph import ghosts
 from jaxsph.physics.pressure import hydrostatic_density
 from jaxsph.state import BED, FLUID, GRAVITY, NU0, RHO0, Config, Params, State, Tags, make_params
 
@@ -98,9 +99,16 @@ def channel(
     length_max: float | None = None,
     depth_max: float | None = None,
     dtype=None,
+    jitter: float = 0.0,
+    seed: int = 0,
+    scheme: str = "consistent",
     **cfg_kw,
 ) -> Scene:
     """A periodic, uniform open channel over a dummy-particle bed (spec sections 1 and 5).
+
+    The default scheme="consistent" (spec section 10, `Config.scheme`) gives the channel
+    surface-ghost slots (`ghosts.py`) and an initial density hydrostatic below the mirror plane
+    z_s = H + dz / 2; scheme="k17" is the reference study's scheme, with P = 0 at z = H.
 
     Args:
       depth, slope, rd, dp: H [m], S0 [-], R_d [m], d_p [m].
@@ -110,28 +118,96 @@ def channel(
       capacity: padded particle count N_max (default: the particle count).
       length_max, depth_max: size the neighbour grid for the largest scene of a batch.
       dtype: float dtype of the arrays (default: JAX's default float).
+      jitter: a disordered start: each fluid particle moved by up to jitter * d_p along each
+        axis (uniform, seeded by `seed`), before the density and velocity are set.
+      scheme: "consistent" (default) or "k17" (`Config.scheme`).
       **cfg_kw: further `Config` fields (turbulence, sound_speed, cfl, dt, ...).
     """
     length = 4.0 * depth if length is None else length
     check_channel(depth=depth, slope=slope, rd=rd, dp=dp, sphere_diameter=sphere_diameter,
                   length=length)
+    if not 0.0 <= jitter < 0.5:
+        raise ValueError(f"jitter = {jitter} d_p must lie in [0, 0.5): a larger one can put a"
+                         " fluid particle on the bed or on top of another")
     nx, nzf = int(round(length / dp)), int(round(depth / dp))
     dx, dz = length / nx, depth / nzf
     fluid = _lattice(nx, dx, dz * np.arange(1, nzf + 1))
+    if jitter:
+        rng = np.random.default_rng(seed)
+        fluid = fluid + jitter * dp * rng.uniform(-1.0, 1.0, fluid.shape)
+        fluid[:, 0] = np.mod(fluid[:, 0], length)
     bed = _lattice(nx, dx, -dz * np.arange(BED_ROWS))
     u = np.zeros(len(fluid)) if velocity is None else np.asarray(velocity(fluid[:, 1]), float)
     vel_f = np.stack([u, np.zeros_like(u)], -1)
+    surface = depth
+    cfg_kw = {**cfg_kw, "scheme": scheme}
+    if scheme == "consistent" and cfg_kw.get("periodic", True):
+        if "ghost_capacity" not in cfg_kw:
+            probe = Config(dp=dp, capacity=1, nx_cells=3, nz_cells=1, z_min=0.0, **cfg_kw)
+            nx_max = int(round((length_max or length) / dp))
+            cfg_kw = {**cfg_kw, "ghost_capacity": ghosts.ghost_slots(max(nx, nx_max), probe)}
+    if cfg_kw.get("ghost_capacity"):
+        surface = float(ghosts.surface_elevation(depth, dp))
     return _assemble(
         fluid=fluid, fluid_vel=vel_f, walls=bed, mass=RHO0 * dx * dz,
         depth=depth, slope=slope, rd=rd, dp=dp, length=length, sphere_diameter=sphere_diameter,
         cd=cd, nu=nu, wake=wake, g=GRAVITY, body_force=(0.0, 0.0), capacity=capacity,
         box=(length_max or length, -dz * (BED_ROWS - 1), (depth_max or depth) * 1.5),
-        dtype=dtype, cfg_kw=cfg_kw,
+        dtype=dtype, cfg_kw=cfg_kw, surface=surface,
     )
 
 
+def film_solution(z, *, depth, slope, nu, dp, g=GRAVITY):
+    """The laminar film of the SPH geometry: u(z) = g sin(theta) (z_s z - z^2 / 2) / nu.
+
+    The fluid rows of `film` sit at z = k dz, k = 1..n, dz = H / n; the no-slip plane is the top
+    bed row z = 0 (zero-velocity dummies) and the stress-free surface is z_s = H + dz / 2, where
+    the surface ghosts mirror the film (`ghosts.surface_elevation`). So the film the SPH solves is
+    H + dz / 2 deep: its mean over the particle heights is what a converged run must hold
+    (0.1813 m/s for H = 40 mm, S0 = 0.003, nu = 1e-4, d_p = 4 mm, against 0.157 = g S0 H^2 /
+    (3 nu) for a film of depth H), and it tends to the continuum film as d_p -> 0.
+    """
+    z_s = float(ghosts.surface_elevation(depth, dp))
+    gx = g * np.sin(np.arctan(slope))
+    return gx * (z_s * np.asarray(z) - 0.5 * np.asarray(z) ** 2) / nu
+
+
+def film_mean_velocity(*, depth, slope, nu, dp, g=GRAVITY):
+    """The mean of `film_solution` over the fluid rows z = k dz (what the particles' mean U of a
+    converged run is)."""
+    n = int(round(depth / dp))
+    z = depth / n * np.arange(1, n + 1)
+    return float(np.mean(film_solution(z, depth=depth, slope=slope, nu=nu, dp=dp, g=g)))
+
+
+def film(*, depth: float, slope: float, nu: float, dp: float, length: float | None = None,
+         start: str = "analytic", jitter: float = 0.0, seed: int = 0, **cfg_kw) -> Scene:
+    """A laminar film on a slope: the periodic channel with no turbulence model and no drag.
+
+    Args:
+      depth, slope, nu, dp: H [m], S0 [-], nu [m^2/s], d_p [m].
+      length: L [m], default 2 H.
+      start: "analytic" (the film of the SPH geometry, `film_solution`) or "rest".
+      jitter, seed: a disordered start (see `channel`).
+      **cfg_kw: further `Config` fields (scheme, integrator, cfl, ...).
+    """
+    if start not in ("analytic", "rest"):
+        raise ValueError(f"start = {start!r}; expected 'analytic' or 'rest'")
+    if nu <= 0:
+        raise ValueError(f"nu = {nu} m^2/s must be positive")
+
+    def analytic(z):
+        return film_solution(z, depth=depth, slope=slope, nu=nu, dp=dp)
+
+    cfg_kw = {"turbulence": "none", "drag": False, **cfg_kw}
+    return channel(depth=depth, slope=slope, rd=0.5 * dp, dp=dp,
+                   length=2.0 * depth if length is None else length, nu=nu,
+                   velocity=analytic if start == "analytic" else None, jitter=jitter, seed=seed,
+                   **cfg_kw)
+
+
 def _assemble(*, fluid, fluid_vel, walls, mass, depth, slope, rd, dp, length, sphere_diameter,
-              cd, nu, wake, g, body_force, capacity, box, dtype, cfg_kw):
+              cd, nu, wake, g, body_force, capacity, box, dtype, cfg_kw, surface=None):
     n = len(fluid) + len(walls)
     capacity = n if capacity is None else int(capacity)
     if capacity < n:
@@ -148,8 +224,8 @@ def _assemble(*, fluid, fluid_vel, walls, mass, depth, slope, rd, dp, length, sp
     vel[: len(fluid)] = fluid_vel
     g_normal = g * np.cos(np.arctan(slope))
     rho = np.full(capacity, cfg.rho0)
-    rho[:n] = hydrostatic_density(pos[:n, 1], depth=depth, g_normal=g_normal, rho0=cfg.rho0,
-                                  c0=cfg.sound_speed)
+    rho[:n] = hydrostatic_density(pos[:n, 1], depth=surface or depth, g_normal=g_normal,
+                                  rho0=cfg.rho0, c0=cfg.sound_speed)
     kind = np.full(capacity, FLUID, np.int32)
     kind[len(fluid) : n] = BED
     active = np.arange(capacity) < n

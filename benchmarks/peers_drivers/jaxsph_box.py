@@ -54,7 +54,8 @@ def build_scene(name, dtype, cfg_kw):
         return jaxsph.channel(depth=depth, slope=0.004, rd=0.012, dp=dp,
                               length=round(10000 / rows) * dp,
                               velocity=lambda z: 0.5 * np.ones_like(z),
-                              turbulence="mixing-length", drag=True, dtype=dtype, **cfg_kw)
+                              turbulence="mixing-length", drag=True, dtype=dtype,
+                              **{"scheme": "k17", **cfg_kw})
     raise ValueError(f"unknown scene {name!r}; expected one of 'poiseuille', 'channel'")
 
 
