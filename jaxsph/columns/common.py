@@ -54,6 +54,10 @@ class ColumnConfig:
       max_iter: cap on Newton iterations.
       h_factor: h / d_p of the lattice kernel (the particle solver's Config.h_factor).
       eta2_factor: eta^2 / h^2 of the lattice's laminar term (Config.eta2_factor).
+      scheme: the 2D scheme whose sums the lattice column reproduces (Config.scheme): "k17"
+        (the top rows keep the free surface's kernel deficiency) or "consistent" (mirror rows
+        above z_s = H + dz / 2, velocity even and shear stress odd, as the surface ghosts; and
+        the corrected velocity gradient). The continuum column ignores it.
     """
 
     model: str = "continuum"
@@ -68,8 +72,11 @@ class ColumnConfig:
     max_iter: int = 60
     h_factor: float = 1.2
     eta2_factor: float = 0.01
+    scheme: str = "k17"
 
     def __post_init__(self):
+        if self.scheme not in ("k17", "consistent"):
+            raise ValueError(f"unknown scheme {self.scheme!r}; expected 'k17' or 'consistent'")
         if self.model not in MODELS:
             raise ValueError(f"unknown column model {self.model!r}; expected one of {MODELS}")
         turbulence.check_turbulence_model(self.turbulence)

@@ -98,6 +98,23 @@ def _extend(fluid, bed_value):
     return jnp.concatenate([pad, jnp.full(BED_ROWS, bed_value, fluid.dtype), fluid, pad])
 
 
+def _extend_mirrored(fluid, n, bed_value, parity):
+    """Row array as `_extend`, with the ROW_REACH rows above the top real row n (traced) the
+    mirror images of rows n, n - 1, ... about z_s = (n + 1/2) dz, times parity; also returns
+    which extended rows exist (real, bed or mirror rows)."""
+    m = fluid.shape[0]
+    dtype = fluid.dtype
+    k = jnp.arange(m + 2 * ROW_REACH + BED_ROWS) - (ROW_REACH + BED_ROWS) + 1
+    kf = k.astype(dtype)
+    real = (k >= 1) & (kf <= n)
+    mirror = (kf > n) & (kf <= n + ROW_REACH) & (2 * n + 1 - kf >= 1)
+    bed = (k <= 0) & (k > -BED_ROWS)
+    src = jnp.clip(jnp.where(real, k - 1, (2 * n - kf).astype(k.dtype)), 0, m - 1)
+    ext = jnp.where(real, fluid[src], jnp.where(mirror, parity * fluid[src],
+                                                jnp.where(bed, bed_value, 0.0)))
+    return ext.astype(dtype), (real | mirror | bed).astype(dtype)
+
+
 def row_terms(u, params: Params, cfg: ColumnConfig, dp, coef=None):
     """(z, exists, G, tau, acceleration) of the m rows for velocities u [m] (module docstring).
 
@@ -110,15 +127,24 @@ def row_terms(u, params: Params, cfg: ColumnConfig, dp, coef=None):
     z = k * dz
     exists = k <= n
     a_o, b_o = row_weights(dx, dz, dp, cfg)
-    u_ext = _extend(u, 0.0)
-    e_ext = _extend(exists.astype(dtype), 1.0)
+    mirrored = cfg.scheme == "consistent"
+    if mirrored:
+        u_ext, e_ext = _extend_mirrored(u, n, 0.0, 1.0)
+    else:
+        u_ext = _extend(u, 0.0)
+        e_ext = _extend(exists.astype(dtype), 1.0)
 
     offsets = [o for o in range(-ROW_REACH, ROW_REACH + 1) if o != 0]
     grad = sum(a_o[o + ROW_REACH] * (o * dz) * (_shifted(u_ext, o, m) - u)
                * _shifted(e_ext, o, m) for o in offsets)
+    if mirrored:  # the corrected gradient: every row's support is complete, so L = 1 / M_zz
+        grad = grad / -sum(a_o[o + ROW_REACH] * (o * dz) ** 2 for o in offsets)
     nu_t = jnp.where(exists, common.eddy_viscosity(cfg, params, grad, z, dp), 0.0)
     tau = nu_t * grad
-    t_ext = _extend(tau, 0.0)  # bed rows carry no SPS stress
+    if mirrored:  # the mirror rows carry the shear stress reversed; bed rows none
+        t_ext, _ = _extend_mirrored(tau, n, 0.0, -1.0)
+    else:
+        t_ext = _extend(tau, 0.0)  # bed rows carry no SPS stress
     sps = sum(a_o[o + ROW_REACH] * (o * dz) * (tau + _shifted(t_ext, o, m))
               * _shifted(e_ext, o, m) for o in offsets)
     lam = sum(2.0 * params.nu * b_o[o + ROW_REACH] * (u - _shifted(u_ext, o, m))
