@@ -99,11 +99,11 @@ def test_isotropic_sps_part_is_negligible_against_the_shear_stress():
     scene = jaxsph.channel(**SMALL, velocity=lambda z: 0.25 + 2.0 * z)
     res = jaxsph.simulate(scene, duration=0.03)
     assert res.flags == 0
-    from jaxsph.neighbors import build
+    from jaxsph.ghosts import build
     from jaxsph.physics.rates import compute_rates
 
     st = res.state
-    nbrs = build(st.pos, scene.tags.active, scene.params.length, scene.cfg)
+    nbrs = build(st.pos, scene.tags, scene.params, scene.cfg)
     rates = compute_rates(st, scene.tags, nbrs, scene.params, scene.cfg)
     fl = _fluid(scene) & (np.asarray(st.pos)[:, 1] < 0.8 * SMALL["depth"])
     g = np.asarray(rates.grad_u)[fl]

@@ -41,3 +41,29 @@ def test_gradient_of_rollout_loss_matches_central_differences(dt):
     assert abs(float(g_rd)) > 1e-3  # R_d matters through the drag
     assert float(g_rd) == pytest.approx(float(fd_rd), rel=1e-5)
     assert float(g_slope) == pytest.approx(float(fd_slope), rel=1e-5)
+
+
+def test_gradient_through_the_consistent_scheme_matches_central_differences():
+    """Scheme "consistent": the surface ghosts (chosen by top_k, positions mirrored about the
+    traced depth), the corrected gradients, density diffusion and the capped shifting all let
+    the gradient with respect to R_d, S0 and H through."""
+    scene = jaxsph.channel(**SMALL, velocity=lambda z: 0.3 * np.ones_like(z), dt=5e-5,
+                           scheme="consistent", integrator="leapfrog", jitter=0.1, max_neighbors=28)
+    chunk = make_chunk(scene.cfg, 1)
+    fluid = (scene.tags.kind == FLUID) & scene.tags.active
+
+    @jax.jit
+    def loss(rd, slope, depth):
+        params = scene.params._replace(rd=rd, slope=slope, depth=depth)
+        out = chunk(init_carry(scene.state, scene.tags, params, 1.0), params)
+        return jnp.sum(jnp.where(fluid, out.state.vel[:, 0], 0.0)) / jnp.sum(fluid)
+
+    x = (scene.params.rd, scene.params.slope, scene.params.depth)
+    grads = jax.grad(loss, argnums=(0, 1, 2))(*x)
+    eps = 1e-6
+    for k, g in enumerate(grads):
+        up = [v + eps * (i == k) for i, v in enumerate(x)]
+        dn = [v - eps * (i == k) for i, v in enumerate(x)]
+        fd = (loss(*up) - loss(*dn)) / (2 * eps)
+        assert float(g) == pytest.approx(float(fd), rel=1e-5, abs=1e-9), k
+    assert abs(float(grads[0])) > 1e-3  # R_d matters through the drag

@@ -73,7 +73,7 @@ def test_periodic_list_finds_the_pairs_across_the_seam(small_channel):
 
 def test_nonperiodic_list_equals_brute_force_on_a_jittered_lattice(small_channel):
     sc = small_channel
-    cfg = sc.cfg.replace(periodic=False, **ROOMY)
+    cfg = sc.cfg.replace(periodic=False, ghost_capacity=0, **ROOMY)
     pos = _jittered(sc, seed=1)
     nbrs = _build(pos, sc.tags.active, sc.params.length, cfg)
     assert int(nbrs.flags) == 0

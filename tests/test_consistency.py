@@ -1,0 +1,228 @@
+"""The consistent 2D scheme (Config.scheme = "consistent", spec section 10) and its parts:
+surface ghosts, corrected gradients, density diffusion, shifting (float64, see conftest).
+
+The scenes share the suite's small channel (40 x 10 fluid particles at d_p = 4 mm)."""
+
+import jax
+import numpy as np
+import pytest
+from conftest import SMALL_CHANNEL
+
+import jaxsph
+from jaxsph import ghosts, status
+from jaxsph.physics.rates import acceleration_terms, compute_rates, layer_shear_stress
+from jaxsph.scenes import film, film_mean_velocity, film_solution
+from jaxsph.state import FLUID, GHOST, RHO0
+
+STILL = {**SMALL_CHANNEL, "slope": 0.0}
+_rates = jax.jit(compute_rates, static_argnums=4)
+_build = jax.jit(ghosts.build, static_argnums=3)
+
+
+def _fluid(scene):
+    return (np.asarray(scene.tags.kind) == FLUID) & np.asarray(scene.tags.active)
+
+
+def _rates_of(scene, state=None):
+    state = scene.state if state is None else state
+    nbrs = _build(state.pos, scene.tags, scene.params, scene.cfg)
+    assert int(nbrs.flags) == 0
+    return _rates(state, scene.tags, nbrs, scene.params, scene.cfg), nbrs
+
+
+def test_ghosts_mirror_every_fluid_particle_within_the_cutoff_of_the_surface():
+    scene = jaxsph.channel(**STILL, scheme="consistent", jitter=0.3)
+    s, t, p, cfg = scene.state, scene.tags, scene.params, scene.cfg
+    nbrs = _build(s.pos, t, p, cfg)
+    z_s = float(ghosts.surface_elevation(p.depth, cfg.dp))
+    assert z_s == pytest.approx(0.042)  # H + dz / 2 for 10 rows of 4 mm
+    src = np.asarray(nbrs.ghost_src)[np.asarray(nbrs.ghost_active)]
+    z = np.asarray(s.pos[:, 1])
+    near = np.flatnonzero(_fluid(scene) & (z > z_s - cfg.cutoff))
+    assert sorted(src.tolist()) == sorted(near.tolist())
+    ext, tags = ghosts.extend(s, t, nbrs, p, cfg)
+    g = np.asarray(tags.kind) == GHOST
+    np.testing.assert_allclose(np.asarray(ext.pos)[g, 1], 2 * z_s - z[np.asarray(nbrs.ghost_src)])
+    # pressure odd about the surface
+    np.testing.assert_allclose(np.asarray(ext.rho)[g] - RHO0,
+                               -(np.asarray(s.rho)[np.asarray(nbrs.ghost_src)] - RHO0))
+
+
+def test_too_few_ghost_slots_are_flagged_and_grown():
+    scene = jaxsph.channel(**STILL, scheme="consistent")
+    small = scene.cfg.replace(ghost_capacity=40)  # 40 columns need about 3 rows of ghosts
+    nbrs = ghosts.build(scene.state.pos, scene.tags, scene.params, small)
+    assert int(nbrs.flags) & status.GHOST_OVERFLOW
+    assert not int(_build(scene.state.pos, scene.tags, scene.params, scene.cfg).flags)
+    grown = jaxsph.grow(small, None, status.GHOST_OVERFLOW)  # what the host does on the flag
+    assert grown.ghost_capacity > 40
+
+
+def test_corrected_pressure_gradient_is_exact_for_hydrostatic_pressure_on_disordered_particles():
+    """The hydrostatic density on a 0.3 d_p-disordered arrangement at rest: the corrected
+    difference form gives no horizontal force (it is exact for a linear pressure), while the
+    reference study's symmetric form gives a residue far above g S0 (0.04 m/s^2 here)."""
+    acc_x = {}
+    for scheme in ("k17", "consistent"):
+        scene = jaxsph.channel(**STILL, scheme=scheme, jitter=0.3, max_neighbors=32)
+        rates, _ = _rates_of(scene)
+        acc_x[scheme] = np.asarray(rates.acc)[_fluid(scene), 0]
+    rms = {k: float(np.sqrt(np.mean(a * a))) for k, a in acc_x.items()}
+    # measured: k17 2.3 m/s^2 (with its unmirrored surface), consistent 4e-15 m/s^2
+    assert rms["k17"] > 0.5, rms
+    assert rms["consistent"] < 1e-9, rms
+
+
+def test_corrected_velocity_gradient_is_exact_for_a_linear_field_inside_the_fluid():
+    gamma = 5.0
+    scene = jaxsph.channel(**STILL, scheme="consistent", jitter=0.3, max_neighbors=32,
+                           velocity=lambda z: gamma * z)
+    rates, _ = _rates_of(scene)
+    z = np.asarray(scene.state.pos[:, 1])
+    inner = _fluid(scene) & (z > 2 * scene.cfg.h) & (z < 0.042 - 2 * scene.cfg.h)
+    g = np.asarray(rates.grad_u)[inner]
+    np.testing.assert_allclose(g[:, 1], gamma, rtol=1e-9)  # du/dz
+    np.testing.assert_allclose(g[:, [0, 2, 3]], 0.0, atol=1e-9)
+
+
+def test_layer_stress_equals_the_plane_crossing_stress_for_pairwise_forces():
+    """For the k17 scheme's antisymmetric pair forces the layer form of the budget is the
+    Irving-Kirkwood one (the forces inside the layer cancel), on a disordered sheared flow."""
+    from jaxsph import neighbors
+    from jaxsph.physics.rates import plane_shear_stress
+
+    scene = jaxsph.channel(**SMALL_CHANNEL, velocity=lambda z: 5.0 * z, jitter=0.2,
+                           max_neighbors=32, scheme="k17")
+    s, t, p, cfg = scene.state, scene.tags, scene.params, scene.cfg
+    nbrs = neighbors.build(s.pos, t.active, p.length, cfg)
+    planes = np.array([0.011, 0.021, 0.031])
+    a = plane_shear_stress(s, t, nbrs, p, cfg, planes)
+    b = layer_shear_stress(s, t, nbrs, p, cfg, planes)
+    for k in ("pressure", "sps", "laminar", "weight_above"):
+        scale = np.max(np.abs(np.asarray(a[k]))) + 1e-30
+        np.testing.assert_allclose(np.asarray(b[k]), np.asarray(a[k]), atol=1e-9 * scale)
+    assert np.max(np.abs(np.asarray(a["pressure"]))) > 0  # a disordered arrangement: not vacuous
+    terms = acceleration_terms(s, t, nbrs, p, cfg)
+    rates = compute_rates(s, t, nbrs, p, cfg)
+    total = sum(np.asarray(v) for v in terms.values()) + np.asarray(p.gravity)
+    fl = _fluid(scene)
+    np.testing.assert_allclose(total[fl], np.asarray(rates.acc)[fl], atol=1e-9)
+
+
+def test_still_tank_stays_still_with_the_consistent_scheme():
+    """From the lattice; the disordered start is the film's test below (a disordered still tank
+    measured 8.9e-5 m/s and 0.013 rho g d_p after 0.5 s, but costs five more compilations as
+    the shifting first outruns the neighbour skin)."""
+    scene = jaxsph.channel(**STILL, scheme="consistent", integrator="leapfrog", cfl=1.0)
+    res = jaxsph.simulate(scene, duration=0.3)
+    assert res.flags & status.UNSTABLE == 0
+    fl = _fluid(scene)
+    v = np.abs(np.asarray(res.state.vel)[fl]).max()
+    # measured 4.0e-6 m/s after 0.5 s; sqrt(g H) = 0.63 m/s
+    assert v < 1e-4, v
+    z = np.asarray(res.state.pos)[fl, 1]
+    p = 16.0**2 * (np.asarray(res.state.rho)[fl] - RHO0)
+    ref = RHO0 * 9.81 * (0.042 - z)  # zero at the mirror plane z_s = H + dz / 2
+    # measured max deviation 0.009 rho g d_p: hydrostatic up to the surface row (the k17
+    # scheme's surface row sits up to 0.76 rho g d_p off)
+    assert np.abs(p - ref).max() < 0.05 * RHO0 * 9.81 * SMALL_CHANNEL["dp"]
+
+
+def test_laminar_poiseuille_flow_with_the_consistent_scheme():
+    width, force, nu = 0.01, 0.8, 1e-3
+    scene = jaxsph.poiseuille(width=width, dp=0.001, length=0.01, body_force=force, nu=nu,
+                              sound_speed=0.1, scheme="consistent", shift_velocity=0.01)
+    res = jaxsph.simulate(scene, duration=0.15)
+    assert res.flags == 0
+    fl = _fluid(scene)
+    z = np.asarray(res.state.pos)[fl, 1]
+    u = np.asarray(res.state.vel)[fl, 0]
+    exact = force * z * (width - z) / (2 * nu)
+    err = np.abs(u - exact).max() / exact.max()
+    assert err < 0.02, err  # measured below
+
+
+def test_film_solution_of_the_sph_geometry():
+    # the film of depth H + dz / 2 at the particle heights (issue 13: 0.1813 m/s)
+    assert film_mean_velocity(depth=0.04, slope=0.003, nu=1e-4, dp=0.004) == pytest.approx(
+        0.18129, rel=1e-4)
+    # and it tends to the continuum film g S0 H^2 / (3 nu) as d_p -> 0
+    u_an = 9.81 * 0.003 * 0.04**2 / (3e-4)
+    means = [film_mean_velocity(depth=0.04, slope=0.003, nu=1e-4, dp=dp) / u_an
+             for dp in (0.004, 0.002, 0.001, 0.00001)]
+    assert means[-1] == pytest.approx(1.0, abs=1e-3)  # first order in d_p: 15 % above at 4 mm
+    assert all(a > b for a, b in zip(means, means[1:], strict=False))
+    z_s = 0.042
+    # stress free at the mirror plane, zero on the bed row
+    u = film_solution(np.array([0.0, z_s - 1e-6, z_s, z_s + 1e-6]), depth=0.04, slope=0.003,
+                      nu=1e-4, dp=0.004)
+    assert u[0] == 0 and u[1] == pytest.approx(u[2], rel=1e-9) and u[3] < u[2]
+
+
+def test_film_holds_its_analytic_velocity_from_a_disordered_start():
+    """The laminar film of issue 13 (Re 60) from a 0.3 d_p-disordered start, 2 s: the
+    consistent scheme holds the mean velocity of the analytic film and its profile (measured
+    U / U_film = 1.005, MAE 0.6 % of U), where the reference study's scheme (scheme="k17",
+    same integrator) has lost two thirds of it (measured 0.34, MAE 62 %)."""
+    scene = film(depth=0.04, slope=0.003, nu=1e-4, dp=0.004, jitter=0.3,
+                 scheme="consistent", integrator="leapfrog", cfl=1.0)
+    res = jaxsph.simulate(scene, duration=2.0, blocks_per_chunk=20)
+    assert res.flags & status.UNSTABLE == 0
+    fl = _fluid(scene)
+    u = np.asarray(res.state.vel)[fl, 0]
+    z = np.asarray(res.state.pos)[fl, 1]
+    ref = film_mean_velocity(depth=0.04, slope=0.003, nu=1e-4, dp=0.004)
+    assert np.mean(u) / ref == pytest.approx(1.0, abs=0.02)
+    exact = film_solution(z, depth=0.04, slope=0.003, nu=1e-4, dp=0.004)
+    assert np.mean(np.abs(u - exact)) < 0.03 * ref
+
+
+@pytest.mark.parametrize("scheme", ["k17", "consistent"])
+def test_lattice_column_is_the_steady_state_of_its_2d_scheme_on_the_lattice(scheme):
+    """The lattice column of each scheme (ColumnConfig.scheme: mirror rows above the surface
+    and the corrected gradient for "consistent") is that 2D scheme's 1D reduction: its profile,
+    laid on the channel's lattice, leaves every fluid particle of the same scheme balanced to
+    1 % of g S0 (the rest: the 2D densities are hydrostatic, the column's rho_0), while the other
+    scheme's column leaves the top row 16 to 21 % out of balance (measured)."""
+    from jaxsph.columns import ColumnConfig, profile_for_scene
+    from jaxsph.state import make_params
+
+    prm = make_params(rd=0.012, slope=0.004, depth=0.04, length=0.16, mass=1.0)
+    gs0 = 9.81 * 0.004
+    res = {}
+    for col in ("k17", "consistent"):
+        vel = profile_for_scene(prm, ColumnConfig(model="lattice", dp=0.004, scheme=col))
+        scene = jaxsph.channel(**SMALL_CHANNEL, velocity=vel, scheme=scheme)
+        rates, _ = _rates_of(scene)
+        res[col] = np.abs(np.asarray(rates.acc)[_fluid(scene), 0]).max() / gs0
+    other = "k17" if scheme == "consistent" else "consistent"
+    # measured: 0.0030 (consistent), 0.0082 (k17); the other column 0.16 to 0.21
+    assert res[scheme] < 0.01, res
+    assert res[other] > 0.1, res
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["re60", "re300"])
+def test_film_holds_its_analytic_velocity_for_100_s(case):
+    """Issue 13's goal, as a validation run (about 6 to 10 minutes each on a 2-core CPU): the
+    film over 95 to 100 s within 2 % of the analytic film of the SPH geometry, from a 0.3 d_p
+    disordered start, profile MAE below 3 % of U (benchmarks/consistency.py measures the rest)."""
+    slope, nu = {"re60": (0.003, 1e-4), "re300": (0.0006, 2e-5)}[case]
+    scene = film(depth=0.04, slope=slope, nu=nu, dp=0.004, jitter=0.3, scheme="consistent",
+                 integrator="leapfrog", cfl=1.0)
+    ref = film_mean_velocity(depth=0.04, slope=slope, nu=nu, dp=0.004)
+    fl = _fluid(scene)
+    late = []
+
+    def on_chunk(info):
+        if info["time"] >= 95.0:
+            s = info["carry"].state
+            u, z = np.asarray(s.vel)[fl, 0], np.asarray(s.pos)[fl, 1]
+            exact = film_solution(z, depth=0.04, slope=slope, nu=nu, dp=0.004)
+            late.append((np.mean(u), np.mean(np.abs(u - exact))))
+
+    res = jaxsph.simulate(scene, duration=100.0, blocks_per_chunk=60, callback=on_chunk)
+    assert res.flags & status.UNSTABLE == 0 and late
+    u_mean, mae = np.mean(np.asarray(late), 0)
+    assert u_mean / ref == pytest.approx(1.0, abs=0.02)
+    assert mae < 0.03 * ref
