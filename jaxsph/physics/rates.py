@@ -205,8 +205,9 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
     nu_t = jnp.where(fluid | buffer, nu_t, 0.0)
     tau = jnp.stack(turbulence.sps_stress_over_rho(nu_t, *grad_u.T), -1)  # tau / rho
     # a ghost carries its source's stress, the shear stress reversed
-    tau_nb = jnp.concatenate([tau, tau[src] * jnp.asarray(ghosts.TAU_PARITY, tau.dtype)]) if ghosts_on \
-        else tau
+    tau_nb = tau
+    if ghosts_on:
+        tau_nb = jnp.concatenate([tau, tau[src] * jnp.asarray(ghosts.TAU_PARITY, tau.dtype)])
 
     # pass 2: momentum, pressure + SPS as one stress, laminar viscosity beside it
     p = pressure.equation_of_state(rho, rho0=cfg.rho0, c0=cfg.sound_speed)
