@@ -43,6 +43,7 @@ def test_gradient_of_rollout_loss_matches_central_differences(dt):
     assert float(g_slope) == pytest.approx(float(fd_slope), rel=1e-5)
 
 
+@pytest.mark.slow  # (48 s on a busy 2-core CPU, most of it compiling the reverse pass)
 def test_gradient_through_the_consistent_scheme_matches_central_differences():
     """Scheme "consistent": the surface ghosts (chosen by top_k, positions mirrored about the
     traced depth), the corrected gradients, density diffusion and the capped shifting all let
