@@ -142,6 +142,7 @@ def test_column_twin_is_recovered_by_sweep_and_by_gradient_descent(level):
     assert bulk.rd == pytest.approx(TRUE_RD, rel=5e-3)  # measured: 1e-3
 
 
+@pytest.mark.slow  # (22 to 35 s; the default run must stay under 10 minutes)
 def test_sph_twin_is_recovered_by_the_sweep():
     # a small coarse scene: H = 0.04 m, d_p = 4 mm (520 particles), lattice-column start,
     # spin-up 0.01 s and 0.01 s of averaging (about 270 steps); 4 members per batch

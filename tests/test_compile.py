@@ -2,6 +2,7 @@
 
 import jax
 import numpy as np
+import pytest
 
 import jaxsph
 from jaxsph.batch import stack, sweep
@@ -16,6 +17,7 @@ def _start(z):
     return 0.3 * np.ones_like(z)
 
 
+@pytest.mark.slow  # (22 to 35 s; the default run must stay under 10 minutes)
 def test_sweep_over_eight_rd_values_equals_eight_single_runs():
     scene = jaxsph.channel(**SMALL, velocity=_start)
     rds = np.linspace(0.004, 0.024, 8)
@@ -31,6 +33,7 @@ def test_sweep_over_eight_rd_values_equals_eight_single_runs():
     assert np.abs(np.asarray(batched.state.vel[0] - batched.state.vel[7])).max() > 1e-4
 
 
+@pytest.mark.slow  # (22 to 35 s; the default run must stay under 10 minutes)
 def test_scenes_of_different_sizes_padded_to_one_batch_equal_their_single_runs():
     small = jaxsph.channel(**SMALL, velocity=_start)
     deep = jaxsph.channel(**{**SMALL, "depth": 0.048}, velocity=_start)

@@ -262,6 +262,7 @@ def test_flow_is_uniform_to_half_a_percent_over_four_seconds(long_run):
     assert dg.uniformity(prof["station_u"]) < 0.005, prof["station_u"]
 
 
+@pytest.mark.slow  # (22 to 35 s; the default run must stay under 10 minutes)
 def test_exhausted_buffer_slots_are_grown_and_the_chunk_rerun_without_losing_the_run():
     """No free slot at the start: the first spawn overflows, the host appends inactive slots
     (simulate.pad_slots) and reruns the chunk, so the run equals one that had the room from the

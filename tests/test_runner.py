@@ -87,6 +87,7 @@ def test_resume_refuses_a_file_from_other_inputs(tmp_path):
         run_channels(spec, duration=0.004, out=str(tmp_path / "b.h5"), resume=out, **COARSE)
 
 
+@pytest.mark.slow  # (22 to 35 s; the default run must stay under 10 minutes)
 def test_all_twelve_tests_in_one_batch_equal_separate_runs():
     from jaxsph.cases import flume_cases
 
