@@ -128,20 +128,6 @@ def test_still_tank_stays_still_with_the_consistent_scheme():
     assert np.abs(p - ref).max() < 0.05 * RHO0 * 9.81 * SMALL_CHANNEL["dp"]
 
 
-def test_laminar_poiseuille_flow_with_the_consistent_scheme():
-    width, force, nu = 0.01, 0.8, 1e-3
-    scene = jaxsph.poiseuille(width=width, dp=0.001, length=0.01, body_force=force, nu=nu,
-                              sound_speed=0.1, scheme="consistent", shift_velocity=0.01)
-    res = jaxsph.simulate(scene, duration=0.15)
-    assert res.flags == 0
-    fl = _fluid(scene)
-    z = np.asarray(res.state.pos)[fl, 1]
-    u = np.asarray(res.state.vel)[fl, 0]
-    exact = force * z * (width - z) / (2 * nu)
-    err = np.abs(u - exact).max() / exact.max()
-    assert err < 0.02, err  # measured below
-
-
 def test_film_solution_of_the_sph_geometry():
     # the film of depth H + dz / 2 at the particle heights (issue 13: 0.1813 m/s)
     assert film_mean_velocity(depth=0.04, slope=0.003, nu=1e-4, dp=0.004) == pytest.approx(

@@ -76,11 +76,14 @@ def test_still_tank_stays_at_rest_with_hydrostatic_pressure(integrator):
     assert np.abs(p - ref)[below_top].max() < RHO0 * 9.81 * dz
 
 
-@pytest.mark.parametrize("integrator", ["predictor-corrector", "leapfrog"])
-def test_laminar_poiseuille_flow_reaches_the_parabola(integrator):
+@pytest.mark.parametrize("integrator,scheme", [("predictor-corrector", "k17"), ("leapfrog", "k17"),
+                                              ("predictor-corrector", "consistent")])
+def test_laminar_poiseuille_flow_reaches_the_parabola(integrator, scheme):
     width, force, nu = 0.01, 0.8, 1e-3  # u_max = f D^2 / (8 nu) = 1 cm/s, Re = 0.1
+    # the consistent scheme's shifting scale u_ref at this flow's velocity scale (1 cm/s)
+    extra = {"scheme": "consistent", "shift_velocity": 0.01} if scheme == "consistent" else {}
     scene = jaxsph.poiseuille(width=width, dp=0.001, length=0.01, body_force=force, nu=nu,
-                              sound_speed=0.1, integrator=integrator)
+                              sound_speed=0.1, integrator=integrator, **extra)
     # 15 viscous decay times D^2 / (pi^2 nu) = 0.01 s: the start-up transient is gone
     res = jaxsph.simulate(scene, duration=0.15)
     assert res.flags == 0

@@ -211,8 +211,12 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
 
     # pass 2: momentum, pressure + SPS as one stress, laminar viscosity beside it
     p = pressure.equation_of_state(rho, rho0=cfg.rho0, c0=cfg.sound_speed)
-    p_nb = pressure.equation_of_state(rho_nb, rho0=cfg.rho0, c0=cfg.sound_speed)
-    inv_rho, inv_rho_nb = 1.0 / rho, 1.0 / rho_nb
+    inv_rho = 1.0 / rho
+    if ghosts_on:
+        p_nb = pressure.equation_of_state(rho_nb, rho0=cfg.rho0, c0=cfg.sound_speed)
+        inv_rho_nb = 1.0 / rho_nb
+    else:  # the neighbours are the particles themselves
+        p_nb, inv_rho_nb = p, inv_rho
     if cfg.consistent:
         p_r2, p_r2_nb = jnp.zeros_like(p), jnp.zeros_like(p_nb)
     else:
