@@ -226,6 +226,9 @@ def load_profile(
       ProfileError (a ValueError) saying what is wrong with the file and how to fix it.
     """
     path = os.fspath(path)
+    if os.path.isdir(path):
+        raise ProfileError(f"profile {path!r} is a folder; give the path of a CSV (z,u) or HDF5"
+                           " (datasets z, u) file inside it")
     if not os.path.isfile(path):
         raise ProfileError(f"profile file {path!r} does not exist; give the path of a CSV (z,u)"
                            " or HDF5 (datasets z, u) file")
@@ -233,8 +236,14 @@ def load_profile(
         raise ProfileError(f"the bed slope S0 = {slope} must lie in [0, 1); pass --slope S0")
     if depth is None:
         raise ProfileError("a measured profile needs its flow depth; pass --depth H in m")
-    hdf5 = _is_hdf5(path)
-    z, u, rows = _read_hdf5(path) if hdf5 else _read_csv(path)
+    try:
+        hdf5 = _is_hdf5(path)
+        z, u, rows = _read_hdf5(path) if hdf5 else _read_csv(path)
+    except ProfileError:
+        raise
+    except OSError as e:  # unreadable, or an HDF5 file cut short
+        raise ProfileError(f"profile file {path!r} cannot be read ({e}); check that it is"
+                           " complete and readable, or export it again") from None
     z = z + float(datum_offset)
     check_profile(z, u, depth=depth, source=path, rows=rows,
                   row_word="entry" if hdf5 else "line")

@@ -10,6 +10,8 @@ import argparse
 import os
 import sys
 
+import numpy as np
+
 EXIT_OK, EXIT_ERROR, EXIT_BAD_INPUT, EXIT_UNSTABLE = 0, 1, 2, 3
 
 
@@ -121,6 +123,7 @@ def _run(args) -> int:
     from jaxsph import cases
     from jaxsph.runner import ChannelSpec, run_channels
 
+    _check_run_options(args)
     chosen = [bool(args.all), args.test_id is not None, args.depth is not None]
     if sum(chosen) != 1:
         raise BadInput("give exactly one of: a TEST_ID (e.g. S004H50), --all, or --depth H "
@@ -213,6 +216,82 @@ def _run(args) -> int:
               f"--sound-speed; the state before the failure is in {out}.", file=sys.stderr)
         return EXIT_UNSTABLE
     return EXIT_OK
+
+
+def _positive(value, flag, example) -> None:
+    if value is not None and not (np.isfinite(value) and value > 0):
+        raise BadInput(f"{flag} {value:g} must be a positive number (e.g. {flag} {example})")
+
+
+def _check_run_options(args) -> None:
+    """Each number and file of `jaxsph run` on its own, with its own message, before anything is
+    built or compiled (the channel's geometry is checked by scenes.check_channel)."""
+    if args.time is not None and not (np.isfinite(args.time) and args.time > 0):
+        raise BadInput(f"--time {args.time:g}: the simulated time must be a positive duration in"
+                       " s (e.g. --time 40)")
+    if args.average_from is not None:
+        if not (np.isfinite(args.average_from) and args.average_from >= 0):
+            raise BadInput(f"--average-from {args.average_from:g}: the averaging window must"
+                           " start at a time >= 0 s (e.g. --average-from 20)")
+        end = 2.0 if args.time is None else args.time
+        if args.average_from >= end:
+            raise BadInput(f"--average-from {args.average_from:g} s is not inside the run of"
+                           f" {end:g} s; choose it below --time")
+    _positive(args.dp, "--dp", "0.004")
+    _positive(args.sphere_diameter, "--sphere-diameter", "0.024")
+    _positive(args.sound_speed, "--sound-speed", "16")
+    _positive(args.tolerance, "--tolerance", "0.05")
+    if args.cfl is not None and not (np.isfinite(args.cfl) and 0 < args.cfl <= MAX_CFL):
+        raise BadInput(f"--cfl {args.cfl:g} must lie in (0, {MAX_CFL:g}]: the predictor-corrector"
+                       " is stable to about 0.5, the leapfrog to about 1 (e.g. --cfl 0.25)")
+    if args.rd is not None and not (np.isfinite(args.rd) and args.rd > 0):
+        raise BadInput(f"--rd {args.rd:g} must be a positive roughness height in m (e.g."
+                       " --rd 0.008)")
+    if args.resume is not None:
+        _check_run_file(args.resume, "--resume")
+    out = args.out
+    if out is not None:
+        folder = os.path.dirname(os.path.abspath(out))
+        if os.path.isdir(out):
+            raise BadInput(f"--out {out!r} is a folder; give a file name such as {out}/run.h5")
+        if not os.path.isdir(folder):
+            raise BadInput(f"--out {out!r}: the folder {folder!r} does not exist; create it first"
+                           " (the run would otherwise be lost when it is written)")
+        if not os.access(folder, os.W_OK):
+            raise BadInput(f"--out {out!r}: the folder {folder!r} is not writable")
+
+
+MAX_CFL = 2.0  # above this no integrator here is stable; the message says where each one ends
+
+
+def _check_run_file(path, flag) -> None:
+    """A run file to resume from: it exists, is a file, is HDF5 and holds a jaxsph checkpoint
+    (whether it is from the same scene is checked against its stored inputs later)."""
+    if not os.path.exists(path):
+        raise BadInput(f"{flag} {path!r}: no such file; pass the --out file of an earlier"
+                       " `jaxsph run` (default run_<id>.h5)")
+    if not os.path.isfile(path):
+        raise BadInput(f"{flag} {path!r} is not a file; pass the --out file of an earlier run")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8)
+    except OSError as e:
+        raise BadInput(f"{flag} {path!r} cannot be read ({e.strerror}); check its permissions")\
+            from None
+    if head != b"\x89HDF\r\n\x1a\n":
+        raise BadInput(f"{flag} {path!r} is not an HDF5 file; pass the .h5 file that an earlier"
+                       " `jaxsph run --out FILE` wrote")
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            has = "checkpoint" in f and "inputs" in f.attrs
+    except OSError as e:
+        raise BadInput(f"{flag} {path!r} is an HDF5 file that cannot be opened ({e}); it may be"
+                       " truncated: resume from an earlier copy or start a new run") from None
+    if not has:
+        raise BadInput(f"{flag} {path!r} holds no jaxsph checkpoint (a column-model result or"
+                       " another program's file?); pass the file of a 2D `jaxsph run`")
 
 
 def _run_as_measured(args, choice) -> None:

@@ -59,6 +59,25 @@ def test_bad_csv_profile_raises_a_message_that_says_what_to_fix(tmp_path, text, 
     assert message in str(err.value)
 
 
+@pytest.mark.parametrize("kind, message", [
+    ("missing", "does not exist"), ("folder", "is a folder"),
+    ("binary", "is not a text CSV file"), ("truncated-hdf5", "cannot be read"),
+])
+def test_a_profile_file_that_cannot_be_used_is_named_with_what_to_do(tmp_path, kind, message):
+    path = tmp_path / "profile.h5"
+    if kind == "folder":
+        path.mkdir()
+    elif kind == "binary":
+        path.write_bytes(bytes(range(256)) * 4)
+    elif kind == "truncated-hdf5":
+        with h5py.File(path, "w") as f:
+            f["z"], f["u"] = np.linspace(0.005, 0.035, 500), np.linspace(0.2, 0.3, 500)
+        path.write_bytes(path.read_bytes()[:3000])
+    with pytest.raises(data.ProfileError) as err:
+        data.load_profile(path, depth=0.04, slope=0.004)
+    assert message in str(err.value) and str(path) in str(err.value)
+
+
 def test_hdf5_profile_without_z_and_u_datasets_is_rejected_and_a_good_one_loads(tmp_path):
     bad = tmp_path / "bad.h5"
     with h5py.File(bad, "w") as f:
@@ -192,7 +211,8 @@ def test_descent_with_an_unreliable_gradient_falls_back_to_the_sweep_and_says_so
 # --- batches ---
 
 
-@pytest.mark.parametrize("level", ["continuum", "lattice"])
+@pytest.mark.parametrize("level", [pytest.param("continuum", marks=pytest.mark.slow),
+                                   "lattice"])  # (the batching is the same code for both: 15 s)
 def test_twelve_tests_at_once_equal_twelve_separate_calibrations(level):
     model = MODELS[level]
     profs = data.reconstructions()

@@ -24,6 +24,16 @@ COARSE = dict(dp=0.004, init="log-law", quiet=True, blocks_per_chunk=1)
         (["run", "S004H50", "--length", "-1"], "positive multiple of the depth"),
         (["run", "S004H50", "--integrator", "leapfrog", "--boundary", "inflow-outflow"],
          "leapfrog"),
+        (["run", "S004H40", "--time", "-1"],
+         "--time -1: the simulated time must be a positive duration"),
+        (["run", "S004H40", "--time", "nan"], "the simulated time must be a positive"),
+        (["run", "S004H40", "--average-from", "-1"], "must start at a time >= 0"),
+        (["run", "S004H40", "--cfl", "0"], "--cfl 0 must lie in (0, 2]"),
+        (["run", "S004H40", "--sound-speed", "-16"], "--sound-speed -16 must be a positive"),
+        (["run", "S004H40", "--dp", "0"], "--dp 0 must be a positive"),
+        (["run", "S004H40", "--rd", "-0.01"], "--rd -0.01 must be a positive roughness"),
+        (["run", "S004H40", "--resume", "no_such_file.h5"], "no such file"),
+        (["run", "S004H40", "--out", "no_such_folder/run.h5"], "does not exist; create it"),
     ],
 )
 def test_bad_input_exits_2_with_a_message_before_compiling(argv, message, capsys, monkeypatch):
@@ -34,6 +44,30 @@ def test_bad_input_exits_2_with_a_message_before_compiling(argv, message, capsys
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("kind", ["text", "folder", "truncated", "hdf5-without-checkpoint"])
+def test_resume_from_a_file_of_the_wrong_kind_says_what_is_wrong(kind, tmp_path, capsys,
+                                                                 monkeypatch):
+    """Every kind of wrong --resume file is named, with what to do, exit 2, before compiling."""
+    monkeypatch.setattr(runner, "simulate", lambda *a, **k: pytest.fail("simulate() reached"))
+    path = tmp_path / "prev.h5"
+    if kind == "text":
+        path.write_text("z,u\n0.01,0.2\n")
+    elif kind == "folder":
+        path.mkdir()
+    elif kind == "hdf5-without-checkpoint":
+        with h5py.File(path, "w") as f:
+            f.create_dataset("profiles/u", data=np.zeros(3))
+    else:  # a checkpoint cut short by a full disk
+        with h5py.File(path, "w") as f:
+            f.create_dataset("checkpoint/x", data=np.zeros(10000))
+        path.write_bytes(path.read_bytes()[:4000])
+    assert main(["run", "S004H40", "--resume", str(path)]) == 2
+    err = capsys.readouterr().err
+    expected = {"text": "is not an HDF5 file", "folder": "is not a file",
+                "truncated": "cannot be opened", "hdf5-without-checkpoint": "holds no jaxsph"}
+    assert expected[kind] in err and str(path) in err and "Traceback" not in err
 
 
 def test_run_command_writes_hdf5_and_figures(tmp_path):
