@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 import time
 
 import jax.numpy as jnp
@@ -16,6 +15,7 @@ from jaxsph import diagnostics, io, status
 from jaxsph.batch import stack
 from jaxsph.cases import SPHERE_DIAMETER, get_case
 from jaxsph.diagnostics import ProfileObserver
+from jaxsph.progress import Progress
 from jaxsph.scenes import channel, check_channel
 from jaxsph.simulate import simulate
 from jaxsph.state import GRAVITY
@@ -65,27 +65,6 @@ def initial_velocity(spec: ChannelSpec, init: str, *, dp, sphere_diameter, turbu
         cfg = columns.ColumnConfig(model="lattice", dp=dp, turbulence=turbulence)
         return columns.profile_for_scene(params, cfg)
     raise ValueError(f"unknown --init {init!r}; expected one of {INITS}")
-
-
-class Progress:
-    """A one-line progress display on stderr (simulated time, steps/s, depth-mean velocity)."""
-
-    def __init__(self, t_end: float, quiet: bool = False):
-        self.t_end, self.quiet, self.last = t_end, quiet, 0.0
-
-    def __call__(self, t, steps, wall, ubar):
-        if self.quiet:
-            return
-        frac = float(np.min(t)) / self.t_end
-        bar = "#" * int(30 * frac)
-        rate = float(np.sum(steps)) / max(wall, 1e-9)
-        msg = (f"\r[{bar:<30}] t = {float(np.min(t)):8.3f} / {self.t_end:g} s  "
-               f"{rate:9.1f} steps/s  U = {np.array2string(np.atleast_1d(ubar)[:4], precision=4)}")
-        print(msg, end="", file=sys.stderr, flush=True)
-
-    def close(self):
-        if not self.quiet:
-            print(file=sys.stderr)
 
 
 BOUNDARIES = ("periodic", "inflow-outflow")
@@ -200,7 +179,8 @@ def run_channels(
         t0, steps0 = ck["time"], ck["steps"]
         series = {k: list(np.asarray(v)) for k, v in ck["series"].items()}
 
-    progress = Progress(duration, quiet)
+    label = specs[0].test_id or "channel" if len(specs) == 1 else f"{len(specs)} channels"
+    progress = Progress(duration, quiet, label=label)
     last_ck = [time.perf_counter()]
 
     def on_chunk(info):
