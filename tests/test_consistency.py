@@ -150,8 +150,11 @@ def test_film_holds_its_analytic_velocity_from_a_disordered_start():
     consistent scheme holds the mean velocity of the analytic film and its profile (measured
     U / U_film = 1.005, MAE 0.6 % of U), where the reference study's scheme (scheme="k17",
     same integrator) has lost two thirds of it (measured 0.34, MAE 62 %)."""
+    # rebuild_every=1: the list is exact at every step either way (same U to 7 digits, measured);
+    # the default 10 drops to 1 after a disordered start and grows back, compiling once per value
+    # (27 s against 41 s here)
     scene = film(depth=0.04, slope=0.003, nu=1e-4, dp=0.004, jitter=0.3,
-                 scheme="consistent", integrator="leapfrog", cfl=1.0)
+                 scheme="consistent", integrator="leapfrog", cfl=1.0, rebuild_every=1)
     res = jaxsph.simulate(scene, duration=2.0, blocks_per_chunk=20)
     assert res.flags & status.UNSTABLE == 0
     fl = _fluid(scene)
