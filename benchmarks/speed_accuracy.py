@@ -469,6 +469,26 @@ def reference_spread(out):
     return best, where
 
 
+FIGURE_GROUPS = {  # legend label: marker, colour, whether the d_p series is joined by a line
+    "continuum column": dict(marker="o", color="C0", line=True),
+    "lattice column": dict(marker="s", color="C1", line=True),
+    "2D periodic, 40-80 s, leapfrog C = 1": dict(marker="^", color="C2", line=True),
+    "2D periodic, 6-10 s transients": dict(marker="D", color="0.45", line=False),
+    "2D inflow/outflow, 6 s": dict(marker="v", color="C3", line=False),
+}
+
+
+def _figure_group(s) -> str:
+    """The legend group of a summary row of the speed-accuracy figure."""
+    if s["level"] in ("continuum", "lattice"):
+        return f"{s['level']} column"
+    if s["level"] == "2d-inflow-outflow":
+        return "2D inflow/outflow, 6 s"
+    if s["scheme"] == "leapfrog C=1" and float(s["sim_time"]) >= 40:
+        return "2D periodic, 40-80 s, leapfrog C = 1"
+    return "2D periodic, 6-10 s transients"
+
+
 def report(args) -> None:
     with open(os.path.join(args.out, "speed_accuracy.csv")) as f:
         rows = list(csv.DictReader(f))
@@ -502,33 +522,43 @@ def report(args) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
-    metrics = (("U_diff_vs_finest_2d_max", "max |U - U_2D,finest| / U_2D,finest"),
-               ("mae_rel_mean", "mean velocity MAE / U (vs reconstruction)"))
-    colours = dict(zip(LEVELS, ("C0", "C1", "C2", "C3"), strict=True))
-    for a, (key, label) in zip(ax, metrics, strict=True):
-        pts = [(s["cpu_s_per_test"], s[key]) for s in summary]
-        good = [i for i, p in enumerate(pts) if np.all(np.isfinite(p))]
-        for i in good:
-            s = summary[i]
-            steady = s["steady_fraction"] == 1.0
-            a.scatter(*pts[i], color=colours[s["level"]] if steady else "none",
-                      edgecolors=colours[s["level"]])
-            lh = f", L={s['length_over_h']}H" if s["length_over_h"] else ""
-            lh += f", {s['scheme']}" if s["scheme"] else ""
-            if not steady:
-                lh += f" ({round(s['steady_fraction'] * s['tests'])}/{s['tests']} steady)"
-            a.annotate(f"{s['level']} {1e3 * s['dp']:g} mm{lh}", pts[i], fontsize=7,
-                       xytext=(3, 3), textcoords="offset points")
-        front = [good[j] for j in pareto([pts[i] for i in good])]
-        a.plot([pts[i][0] for i in front], [pts[i][1] for i in front], "k--", lw=1,
-               label="Pareto front")
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.8))
+    metrics = (("U_diff_vs_finest_2d_max", "max over the tests of |U - U_ref| / U_ref",
+                "(a) depth-mean velocity against the finest 2D run"),
+               ("mae_rel_mean", "mean over the tests of MAE(u) / U",
+                "(b) profile against the log-law reconstruction"))
+    handles = {}
+    for a, (key, label, title) in zip(ax, metrics, strict=True):
+        groups = {}
+        for s in summary:
+            if np.all(np.isfinite([s["cpu_s_per_test"], s[key]])):
+                groups.setdefault(_figure_group(s), []).append(s)
+        for group, members in groups.items():
+            style = FIGURE_GROUPS[group]
+            members.sort(key=lambda s: s["dp"])
+            x = [s["cpu_s_per_test"] for s in members]
+            y = [s[key] for s in members]
+            if style["line"] and len(members) > 1:
+                a.plot(x, y, color=style["color"], lw=0.8, alpha=0.6)
+            for s, xi, yi in zip(members, x, y, strict=True):
+                steady = s["steady_fraction"] == 1.0
+                h = a.scatter(xi, yi, marker=style["marker"], s=36, color=style["color"],
+                              facecolors=style["color"] if steady else "none")
+                handles.setdefault(group, h)
+                a.annotate(f"{1e3 * s['dp']:g}", (xi, yi), fontsize=7, xytext=(4, 2),
+                           textcoords="offset points", color=style["color"])
         a.set_xscale("log")
-        a.set_xlabel("CPU time per test [s] (compilation included)")
+        a.set_xlabel("CPU seconds per test (compilation included)")
         a.set_ylabel(label)
-        a.scatter([], [], color="none", edgecolors="grey",
-                  label="2D, not steady in every test (error over its steady tests)")
-        a.legend(fontsize=8)
+        a.set_title(title, fontsize=10)
+        a.grid(alpha=0.3)
+    hollow = ax[0].scatter([], [], marker="o", color="grey", facecolors="none")
+    fig.legend([handles[g] for g in FIGURE_GROUPS if g in handles] + [hollow],
+               [g for g in FIGURE_GROUPS if g in handles]
+               + ["hollow: not steady in every test"],
+               loc="lower center", ncol=3, fontsize=8, frameon=False,
+               title="numbers by the markers: d_p in mm", title_fontsize=8,
+               bbox_to_anchor=(0.5, -0.12))
     by_kind = {}  # the finest 2D result of each test, grouped by what it is
     for t, r in sorted(finest.items()):
         scheme = f" ({r['scheme']})" if r.get("scheme") else ""
@@ -536,10 +566,9 @@ def report(args) -> None:
                            f" t = {_num(r, 'sim_time'):g} s", []).append(t)
     ref = "; ".join((ts[0] if len(ts) == 1 else f"{len(ts)} tests") + ": " + kind
                     for kind, ts in by_kind.items()) or "-"
-    import textwrap
-
-    fig.suptitle(textwrap.fill(f"speed against accuracy (reference {ref}); {machine}", 140),
-                 fontsize=9)
+    print(f"U_ref of panel (a), the finest steady 2D run of each test: {ref}")
+    fig.suptitle(f"Cost against accuracy of the model levels (2D: the k17 scheme); {machine}",
+                 fontsize=11)
     fig.savefig(os.path.join(args.out, "speed_accuracy.png"), dpi=120, bbox_inches="tight")
     convergence_figure(rows, series, args.out)
     steady_figure(rows, series, args.out, args.window)
