@@ -45,11 +45,33 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 OUT = os.path.join(HERE, "results")
 CSV = os.path.join(OUT, "consistency.csv")
 SERIES = os.path.join(OUT, "consistency_series.json")
-KEY = ("case", "scheme", "integrator", "cfl", "dp", "jitter")
+KEY = ("case", "scheme", "integrator", "cfl", "dp", "jitter", "variant")
 
 
 def _key(r) -> str:
-    return "|".join(f"{k}={r[k]}" for k in KEY)
+    """A configuration's key (rows without a --set variant keep their older, shorter key)."""
+    return "|".join(f"{k}={r.get(k, '')}" for k in KEY if k != "variant" or r.get(k))
+
+
+def _overrides(items) -> dict:
+    """--set name=value pairs (Config fields) as a dict of numbers, booleans or strings."""
+    out = {}
+    for item in items or []:
+        name, _, text = item.partition("=")
+        if not _ or not name:
+            raise SystemExit(f"--set {item!r}: expected NAME=VALUE, e.g. --set shift_a=0")
+        low = text.lower()
+        if low in ("true", "false"):
+            out[name] = low == "true"
+            continue
+        try:
+            out[name] = int(text)
+        except ValueError:
+            try:
+                out[name] = float(text)
+            except ValueError:
+                out[name] = text
+    return out
 
 
 def build(case, args):
@@ -61,7 +83,7 @@ def build(case, args):
     from jaxsph.state import make_params
 
     opts = dict(scheme=args.scheme, integrator=args.integrator, cfl=args.cfl, jitter=args.jitter,
-                seed=args.seed)
+                seed=args.seed, **_overrides(args.set))
     if case in FILMS:
         f = FILMS[case]
         sc = film(depth=FILM_DEPTH, dp=args.dp, **f, **opts)
@@ -113,7 +135,8 @@ def run(args) -> None:
     budget = jax.jit(layer_shear_stress, static_argnums=4)
     nb = jax.jit(ghosts.build, static_argnums=3)
     depth = np.atleast_1d(np.asarray(batch.params.depth))
-    log = {"t": [], "u": [], "mae": [], "shares": []}
+    log = {"t": [], "u": [], "mae": [], "shares": [], "u_bed": []}
+    dz = [b[0].params.depth / round(float(b[0].params.depth) / args.dp) for b in built]
 
     def member(tree, i):
         return jax.tree.map(lambda a: a[i], tree) if batched else tree
@@ -125,12 +148,14 @@ def run(args) -> None:
         vel, pos = np.asarray(c.state.vel), np.asarray(c.state.pos)
         if not batched:
             kind, act, vel, pos = kind[None], act[None], vel[None], pos[None]
-        us, maes, shares = [], [], []
+        us, maes, shares, ubed = [], [], [], []
         late = t[0] > args.time - args.window - 1e-9
         for i, (_, ref, _, _) in enumerate(built):
             f = (kind[i] == FLUID) & act[i]
             u, z = vel[i][f, 0], pos[i][f, 1]
             us.append(float(np.mean(u)))
+            bed = z < 2.5 * float(dz[i])  # the two bottom fluid rows of the lattice
+            ubed.append(float(np.mean(u[bed])) if bed.any() else np.nan)
             maes.append(float(np.mean(np.abs(u - ref(z)))) if late else np.nan)
             if late:
                 st, tg, pr = member(c.state, i), member(c.tags, i), member(batch.params, i)
@@ -145,6 +170,7 @@ def run(args) -> None:
         log["u"].append(us)
         log["mae"].append(maes)
         log["shares"].append(shares)
+        log["u_bed"].append(ubed)
         print(f"t = {t[0]:7.2f} s  wall {info['wall']:7.0f} s  rebuild every"
               f" {info['cfg'].rebuild_every}  U = " + " ".join(f"{u:.4f}" for u in us), flush=True)
 
@@ -164,7 +190,9 @@ def run(args) -> None:
     for i, (case, (sc, _, u_ref, extra)) in enumerate(zip(cases, built, strict=True)):
         ulast = float(np.mean(u[last, i]))
         row = {"case": case, "scheme": args.scheme, "integrator": args.integrator,
-               "cfl": args.cfl, "dp": args.dp, "jitter": args.jitter, "time": args.time,
+               "cfl": args.cfl, "dp": args.dp, "jitter": args.jitter,
+               "variant": ",".join((args.set or []) + ([args.tag] if args.tag else [])),
+               "time": args.time,
                "window": args.window, "U_ref": u_ref, **extra, "U": ulast,
                "U_over_ref": ulast / u_ref,
                "U_over_lattice": ulast / extra["U_lattice"] if "U_lattice" in extra else "",
@@ -178,7 +206,8 @@ def run(args) -> None:
                "rebuild_every": res.cfg.rebuild_every, "ghost_capacity": res.cfg.ghost_capacity}
         rows = [r for r in rows if _key(r) != _key({k: str(v) for k, v in row.items()})]
         rows.append(row)
-        series[_key({k: str(v) for k, v in row.items()})] = [t.tolist(), (u[:, i] / u_ref).tolist()]
+        series[_key({k: str(v) for k, v in row.items()})] = [
+            t.tolist(), (u[:, i] / u_ref).tolist(), np.asarray(log["u_bed"])[:, i].tolist()]
         print(f"{case}: U/U_ref = {ulast / u_ref:.4f} over the last {args.window} s, profile MAE"
               f" {row['mae_over_U']:.4f} U, pressure share {row['share_pressure']:.3f},"
               f" {row['cpu_s_per_sim_s']:.2f} CPU-s per simulated s ({row['status']})")
@@ -239,7 +268,7 @@ def report(args) -> None:
 
     rows = _read(CSV)
     series = json.load(open(SERIES)) if os.path.exists(SERIES) else {}
-    cols = ("case", "scheme", "integrator", "cfl", "dp", "jitter", "time", "U_over_ref",
+    cols = ("case", "scheme", "integrator", "cfl", "dp", "jitter", "variant", "time", "U_over_ref",
             "U_over_lattice", "mae_over_U", "share_pressure", "cpu_s_per_sim_s", "status")
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
@@ -255,16 +284,18 @@ def report(args) -> None:
     for name, pick, ylabel in (
             ("film", lambda r: r["case"] in FILMS, "U / U of the analytic film (SPH geometry)"),
             ("tests", lambda r: r["case"] not in FILMS, "U_2D / U of the continuum column")):
-        sel = [r for r in rows if pick(r)]
+        sel = [r for r in rows if pick(r) and not r.get("variant")]  # (variants: table only)
         if not sel:
             continue
-        fig, ax = plt.subplots(figsize=(8, 4.5))
+        fig, ax = plt.subplots(figsize=(10, 4.5))
         for r in sel:
-            t, y = series[_key(r)]
+            t, y = series[_key(r)][:2]
             style = "-" if r["scheme"] == "consistent" else ":"
+            how = "" if (r["integrator"], float(r["cfl"])) == ("leapfrog", 1.0) else \
+                f", {r['integrator']} C = {float(r['cfl']):g}"
+            start = f", {float(r['jitter']):g} d_p disorder" if float(r["jitter"]) else ""
             ax.plot(t, y, style, lw=1.2,
-                    label=f"{r['case']} {r['scheme']} {r['integrator']} C={r['cfl']} "
-                          f"d_p={float(r['dp']) * 1e3:g} mm jitter={r['jitter']}")
+                    label=f"{r['case']}, {float(r['dp']) * 1e3:g} mm{how}{start}")
         ax.axhspan(0.98 if name == "film" else 0.95, 1.02 if name == "film" else 1.05,
                    color="0.9", zorder=0, label="goal")
         ax.set_xlabel("simulated time [s]")
@@ -272,8 +303,9 @@ def report(args) -> None:
         schemes = sorted({r["scheme"] for r in sel})
         ax.set_title(f"{'Film' if name == 'film' else 'Flume tests'}: U(t) against its reference"
                      + (" (solid: consistent, dotted: k17)" if len(schemes) > 1 else
-                        f" (scheme {schemes[0]}); grey: the goal"))
-        ax.legend(fontsize=6, loc="lower left", ncol=1 if len(sel) < 8 else 2)
+                        f" (scheme {schemes[0]})"), fontsize=10)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False,
+                  title="leapfrog C = 1 unless said", title_fontsize=7)
         fig.tight_layout()
         path = os.path.join(OUT, f"consistency_{name}.png")
         fig.savefig(path, dpi=130)
@@ -289,6 +321,11 @@ def main(argv=None):
     ap.add_argument("--dp", type=float, default=0.004)
     ap.add_argument("--jitter", type=float, default=0.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--set", nargs="*", default=None, metavar="NAME=VALUE",
+                    help="Config overrides of a variant, e.g. --set shift_a=0 delta=0.05; stored"
+                         " in the rows' variant column")
+    ap.add_argument("--tag", default="", help="a name added to the variant column, so that a"
+                                              " diagnostic run does not replace a kept row")
     ap.add_argument("--time", type=float, default=100.0)
     ap.add_argument("--window", type=float, default=5.0)
     ap.add_argument("--chunk", type=float, default=0.5, help="simulated seconds per host check")
