@@ -61,8 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
                         " to C = 1; periodic ends only); both measured in benchmarks/")
     r.add_argument("--scheme", default=None, choices=["consistent", "k17"],
                    help="2D scheme: consistent (default with periodic ends: corrected pressure"
-                        " and velocity gradients, surface ghosts, density diffusion, shifting;"
-                        " spec section 10) or k17, the reference study's (default with"
+                        " and velocity gradients, surface ghosts, density diffusion, shifting,"
+                        " an extrapolated bed; spec section 10) or k17, the reference study's (default with"
                         " inflow/outflow ends, the only one they support yet)")
     r.add_argument("--length", type=float, default=None,
                    help="periodic channel length L in units of the depth H (default 4)")

@@ -134,6 +134,7 @@ def make_params(
 
 INTEGRATORS = ("predictor-corrector", "leapfrog")
 SCHEMES = ("k17", "consistent")
+BED_DENSITIES = ("default", "dynamic", "extrapolated")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,8 +171,9 @@ class Config:
         term, Shepard filter every shepard_every steps), or "consistent" (spec section 10): the
         pressure and velocity gradients in kernel-gradient-corrected form (Bonet & Lok 1999),
         delta-SPH density diffusion with the hydrostatic correction (Antuono et al. 2010,
-        Fourtakas et al. 2019) instead of the Shepard filter, and particle shifting (Lind et al.
-        2012). See `physics.rates` and benchmarks/consistency.py for what each part does.
+        Fourtakas et al. 2019) instead of the Shepard filter, particle shifting (Lind et al.
+        2012) and, by default, the extrapolated bed (bed_density). See `physics.rates` and
+        benchmarks/consistency.py for what each part does.
       ghost_capacity: slots for mirror ghosts above the flat free surface of a periodic channel
         (0: none). With ghosts every fluid kernel sum is complete; see `ghosts.py`.
       delta: delta-SPH coefficient (scheme "consistent").
@@ -179,6 +181,17 @@ class Config:
       shift_cap: largest shift per step in units of d_p (a smooth cap).
       shift_velocity: u_ref [m/s] of the shifting, a fixed scale (not the local velocity), so
         that a still or slow region is regularised as strongly as a fast one.
+      bed_density: "dynamic" (spec section 5: the dummy particles' density evolves by the
+        continuity equation), "extrapolated" (scheme "consistent" only: at every evaluation
+        each bed particle takes the Shepard average of its fluid neighbours' densities, each
+        carried hydrostatically down to the bed particle, rho_f + rho_0 g_n (z_f - z_w) / c_0^2;
+        the wall pressure of Adami et al. 2012 in the bed-normal direction of a flat bed), or
+        "default": extrapolated for scheme "consistent", dynamic for "k17". Why: over the
+        dynamic bed, S004H40 ran 1 % below its column for 10 s, then the bed's pressure came to
+        carry 0.2 to 0.3 of the weight of the water (a friction of the particle arrangement;
+        before: 0.00) and the flow settled 6 to 7 % slower; over the extrapolated bed the
+        pressure carries 0.000 at every depth and U stays within 0.3 % of the column
+        (measured, issue 13's note).
     """
 
     dp: float
@@ -209,6 +222,7 @@ class Config:
     shift_a: float = 20.0
     shift_cap: float = 0.2
     shift_velocity: float = 0.2
+    bed_density: str = "default"
 
     def __post_init__(self):
         check_turbulence_model(self.turbulence)
@@ -218,6 +232,12 @@ class Config:
         if self.ghost_capacity and not self.periodic:
             raise ValueError("surface ghosts mirror a flat free surface, which only a periodic"
                              " channel has; use ghost_capacity = 0 with inflow/outflow ends")
+        if self.bed_density not in BED_DENSITIES:
+            raise ValueError(f"unknown bed_density {self.bed_density!r}; expected one of"
+                             f" {', '.join(BED_DENSITIES)}")
+        if self.bed_density == "extrapolated" and self.scheme != "consistent":
+            raise ValueError("bed_density = 'extrapolated' is part of scheme 'consistent'; the"
+                             " k17 scheme keeps the spec's dynamic dummy particles")
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"unknown integrator {self.integrator!r}; expected one of"
                              f" {', '.join(INTEGRATORS)}")
@@ -250,6 +270,13 @@ class Config:
     @property
     def consistent(self) -> bool:
         return self.scheme == "consistent"
+
+    @property
+    def bed_extrapolated(self) -> bool:
+        """Whether the bed's density is set from the fluid (see bed_density)."""
+        if self.bed_density == "default":
+            return self.consistent
+        return self.bed_density == "extrapolated"
 
     def replace(self, **changes) -> Config:
         return dataclasses.replace(self, **changes)

@@ -68,9 +68,39 @@ def test_corrected_pressure_gradient_is_exact_for_hydrostatic_pressure_on_disord
         rates, _ = _rates_of(scene)
         acc_x[scheme] = np.asarray(rates.acc)[_fluid(scene), 0]
     rms = {k: float(np.sqrt(np.mean(a * a))) for k, a in acc_x.items()}
-    # measured: k17 2.3 m/s^2 (with its unmirrored surface), consistent 4e-15 m/s^2
+    # measured: k17 2.3 m/s^2 (with its unmirrored surface), consistent 1e-12 m/s^2
     assert rms["k17"] > 0.5, rms
     assert rms["consistent"] < 1e-9, rms
+
+
+def test_extrapolated_bed_density_is_the_hydrostatic_density_under_any_arrangement():
+    """bed_density = "extrapolated": under a hydrostatic fluid on a 0.3 d_p-disordered
+    arrangement every bed particle within reach of the fluid takes the hydrostatic density of
+    its own elevation, whatever density it had (each fluid neighbour's density carried down
+    hydrostatically is that same value, so the Shepard average is exact), and the fluid then
+    feels no horizontal force; the dynamic bed keeps what it had."""
+    from jaxsph.physics.rates import drift_rates
+
+    out = {}
+    for bed in ("dynamic", "extrapolated"):
+        scene = jaxsph.channel(**STILL, scheme="consistent", jitter=0.3, max_neighbors=32,
+                               bed_density=bed)
+        kind = np.asarray(scene.tags.kind)
+        rho = np.where(kind == jaxsph.BED, RHO0, np.asarray(scene.state.rho))  # bed: reset
+        state = scene.state._replace(rho=jax.numpy.asarray(rho))
+        nbrs = _build(state.pos, scene.tags, scene.params, scene.cfg)
+        rho_new, rates = jax.jit(drift_rates, static_argnums=4)(
+            state, scene.tags, nbrs, scene.params, scene.cfg, 0.0)
+        out[bed] = (np.asarray(rho_new), np.asarray(rates.acc)[_fluid(scene), 0], kind,
+                    np.asarray(state.pos)[:, 1])
+    rho_new, acc_x, kind, z = out["extrapolated"]
+    reach = (kind == jaxsph.BED) & (z > -0.006)  # the top two bed rows: within 2h of fluid
+    ref = RHO0 * (1.0 + 9.81 * (0.042 - z) / 16.0**2)  # hydrostatic to the mirror plane
+    np.testing.assert_allclose(rho_new[reach], ref[reach], rtol=1e-12)
+    assert np.sqrt(np.mean(acc_x**2)) < 1e-9
+    rho_dyn, acc_dyn, _, _ = out["dynamic"]
+    assert np.all(rho_dyn[reach] == RHO0)
+    assert np.sqrt(np.mean(acc_dyn**2)) > 1e-3  # the reset bed pushes the fluid: not vacuous
 
 
 def test_corrected_velocity_gradient_is_exact_for_a_linear_field_inside_the_fluid():
@@ -111,19 +141,19 @@ def test_layer_stress_equals_the_plane_crossing_stress_for_pairwise_forces():
 
 def test_still_tank_stays_still_with_the_consistent_scheme():
     """From the lattice; the disordered start is the film's test below (a disordered still tank
-    measured 8.9e-5 m/s and 0.013 rho g d_p after 0.5 s, but costs five more compilations as
-    the shifting first outruns the neighbour skin)."""
+    measured 8.9e-5 m/s and 0.013 rho g d_p after 0.5 s over the dynamic bed, but costs five
+    more compilations as the shifting first outruns the neighbour skin)."""
     scene = jaxsph.channel(**STILL, scheme="consistent", integrator="leapfrog", cfl=1.0)
     res = jaxsph.simulate(scene, duration=0.3)
     assert res.flags & status.UNSTABLE == 0
     fl = _fluid(scene)
     v = np.abs(np.asarray(res.state.vel)[fl]).max()
-    # measured 4.0e-6 m/s after 0.5 s; sqrt(g H) = 0.63 m/s
+    # measured 2.2e-5 m/s after 0.3 s (6.8e-6 over the dynamic bed); sqrt(g H) = 0.63 m/s
     assert v < 1e-4, v
     z = np.asarray(res.state.pos)[fl, 1]
     p = 16.0**2 * (np.asarray(res.state.rho)[fl] - RHO0)
     ref = RHO0 * 9.81 * (0.042 - z)  # zero at the mirror plane z_s = H + dz / 2
-    # measured max deviation 0.009 rho g d_p: hydrostatic up to the surface row (the k17
+    # measured max deviation 0.008 rho g d_p: hydrostatic up to the surface row (the k17
     # scheme's surface row sits up to 0.76 rho g d_p off)
     assert np.abs(p - ref).max() < 0.05 * RHO0 * 9.81 * SMALL_CHANNEL["dp"]
 
@@ -148,8 +178,9 @@ def test_film_solution_of_the_sph_geometry():
 def test_film_holds_its_analytic_velocity_from_a_disordered_start():
     """The laminar film of issue 13 (Re 60) from a 0.3 d_p-disordered start, 2 s: the
     consistent scheme holds the mean velocity of the analytic film and its profile (measured
-    U / U_film = 1.005, MAE 0.6 % of U), where the reference study's scheme (scheme="k17",
-    same integrator) has lost two thirds of it (measured 0.34, MAE 62 %)."""
+    U / U_film = 1.0056, MAE 0.6 % of U; 1.0053 over the dynamic bed), where the reference
+    study's scheme (scheme="k17", same integrator) has lost two thirds of it (measured 0.34,
+    MAE 62 %)."""
     # rebuild_every=1: the list is exact at every step either way (same U to 7 digits, measured);
     # the default 10 drops to 1 after a disordered start and grows back, compiling once per value
     # (27 s against 41 s here)
@@ -215,3 +246,44 @@ def test_film_holds_its_analytic_velocity_for_100_s(case):
     u_mean, mae = np.mean(np.asarray(late), 0)
     assert u_mean / ref == pytest.approx(1.0, abs=0.02)
     assert mae < 0.03 * ref
+
+
+@pytest.mark.slow
+def test_turbulent_channel_holds_its_column_and_the_bed_carries_no_pressure_friction():
+    """S004H40 at 4 mm from the lattice column, 30 s (about 3 minutes): over the extrapolated
+    bed (the consistent default) U over the last 5 s stays within 3 % of the continuum column
+    and the pressure carries less than 2 % of the weight of the water at every depth, the bed
+    included. Measured: U / U_column = 1.003, pressure 0.000. Over the dynamic bed the same run
+    fell 7 % after 11 s, when the bed's pressure came to carry 0.2 to 0.3 of the weight."""
+    from jaxsph import columns
+    from jaxsph.cases import calibrated_rd
+    from jaxsph.runner import ChannelSpec, initial_velocity
+    from jaxsph.state import make_params
+
+    spec = ChannelSpec.from_case("S004H40", rd=calibrated_rd("S004H40"))
+    vel = initial_velocity(spec, "column", dp=0.004, sphere_diameter=0.024,
+                           turbulence="mixing-length")
+    scene = jaxsph.channel(depth=spec.depth, slope=spec.slope, rd=spec.rd, dp=0.004,
+                           length=2 * spec.depth, velocity=vel, integrator="leapfrog", cfl=1.0)
+    prm = make_params(rd=spec.rd, slope=spec.slope, depth=spec.depth, length=4 * spec.depth,
+                      mass=1.0, sphere_diameter=0.024)
+    u_col = float(columns.depth_mean_velocity(columns.steady_profile(
+        prm, columns.ColumnConfig(model="continuum", dp=0.004))))
+    fl = _fluid(scene)
+    planes = np.array([0.002, 0.006, 0.02])  # below the first fluid row, above it, mid-depth
+    late = []
+
+    def on_chunk(info):
+        if info["time"] >= 25.0:
+            c = info["carry"]
+            b = layer_shear_stress(c.state, c.tags, _build(c.state.pos, c.tags, scene.params,
+                                                           info["cfg"]),
+                                   scene.params, info["cfg"], planes)
+            late.append([float(np.mean(np.asarray(c.state.vel)[fl, 0]))]
+                        + list(np.asarray(b["pressure"]) / np.asarray(b["weight_above"])))
+
+    res = jaxsph.simulate(scene, duration=30.0, blocks_per_chunk=15, callback=on_chunk)
+    assert res.flags & status.UNSTABLE == 0 and late
+    late = np.mean(np.asarray(late), 0)
+    assert late[0] / u_col == pytest.approx(1.0, abs=0.03), late[0] / u_col
+    assert np.all(np.abs(late[1:]) < 0.02), late[1:]

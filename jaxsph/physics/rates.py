@@ -135,6 +135,22 @@ def density_diffusion(rho, rho_nb, volume, pairs: Pairs, params: Params, cfg: Co
     return -2.0 * cfg.delta * cfg.h * cfg.sound_speed * jnp.sum(volume[pairs.j] * psi * pairs.f, 0)
 
 
+def extrapolated_bed_density(rho, rho_nb, fluid_nb, pairs: Pairs, params: Params, cfg: Config):
+    """Config.bed_density = "extrapolated": each bed particle's density from its fluid
+    neighbours, rho_w = sum_f W_wf (rho_f + rho_0 g_n (z_f - z_w) / c_0^2) / sum_f W_wf (the wall
+    pressure of Adami, Hu & Adams 2012 for P = c_0^2 (rho - rho_0), with the body force's
+    bed-normal part only: along a flat bed the pressure of a uniform flow does not vary).
+    Particles without fluid neighbours keep `rho`. Returns [N] densities (fluid ones unchanged
+    here; the caller picks the bed's)."""
+    g_n = -params.gravity[..., 1]
+    inside = pairs.valid & fluid_nb[pairs.j]
+    w = jnp.where(inside, kernels.w(jnp.sqrt(jnp.where(inside, pairs.r2, cfg.h**2)), cfg.h), 0.0)
+    # pairs.rz = z_w - z_f: the fluid particle's density carried down by -rz
+    carried = rho_nb[pairs.j] - cfg.rho0 * g_n * pairs.rz / cfg.sound_speed**2
+    den = jnp.sum(w, 0)
+    return jnp.where(den > 0, jnp.sum(w * carried, 0) / jnp.where(den > 0, den, 1.0), rho)
+
+
 def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config, dt,
            split: bool = False):
     """Evaluates Eqs. 16 and 17 for every particle; with dt, also advances the density (above).
@@ -174,6 +190,13 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
     pairs = pair_geometry(pos, nbrs, params.length, cfg, ext.pos)
     j = pairs.j
     m = params.mass
+    if cfg.bed_extrapolated:  # the bed's density, set from the fluid above it
+        fluid_nb = fluid if not ghosts_on else jnp.concatenate(
+            [fluid, jnp.zeros(src.shape, bool)])
+        rho = jnp.where(solid, extrapolated_bed_density(rho, ext.rho, fluid_nb, pairs, params,
+                                                        cfg), rho)
+        ext = ext._replace(rho=jnp.concatenate([rho, ext.rho[rho.shape[0]:]]))
+        state = state._replace(rho=rho)
 
     # pass 1: velocity gradient -> continuity and SPS stress
     volume_nb = m / ext.rho
@@ -186,7 +209,8 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
         grad_u = jnp.stack([dudx, dudz, dwdx, dwdz], -1)
         wgt = volume_nb[j] * pairs.f
         grad_c = jnp.stack([jnp.sum(wgt * pairs.rx, 0), jnp.sum(wgt * pairs.rz, 0)], -1)
-    drho = jnp.where(fluid | solid, -rho * (grad_u[:, 0] + grad_u[:, 3]), 0.0)
+    evolves = fluid | (solid & (not cfg.bed_extrapolated))
+    drho = jnp.where(evolves, -rho * (grad_u[:, 0] + grad_u[:, 3]), 0.0)
     if cfg.consistent and cfg.delta > 0:
         drho = drho + jnp.where(
             fluid, density_diffusion(rho, ext.rho, volume_nb, pairs, params, cfg), 0.0)
