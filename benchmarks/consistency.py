@@ -104,13 +104,31 @@ def build(case, args):
                                                                 turbulence="mixing-length"))
         out[model] = (prof, float(columns.depth_mean_velocity(prof)))
     cont = out["continuum"][0]
+    extra = {"rd": rd, "U_lattice": out["lattice"][1],
+             "U_lattice_consistent": consistent_lattice_velocity(case, args.dp)}
 
     def ref(z):
         return np.asarray(columns.interpolate(cont, np.clip(z, 0.0, spec.depth)))
 
     sc = channel(depth=spec.depth, slope=spec.slope, rd=rd, dp=args.dp, length=2 * spec.depth,
                  velocity=vel, length_max=2 * args.hmax, depth_max=args.hmax, **opts)
-    return sc, ref, out["continuum"][1], {"rd": rd, "U_lattice": out["lattice"][1]}
+    return sc, ref, out["continuum"][1], extra
+
+
+def consistent_lattice_velocity(case, dp) -> float:
+    """U of the consistent scheme's own 1D reduction: the lattice column with mirror rows and
+    the corrected gradient (ColumnConfig(scheme="consistent"); tests/test_consistency.py shows
+    that its profile balances the 2D scheme on the lattice to 0.3 % of g S0)."""
+    from jaxsph import columns
+    from jaxsph.cases import calibrated_rd, get_case
+    from jaxsph.state import make_params
+
+    c = get_case(case)
+    prm = make_params(rd=calibrated_rd(case), slope=c.slope, depth=c.depth, length=4 * c.depth,
+                      mass=1.0, sphere_diameter=0.024)
+    prof = columns.steady_profile(prm, columns.ColumnConfig(
+        model="lattice", dp=dp, turbulence="mixing-length", scheme="consistent"))
+    return float(columns.depth_mean_velocity(prof))
 
 
 def run(args) -> None:
@@ -196,6 +214,8 @@ def run(args) -> None:
                "window": args.window, "U_ref": u_ref, **extra, "U": ulast,
                "U_over_ref": ulast / u_ref,
                "U_over_lattice": ulast / extra["U_lattice"] if "U_lattice" in extra else "",
+               "U_over_lattice_consistent": ulast / extra["U_lattice_consistent"]
+               if "U_lattice_consistent" in extra else "",
                "mae_over_U": float(np.nanmean(mae[last, i])) / u_ref,
                "share_pressure": float(np.nanmean(shares[last, i, 0])),
                "share_sps": float(np.nanmean(shares[last, i, 1])),
@@ -268,8 +288,19 @@ def report(args) -> None:
 
     rows = _read(CSV)
     series = json.load(open(SERIES)) if os.path.exists(SERIES) else {}
+    lattice = {}
+    for r in rows:  # rows written before the consistent lattice column was stored
+        if r["case"] not in FILMS and not r.get("U_over_lattice_consistent") and r["U"]:
+            key = (r["case"], r["dp"])
+            if key not in lattice:
+                lattice[key] = consistent_lattice_velocity(r["case"], float(r["dp"]))
+            r["U_lattice_consistent"] = lattice[key]
+            r["U_over_lattice_consistent"] = float(r["U"]) / lattice[key]
+    if lattice:
+        write_rows(CSV, rows)
     cols = ("case", "scheme", "integrator", "cfl", "dp", "jitter", "variant", "time", "U_over_ref",
-            "U_over_lattice", "mae_over_U", "share_pressure", "cpu_s_per_sim_s", "status")
+            "U_over_lattice_consistent", "U_over_lattice", "mae_over_U", "share_pressure",
+            "cpu_s_per_sim_s", "status")
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
     for r in rows:
