@@ -318,25 +318,33 @@ def report(args) -> None:
         sel = [r for r in rows if pick(r) and not r.get("variant")]  # (variants: table only)
         if not sel:
             continue
-        fig, ax = plt.subplots(figsize=(10, 4.5))
-        for r in sel:
-            t, y = series[_key(r)][:2]
-            style = "-" if r["scheme"] == "consistent" else ":"
-            how = "" if (r["integrator"], float(r["cfl"])) == ("leapfrog", 1.0) else \
-                f", {r['integrator']} C = {float(r['cfl']):g}"
-            start = f", {float(r['jitter']):g} d_p disorder" if float(r["jitter"]) else ""
-            ax.plot(t, y, style, lw=1.2,
-                    label=f"{r['case']}, {float(r['dp']) * 1e3:g} mm{how}{start}")
-        ax.axhspan(0.98 if name == "film" else 0.95, 1.02 if name == "film" else 1.05,
-                   color="0.9", zorder=0, label="goal")
-        ax.set_xlabel("simulated time [s]")
-        ax.set_ylabel(ylabel)
+        # a flume test also against the scheme's own 1D reduction (the mirrored lattice column)
+        panels = [(ylabel, lambda r: 1.0)]
+        if name == "tests":
+            panels.append(("U_2D / U of its own lattice column (mirrored, corrected)",
+                           lambda r: float(r["U_ref"]) / float(r["U_lattice_consistent"])))
+        fig, axes = plt.subplots(1, len(panels), figsize=(6.5 * len(panels) + 2.5, 4.5),
+                                 squeeze=False)
         schemes = sorted({r["scheme"] for r in sel})
-        ax.set_title(f"{'Film' if name == 'film' else 'Flume tests'}: U(t) against its reference"
-                     + (" (solid: consistent, dotted: k17)" if len(schemes) > 1 else
-                        f" (scheme {schemes[0]})"), fontsize=10)
-        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False,
-                  title="leapfrog C = 1 unless said", title_fontsize=7)
+        for ax, (label, factor) in zip(axes[0], panels, strict=True):
+            for r in sel:
+                t, y = series[_key(r)][:2]
+                style = "-" if r["scheme"] == "consistent" else ":"
+                how = "" if (r["integrator"], float(r["cfl"])) == ("leapfrog", 1.0) else \
+                    f", {r['integrator']} C = {float(r['cfl']):g}"
+                start = f", {float(r['jitter']):g} d_p disorder" if float(r["jitter"]) else ""
+                ax.plot(t, np.asarray(y) * factor(r), style, lw=1.2,
+                        label=f"{r['case']}, {float(r['dp']) * 1e3:g} mm{how}{start}")
+            ax.axhspan(0.98 if name == "film" else 0.95, 1.02 if name == "film" else 1.05,
+                       color="0.9", zorder=0, label="goal")
+            ax.set_xlabel("simulated time [s]")
+            ax.set_ylabel(label)
+        title = (f"{'Film' if name == 'film' else 'Flume tests'}: U(t) against its reference"
+                 + (" (solid: consistent, dotted: k17)" if len(schemes) > 1 else
+                    f" (scheme {schemes[0]})"))
+        fig.suptitle(title, fontsize=10)
+        axes[0, -1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                           frameon=False, title="leapfrog C = 1 unless said", title_fontsize=7)
         fig.tight_layout()
         path = os.path.join(OUT, f"consistency_{name}.png")
         fig.savefig(path, dpi=130)

@@ -62,8 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scheme", default=None, choices=["consistent", "k17"],
                    help="2D scheme: consistent (default with periodic ends: corrected pressure"
                         " and velocity gradients, surface ghosts, density diffusion, shifting,"
-                        " an extrapolated bed; spec section 10) or k17, the reference study's (default with"
-                        " inflow/outflow ends, the only one they support yet)")
+                        " an extrapolated bed; spec section 10) or k17, the reference study's"
+                        " (default with inflow/outflow ends, the only one they support yet)")
     r.add_argument("--length", type=float, default=None,
                    help="periodic channel length L in units of the depth H (default 4)")
     r.add_argument("--sound-speed", type=float, default=16.0,
