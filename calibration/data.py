@@ -200,8 +200,9 @@ def _read_hdf5(path):
 
 
 def _is_hdf5(path) -> bool:
-    with open(path, "rb") as f:
-        return f.read(8) == b"\x89HDF\r\n\x1a\n"
+    import h5py
+
+    return h5py.is_hdf5(path)
 
 
 def load_profile(

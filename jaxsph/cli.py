@@ -248,7 +248,12 @@ def _check_run_options(args) -> None:
         raise BadInput(f"--rd {args.rd:g} must be a positive roughness height in m (e.g."
                        " --rd 0.008)")
     if args.resume is not None:
-        _check_run_file(args.resume, "--resume")
+        from jaxsph import io
+
+        try:
+            io.check_run_file(args.resume)
+        except (ValueError, FileNotFoundError) as e:
+            raise BadInput(f"--resume {e}") from None
     out = args.out
     if out is not None:
         folder = os.path.dirname(os.path.abspath(out))
@@ -262,36 +267,6 @@ def _check_run_options(args) -> None:
 
 
 MAX_CFL = 2.0  # above this no integrator here is stable; the message says where each one ends
-
-
-def _check_run_file(path, flag) -> None:
-    """A run file to resume from: it exists, is a file, is HDF5 and holds a jaxsph checkpoint
-    (whether it is from the same scene is checked against its stored inputs later)."""
-    if not os.path.exists(path):
-        raise BadInput(f"{flag} {path!r}: no such file; pass the --out file of an earlier"
-                       " `jaxsph run` (default run_<id>.h5)")
-    if not os.path.isfile(path):
-        raise BadInput(f"{flag} {path!r} is not a file; pass the --out file of an earlier run")
-    try:
-        with open(path, "rb") as f:
-            head = f.read(8)
-    except OSError as e:
-        raise BadInput(f"{flag} {path!r} cannot be read ({e.strerror}); check its permissions")\
-            from None
-    if head != b"\x89HDF\r\n\x1a\n":
-        raise BadInput(f"{flag} {path!r} is not an HDF5 file; pass the .h5 file that an earlier"
-                       " `jaxsph run --out FILE` wrote")
-    import h5py
-
-    try:
-        with h5py.File(path, "r") as f:
-            has = "checkpoint" in f and "inputs" in f.attrs
-    except OSError as e:
-        raise BadInput(f"{flag} {path!r} is an HDF5 file that cannot be opened ({e}); it may be"
-                       " truncated: resume from an earlier copy or start a new run") from None
-    if not has:
-        raise BadInput(f"{flag} {path!r} holds no jaxsph checkpoint (a column-model result or"
-                       " another program's file?); pass the file of a 2D `jaxsph run`")
 
 
 def _run_as_measured(args, choice) -> None:

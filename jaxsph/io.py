@@ -85,13 +85,35 @@ def write_checkpoint(path: str, *, carry: Carry, time, steps, flags, cfg: Config
     os.replace(tmp, path)
 
 
+def check_run_file(path: str) -> None:
+    """Raises FileNotFoundError or ValueError, saying what to do, unless `path` is a readable
+    HDF5 file holding a jaxsph checkpoint (whether it is from the same scene is checked against
+    its stored inputs by the caller)."""
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path!r}: no such file; pass the --out file of an earlier"
+                                " `jaxsph run` (default run_<id>.h5)")
+    if not os.path.isfile(path):
+        raise ValueError(f"{path!r} is not a file; pass the --out file of an earlier run")
+    if not os.access(path, os.R_OK):
+        raise ValueError(f"{path!r} cannot be read; check its permissions")
+    if not h5py.is_hdf5(path):
+        raise ValueError(f"{path!r} is not an HDF5 file; pass the .h5 file that an earlier"
+                         " `jaxsph run --out FILE` wrote")
+    try:
+        with h5py.File(path, "r") as f:
+            has = "checkpoint" in f and "inputs" in f.attrs
+    except OSError as e:
+        raise ValueError(f"{path!r} is an HDF5 file that cannot be opened ({e}); it may be"
+                         " truncated: resume from an earlier copy or start a new run") from None
+    if not has:
+        raise ValueError(f"{path!r} holds no jaxsph checkpoint (a column-model result or"
+                         " another program's file?); pass the file of a 2D `jaxsph run`")
+
+
 def read_checkpoint(path: str) -> dict:
     """Reads a checkpoint (or a finished run's file): inputs, config, carry dict, time, series."""
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"no checkpoint at {path!r}; pass the --out file of an earlier run")
+    check_run_file(path)
     with h5py.File(path, "r") as f:
-        if "checkpoint" not in f:
-            raise ValueError(f"{path!r} holds no checkpoint group; it is not a jaxsph run file")
         g = f["checkpoint"]
         return {
             "inputs": json.loads(f.attrs["inputs"]),

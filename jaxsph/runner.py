@@ -179,7 +179,7 @@ def run_channels(
         t0, steps0 = ck["time"], ck["steps"]
         series = {k: list(np.asarray(v)) for k, v in ck["series"].items()}
 
-    label = specs[0].test_id or "channel" if len(specs) == 1 else f"{len(specs)} channels"
+    label = (specs[0].test_id or "channel") if len(specs) == 1 else f"{len(specs)} channels"
     progress = Progress(duration, quiet, label=label)
     last_ck = [time.perf_counter()]
 

@@ -196,7 +196,6 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
         rho = jnp.where(solid, extrapolated_bed_density(rho, ext.rho, fluid_nb, pairs, params,
                                                         cfg), rho)
         ext = ext._replace(rho=jnp.concatenate([rho, ext.rho[rho.shape[0]:]]))
-        state = state._replace(rho=rho)
 
     # pass 1: velocity gradient -> continuity and SPS stress
     volume_nb = m / ext.rho
@@ -209,7 +208,7 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
         grad_u = jnp.stack([dudx, dudz, dwdx, dwdz], -1)
         wgt = volume_nb[j] * pairs.f
         grad_c = jnp.stack([jnp.sum(wgt * pairs.rx, 0), jnp.sum(wgt * pairs.rz, 0)], -1)
-    evolves = fluid | (solid & (not cfg.bed_extrapolated))
+    evolves = fluid if cfg.bed_extrapolated else fluid | solid  # (an extrapolated bed: set above)
     drho = jnp.where(evolves, -rho * (grad_u[:, 0] + grad_u[:, 3]), 0.0)
     if cfg.consistent and cfg.delta > 0:
         drho = drho + jnp.where(
