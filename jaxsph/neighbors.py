@@ -2,14 +2,17 @@
 
 The grid covers a fixed box with cells of side >= the list cutoff (2h + skin). Along a periodic x
 the cell side is L / floor(L / cutoff), so the cells tile the period exactly and L may be a traced
-parameter (changing the depth or length of a scene does not recompile). Each cell holds at most
-`cell_capacity` particles; the list holds at most `max_neighbors` per particle. Both overflows are
-returned as bit flags (jax-md's `did_buffer_overflow` idea), never truncated without a flag.
+parameter (changing the depth or length of a scene does not recompile). A particle's candidates
+are the particles of the three grid columns around it within the cutoff in z; each column's
+run holds at most `cell_capacity` particles, and the list holds at most `max_neighbors` per
+particle. Both overflows are returned as bit flags (jax-md's `did_buffer_overflow` idea), never
+truncated without a flag.
 
-Construction: sort the particles by cell id, find each cell's slice from the cell counts, read the
-3 x 3 cells around each particle into a candidate block, keep those within the cutoff, and compact
-them to the fixed width with a cumulative-sum scatter.
-"""
+Construction (no quadratic work, no host round trip): sort the particles once by (column,
+height in eighths of a cell), find each candidate run by two binary searches in the sorted keys,
+keep the candidates within the cutoff, and compact them to the fixed width by their running
+count. All candidate arrays are candidate-major [M, N], so that every operation vectorises over
+the particles."""
 
 from __future__ import annotations
 
@@ -18,6 +21,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from jaxsph import status
 from jaxsph.state import Config
@@ -63,8 +67,18 @@ def cells_along_x(length, cfg: Config):
     return jnp.clip(n, 3, cfg.nx_cells)
 
 
+SEARCH = "scan_unrolled"
+Z_QUANTA = 8  # sort-key quanta per cell height: z is keyed to cutoff / 8
+
+
 def cell_coordinates(pos, length, cfg: Config):
     """Integer cell coordinates (ix, iz) of each particle, clamped into the grid."""
+    ix, zq, nxu = _column_and_quantum(pos, length, cfg)
+    return ix, zq // Z_QUANTA, nxu
+
+
+def _column_and_quantum(pos, length, cfg: Config):
+    """Each particle's grid column ix and its height in quanta of cutoff / Z_QUANTA (clamped)."""
     nxu = cells_along_x(length, cfg)
     x = pos[:, 0]
     if cfg.periodic:
@@ -74,9 +88,23 @@ def cell_coordinates(pos, length, cfg: Config):
         csx = cfg.cutoff
         x = x - cfg.x_min
     ix = jnp.clip(jnp.floor(x / csx).astype(jnp.int32), 0, nxu - 1)
-    iz = jnp.floor((pos[:, 1] - cfg.z_min) / cfg.cutoff).astype(jnp.int32)
-    iz = jnp.clip(iz, 0, cfg.nz_cells - 1)
-    return ix, iz, nxu
+    zq = _quantum(pos[:, 1], cfg)
+    return ix, zq, nxu
+
+
+def _quantum(z, cfg: Config):
+    top = cfg.nz_cells * Z_QUANTA - 1
+    return jnp.clip(jnp.floor((z - cfg.z_min) * (Z_QUANTA / cfg.cutoff)).astype(jnp.int32), 0, top)
+
+
+def running_count(mask):
+    """Inclusive running count of a bool [M, N] along its leading axis, as int32 [M, N].
+
+    A scan (M vectorised additions of N-vectors): jnp.cumsum lowers to a reduce-window that is
+    quadratic in M on the CPU (measured: 3.5 ms against 0.3 ms for M = 60, N = 10^4)."""
+    step = lambda c, row: (c + row, c + row)  # noqa: E731
+    zero = jnp.zeros(mask.shape[1:], jnp.int32)
+    return lax.scan(step, zero, mask.astype(jnp.int32))[1]
 
 
 def build(pos, active, length, cfg: Config, n_targets: int | None = None) -> NeighborList:
@@ -90,54 +118,58 @@ def build(pos, active, length, cfg: Config, n_targets: int | None = None) -> Nei
       n_targets: list only the neighbours of the first n_targets slots (all N are still
         candidates): idx is then [K, n_targets]. For surface ghosts, which are neighbours but
         need no list of their own.
+
+    The particles are sorted by (grid column, height) once. A particle's candidates are then
+    three contiguous runs of the sorted order, one per neighbouring column, each holding the
+    particles of that column within the cutoff in z (two binary searches per run): 3
+    `cfg.cell_capacity` candidates, about 2 / 3 of the 3 x 3 cells' block. Those within the
+    cutoff are compacted to the fixed width K by their running count.
     """
     n = pos.shape[0]
     nt = n if n_targets is None else n_targets
-    cap, k_max = cfg.cell_capacity, cfg.max_neighbors
-    nz = cfg.nz_cells
-    n_cells = cfg.nx_cells * nz
+    w_cap, k_max = cfg.cell_capacity, cfg.max_neighbors
+    nq = cfg.nz_cells * Z_QUANTA
 
-    ix, iz, nxu = cell_coordinates(pos, length, cfg)
-    cell = jnp.where(active, ix * nz + iz, n_cells).astype(jnp.int32)
-    order = jnp.argsort(cell).astype(jnp.int32)
-    count = jnp.zeros(n_cells + 1, jnp.int32).at[cell].add(1)
-    start = jnp.cumsum(count) - count  # first sorted position of each cell
-    count = count.at[n_cells].set(0)  # the sentinel cell is always empty
-    max_cell = jnp.max(count)
-    slot = jnp.arange(cap)
-    table = jnp.where(
-        slot[None, :] < count[:, None], order[jnp.clip(start[:, None] + slot, 0, n - 1)], n
-    ).astype(jnp.int32)  # [n_cells + 1, cap]
+    ix, zq, nxu = _column_and_quantum(pos, length, cfg)
+    key = jnp.where(active, ix * nq + zq, cfg.nx_cells * nq).astype(jnp.int32)
+    order = jnp.argsort(key).astype(jnp.int32)
+    key_sorted, pos_sorted = key[order], pos[order]
 
-    ix_t, iz_t, pos_t, act_t = ix[:nt], iz[:nt], pos[:nt], active[:nt]
-    offsets = jnp.array([-1, 0, 1], dtype=jnp.int32)
-    nix = ix_t[:, None] + offsets  # [N, 3]
+    # the runs: column ix + o (o = -1, 0, 1), heights within the cutoff of each target's z
+    z_t = pos[:nt, 1]
+    offsets = jnp.arange(-1, 2, dtype=jnp.int32)[:, None]
+    col = ix[None, :nt] + offsets  # [3, nt]
     if cfg.periodic:
-        nix_ok = jnp.ones_like(nix, dtype=bool)
-        nix = jnp.mod(nix, nxu)
+        col_ok = jnp.ones(col.shape, bool)
+        col = jnp.mod(col, nxu)
     else:
-        nix_ok = (nix >= 0) & (nix < cfg.nx_cells)
-    niz = iz_t[:, None] + offsets
-    niz_ok = (niz >= 0) & (niz < nz)
-    ncell = nix[:, :, None] * nz + niz[:, None, :]
-    ncell = jnp.where(nix_ok[:, :, None] & niz_ok[:, None, :], ncell, n_cells)
-    cand = table[ncell.reshape(nt, 9)].reshape(nt, 9 * cap)
+        col_ok = (col >= 0) & (col < cfg.nx_cells)
+    lo = jnp.searchsorted(key_sorted, col * nq + _quantum(z_t - cfg.cutoff, cfg)[None],
+                          side="left", method="scan").astype(jnp.int32)
+    hi = jnp.searchsorted(key_sorted, col * nq + _quantum(z_t + cfg.cutoff, cfg)[None],
+                          side="right", method="scan").astype(jnp.int32)
+    hi = jnp.where(col_ok, hi, lo)
+    run = hi - lo
+    max_cell = jnp.max(jnp.where(active[None, :nt], run, 0))
 
-    pc = pos[jnp.minimum(cand, n - 1)]  # [N, 9 cap, 2], one gather of both coordinates
-    dx = minimum_image(pos_t[:, None, 0] - pc[..., 0], length, cfg.periodic)
-    dz = pos_t[:, None, 1] - pc[..., 1]
-    r2 = dx * dx + dz * dz
-    ok = (cand < n) & (cand != jnp.arange(nt)[:, None]) & (r2 < cfg.cutoff**2) & act_t[:, None]
+    slot = lo[:, None, :] + jnp.arange(w_cap, dtype=jnp.int32)[None, :, None]  # [3, W, nt]
+    in_run = (slot < hi[:, None, :]).reshape(3 * w_cap, nt)
+    slot = jnp.minimum(slot, n - 1).reshape(3 * w_cap, nt)
+    cand = order[slot]  # [M, nt], candidate-major: every operation below vectorises over nt
+    pc = pos_sorted[slot]
+    dx = minimum_image(pos[None, :nt, 0] - pc[..., 0], length, cfg.periodic)
+    dz = z_t[None, :] - pc[..., 1]
+    ok = (in_run & (cand != jnp.arange(nt, dtype=jnp.int32)[None, :])
+          & (dx * dx + dz * dz < cfg.cutoff**2) & active[None, :nt])
 
-    # compaction to the fixed width: the k-th kept candidate goes to column k (column K is a dump)
-    rank = jnp.cumsum(ok, axis=1, dtype=jnp.int32) - 1
-    counts = rank[:, -1] + 1
-    target = jnp.where(ok & (rank < k_max), rank, k_max)
-    rows = jnp.broadcast_to(jnp.arange(nt)[:, None], cand.shape)
-    idx = jnp.full((nt, k_max + 1), n, dtype=jnp.int32).at[rows, target].set(cand)[:, :k_max]
-    idx = idx.T  # neighbour-major for the force sums
+    # compaction to the fixed width: the k-th kept candidate goes to row k (row K is a dump)
+    count = running_count(ok)
+    counts = count[-1]
+    target = jnp.where(ok & (count <= k_max), count - 1, k_max)
+    cols = jnp.broadcast_to(jnp.arange(nt, dtype=jnp.int32)[None, :], cand.shape)
+    idx = jnp.full((k_max + 1, nt), n, dtype=jnp.int32).at[target, cols].set(cand)[:k_max]
 
-    flags = jnp.where(max_cell > cap, status.CELL_OVERFLOW, 0) | jnp.where(
+    flags = jnp.where(max_cell > w_cap, status.CELL_OVERFLOW, 0) | jnp.where(
         jnp.max(counts) > k_max, status.NEIGHBOR_OVERFLOW, 0
     )
     return NeighborList(

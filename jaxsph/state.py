@@ -149,7 +149,9 @@ class Config:
       z_min: lower edge of the grid [m]; its upper edge is z_min + nz_cells * cutoff.
       periodic: periodic ends in x (period Params.length); False for inflow/outflow scenes.
       x_min: left edge of the grid along a non-periodic x [m] (periodic grids start at 0).
-      cell_capacity: particles one cell may hold; overflow is flagged and grown by the host.
+      cell_capacity: candidates one grid column may give a particle: the particles of one
+        column within the cutoff above and below it (`neighbors.build`; about 16 on a lattice of
+        spacing d_p); overflow is flagged and grown by the host.
       max_neighbors: neighbour-list width K; overflow is flagged and grown by the host.
       skin: neighbour-list skin in units of d_p; pairs within 2h + skin are listed.
       rebuild_every: steps between neighbour-list rebuilds; must divide shepard_every. The host
@@ -201,7 +203,7 @@ class Config:
     z_min: float
     periodic: bool = True
     x_min: float = 0.0
-    cell_capacity: int = 12
+    cell_capacity: int = 20
     max_neighbors: int = 24
     skin: float = 0.3
     rebuild_every: int = 10
@@ -248,6 +250,9 @@ class Config:
             )
         if self.periodic and self.x_min != 0.0:
             raise ValueError("a periodic grid starts at x = 0; x_min is for non-periodic scenes")
+        if self.nx_cells * self.nz_cells * 8 >= 2**31:
+            raise ValueError(f"a neighbour grid of {self.nx_cells} x {self.nz_cells} cells is too"
+                             " large for its int32 sort keys; split the domain or enlarge d_p")
         if self.nx_cells < 3:
             raise ValueError(
                 f"the neighbour grid needs at least 3 cells along a periodic x (got"

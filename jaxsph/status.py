@@ -7,7 +7,7 @@ instability flags mean the scene stopped (its last good state is kept) and the h
 from __future__ import annotations
 
 OK = 0
-CELL_OVERFLOW = 1 << 0  # a grid cell held more particles than cell_capacity
+CELL_OVERFLOW = 1 << 0  # a grid column gave a particle more candidates than cell_capacity
 NEIGHBOR_OVERFLOW = 1 << 1  # a particle had more neighbours than max_neighbors
 SKIN_EXCEEDED = 1 << 2  # a particle moved more than skin / 2 between list rebuilds
 NONFINITE = 1 << 3  # a position, velocity or density became NaN or infinite
@@ -22,7 +22,7 @@ CAPACITY = (CELL_OVERFLOW | NEIGHBOR_OVERFLOW | SKIN_EXCEEDED | BUFFER_EXHAUSTED
 UNSTABLE = NONFINITE | DENSITY_BOUND | LEFT_DOMAIN
 
 _NAMES = {
-    CELL_OVERFLOW: "neighbour-grid cell overflow",
+    CELL_OVERFLOW: "neighbour-grid column overflow",
     NEIGHBOR_OVERFLOW: "neighbour-list overflow",
     SKIN_EXCEEDED: "a particle moved further than half the neighbour skin between rebuilds",
     NONFINITE: "non-finite position, velocity or density",

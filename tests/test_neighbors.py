@@ -16,10 +16,11 @@ from jaxsph import neighbors, status
 _build = jax.jit(neighbors.build, static_argnames="cfg")
 _skin = jax.jit(neighbors.skin_flag, static_argnames="cfg")
 
-# Room for a jittered lattice: a cell of side 2h + skin = 2.7 d_p (default skin 0.3 d_p) holds
-# about 7.3 particles on average and the list about 23; jitter can push the fullest above the
-# defaults (12, 24).
-ROOMY = dict(cell_capacity=24, max_neighbors=48)
+# Room for a jittered lattice: a grid column gives a particle the candidates within the cutoff
+# 2h + skin = 2.7 d_p above and below it, about 16 on a lattice, and the list holds about 23;
+# jitter, and the wider last column of a non-periodic grid, can push the fullest above the
+# defaults (20, 24).
+ROOMY = dict(cell_capacity=40, max_neighbors=48)
 
 
 def _pairs(nbrs, n):
@@ -101,22 +102,35 @@ def test_inactive_particles_neither_have_nor_are_neighbours(small_channel):
     assert found == _brute_pairs(pos, active, sc.params.length, cfg.cutoff, periodic=True)
 
 
-def _true_cell_need(pos, length, cfg):
-    """Fullest cell of the periodic grid, counted on the host (independent of neighbors.py)."""
+def _true_column_need(pos, length, cfg):
+    """The most candidates one grid column gives a particle, counted on the host (independent of
+    neighbors.py): the particles of the column whose heights, in quanta of cutoff / 8, lie
+    within those of z - cutoff and z + cutoff."""
     p = np.asarray(pos, np.float64)
     nxu = min(max(int(np.floor(length / cfg.cutoff)), 3), cfg.nx_cells)
     ix = np.clip(np.floor(np.mod(p[:, 0], length) / (length / nxu)).astype(int), 0, nxu - 1)
-    iz = np.clip(np.floor((p[:, 1] - cfg.z_min) / cfg.cutoff).astype(int), 0, cfg.nz_cells - 1)
-    return np.max(np.bincount(ix * cfg.nz_cells + iz))
+    top = cfg.nz_cells * 8 - 1
+
+    def quantum(z):
+        return np.clip(np.floor((z - cfg.z_min) * 8 / cfg.cutoff).astype(int), 0, top)
+
+    zq = quantum(p[:, 1])
+    lo, hi = quantum(p[:, 1] - cfg.cutoff), quantum(p[:, 1] + cfg.cutoff)
+    need = 0
+    for a in range(len(p)):
+        for col in (ix[a] - 1) % nxu, ix[a], (ix[a] + 1) % nxu:
+            need = max(need, int(np.sum((ix == col) & (zq >= lo[a]) & (zq <= hi[a]))))
+    return need
 
 
-def test_cell_overflow_is_flagged_and_reports_the_true_need(small_channel):
+def test_column_overflow_is_flagged_and_reports_the_true_need(small_channel):
     sc = small_channel
-    cfg = sc.cfg.replace(cell_capacity=2)
+    cfg = sc.cfg.replace(cell_capacity=4)
     nbrs = _build(sc.state.pos, sc.tags.active, sc.params.length, cfg)
     assert int(nbrs.flags) & status.CELL_OVERFLOW
-    need = _true_cell_need(sc.state.pos, float(sc.params.length), cfg)
-    assert need == 9  # 3 columns x 3 rows of the lattice in the fullest 2.7 d_p cell
+    need = _true_column_need(sc.state.pos, float(sc.params.length), cfg)
+    assert need == 15  # 3 lattice columns x the 5 rows within 2.7 d_p (those 3 d_p off lie in
+    # other quanta of 0.34 d_p here)
     assert int(nbrs.max_cell) == need  # counted before truncation, so it sizes the regrown grid
 
 
