@@ -5,13 +5,18 @@ Run by hand (not part of the test suite):
     python benchmarks/step_throughput.py
     python benchmarks/step_throughput.py --sizes 2000 10000 40000 --repeats 5 --blocks 2
     python benchmarks/step_throughput.py --sizes 10000 --integrators predictor-corrector leapfrog
+    python benchmarks/step_throughput.py --reorder off on --order shuffled   # side by side
 
 One step is one full predictor-corrector step, i.e. two evaluations of the rates (Eqs. 16, 17)
 (or, with --integrators leapfrog, one kick-drift-kick step with one evaluation),
 plus its share of the neighbour-list rebuilds (every `rebuild_every` steps) and Shepard filters
 (every `shepard_every` steps). The scenes are periodic open channels at d_p = 2 mm (the spec's
 resolution) with the mixing-length closure and the roughness drag on, in JAX's default float32,
-started from a uniform 0.5 m/s so that particles move and the lists change. The depth is fixed
+started from a uniform 0.5 m/s so that particles move and the lists change, in the default 2D
+scheme ("consistent", with surface ghosts) unless --scheme says otherwise. The particles start
+in a random order (--order shuffled, the default: after tens of seconds of a sheared flow the
+slots of neighbours are scattered) or in the lattice's row order (--order lattice); --reorder
+on / off times each size with and without `Config.reorder` (cell-ordered particles). The depth is fixed
 (H = 50 mm, 25 fluid rows over 3 bed rows) and the length L is chosen to hit each size, so every
 size has the same work per particle and the fitted exponent measures the scaling alone.
 
@@ -22,6 +27,7 @@ then `--chunks` chunks are timed, `--repeats` times, and the median is reported.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import time
@@ -31,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxsph
-from jaxsph import neighbors, status
+from jaxsph import ghosts, status
 from jaxsph.integrate import init_carry
 from jaxsph.physics.rates import compute_rates, shepard_density
 from jaxsph.simulate import compiled_chunk, grow
@@ -45,15 +51,21 @@ U0 = 0.5  # m/s, initial uniform streamwise velocity
 EVALUATIONS = {"predictor-corrector": 2, "leapfrog": 1}  # rate evaluations per step
 
 
-def make_scene(target: int, integrator: str = "predictor-corrector", scheme: str = "k17"):
-    """A periodic channel with about `target` particles (columns of ROWS particles); the
-    reference study's scheme unless `scheme` says otherwise (the README's figures are its)."""
+def make_scene(target: int, integrator: str = "predictor-corrector", scheme: str = "consistent",
+               order: str = "lattice", **cfg_kw):
+    """A periodic channel with about `target` particles (columns of ROWS particles), its slots
+    in the lattice's row order or shuffled (a seeded permutation; the same physical scene)."""
     columns = max(int(round(target / ROWS)), 10)
-    return jaxsph.channel(
+    scene = jaxsph.channel(
         depth=DEPTH, slope=0.004, rd=0.012, dp=DP, length=columns * DP,
         velocity=lambda z: U0 * np.ones_like(z), turbulence="mixing-length", drag=True,
-        integrator=integrator, scheme=scheme,
+        integrator=integrator, scheme=scheme, **cfg_kw,
     )
+    if order == "shuffled":
+        perm = np.random.default_rng(0).permutation(scene.cfg.capacity)
+        scene = dataclasses.replace(scene, state=jax.tree.map(lambda a: a[perm], scene.state),
+                                    tags=jax.tree.map(lambda a: a[perm], scene.tags))
+    return scene
 
 
 def _ready(carry):
@@ -109,11 +121,11 @@ def time_steps(scene, *, blocks: int, chunks: int, repeats: int):
 
 def time_pieces(scene, cfg, repeats: int):
     """Median seconds of one neighbour build, one compute_rates evaluation, one Shepard filter."""
-    build = jax.jit(neighbors.build, static_argnums=3)
+    build = jax.jit(ghosts.build, static_argnums=3)
     rates = jax.jit(compute_rates, static_argnums=4)
     shepard = jax.jit(shepard_density, static_argnums=4)
     st, tags, params = scene.state, scene.tags, scene.params
-    nbrs = jax.block_until_ready(build(st.pos, tags.active, params.length, cfg))
+    nbrs = jax.block_until_ready(build(st.pos, tags, params, cfg))
     jax.block_until_ready(rates(st, tags, nbrs, params, cfg))
     calls = 10
 
@@ -127,7 +139,7 @@ def time_pieces(scene, cfg, repeats: int):
             out.append((time.perf_counter() - t0) / calls)
         return float(np.median(out))
 
-    t_build = med(lambda: build(st.pos, tags.active, params.length, cfg))
+    t_build = med(lambda: build(st.pos, tags, params, cfg))
     t_rates = med(lambda: rates(st, tags, nbrs, params, cfg))
     jax.block_until_ready(shepard(st, tags, nbrs, params, cfg))
     t_shepard = med(lambda: shepard(st, tags, nbrs, params, cfg))
@@ -162,38 +174,46 @@ def main(argv=None):
                     choices=sorted(EVALUATIONS), help="time each size with each (side by side)")
     ap.add_argument("--pieces-size", type=int, default=10000,
                     help="size at which the neighbour build and one rates evaluation are timed")
+    ap.add_argument("--scheme", default="consistent", choices=("consistent", "k17"),
+                    help="the 2D scheme (default: consistent, the default of jaxsph.channel)")
+    ap.add_argument("--order", default="shuffled", choices=("shuffled", "lattice"),
+                    help="the particles' initial slot order (default: shuffled)")
+    ap.add_argument("--reorder", nargs="+", default=["on"], choices=("on", "off"),
+                    help="Config.reorder settings, each size timed with each (side by side)")
     args = ap.parse_args(argv)
 
     print(machine())
     print(f"scene    : periodic channel, H = {DEPTH} m, d_p = {DP} m, {ROWS} rows (3 bed), "
-          f"mixing length + drag, u0 = {U0} m/s")
+          f"mixing length + drag, u0 = {U0} m/s, scheme {args.scheme}, slots {args.order}")
     print(f"timing   : {args.chunks} chunks x {args.blocks} x 30 steps, median of "
           f"{args.repeats}; compile excluded")
     print()
-    print(f"{'integrator':>19} {'N':>7} {'L [m]':>7} {'K':>4} {'compile s':>9} {'ms/step':>9} "
-          f"{'spread':>13} {'particle-steps/s':>17} {'per evaluation':>15}")
+    print(f"{'integrator':>19} {'reorder':>7} {'N':>7} {'L [m]':>7} {'K':>4} {'compile s':>9} "
+          f"{'ms/step':>9} {'spread':>13} {'particle-steps/s':>17} {'per evaluation':>15}")
     ns, per_steps = {}, {}
     for target in args.sizes:
         for integrator in args.integrators:  # side by side at each size: the load is shared
-            scene = make_scene(target, integrator)
-            n = scene.n_particles
-            per_step, all_t, cfg, compile_s = time_steps(
-                scene, blocks=args.blocks, chunks=args.chunks, repeats=args.repeats
-            )
-            ns.setdefault(integrator, []).append(n)
-            per_steps.setdefault(integrator, []).append(per_step)
-            spread = f"{1e3 * all_t.min():.2f}-{1e3 * all_t.max():.2f}"
-            print(f"{integrator:>19} {n:>7d} {float(scene.params.length):>7.3f} "
-                  f"{cfg.max_neighbors:>4d} {compile_s:>9.1f} {1e3 * per_step:>9.3f} "
-                  f"{spread:>13} {n / per_step:>17.3e} "
-                  f"{EVALUATIONS[integrator] * n / per_step:>15.3e}", flush=True)
-    for integrator, sizes in ns.items():
+            for reorder in args.reorder:
+                scene = make_scene(target, integrator, args.scheme, args.order,
+                                   reorder=reorder == "on")
+                n = scene.n_particles
+                per_step, all_t, cfg, compile_s = time_steps(
+                    scene, blocks=args.blocks, chunks=args.chunks, repeats=args.repeats
+                )
+                ns.setdefault((integrator, reorder), []).append(n)
+                per_steps.setdefault((integrator, reorder), []).append(per_step)
+                spread = f"{1e3 * all_t.min():.2f}-{1e3 * all_t.max():.2f}"
+                print(f"{integrator:>19} {reorder:>7} {n:>7d} {float(scene.params.length):>7.3f} "
+                      f"{cfg.max_neighbors:>4d} {compile_s:>9.1f} {1e3 * per_step:>9.3f} "
+                      f"{spread:>13} {n / per_step:>17.3e} "
+                      f"{EVALUATIONS[integrator] * n / per_step:>15.3e}", flush=True)
+    for (integrator, reorder), sizes in ns.items():
         if len(sizes) >= 2:
-            slope, _ = np.polyfit(np.log(sizes), np.log(per_steps[integrator]), 1)
-            print(f"\n{integrator}: cost per step ~ N^{slope:.3f} (log-log least squares over"
-                  f" {len(sizes)} sizes; 1 = linear)")
+            slope, _ = np.polyfit(np.log(sizes), np.log(per_steps[integrator, reorder]), 1)
+            print(f"\n{integrator}, reorder {reorder}: cost per step ~ N^{slope:.3f} (log-log"
+                  f" least squares over {len(sizes)} sizes; 1 = linear)")
 
-    scene = make_scene(args.pieces_size)
+    scene = make_scene(args.pieces_size, scheme=args.scheme, order=args.order)
     t_build, t_rates, t_shepard, kmax = time_pieces(scene, scene.cfg, args.repeats)
     cfg = scene.cfg
     print(f"\npieces at N = {scene.n_particles} (median of {args.repeats} x 10 calls, jitted "

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from jaxsph import ghosts, status
+from jaxsph import ghosts, neighbors, status
 from jaxsph.physics.rates import Rates, compute_rates, drift_rates, shepard_density
 from jaxsph.state import BED, FLUID, Config, Params, State, Tags
 
@@ -203,6 +203,7 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
     leapfrog = cfg.integrator == "leapfrog"
     if leapfrog and boundary is not None:
         raise ValueError(LEAPFROG_OPEN_ENDS)
+    reorder = cfg.reorder and boundary is None
 
     def one_step(nbrs, params):
         def body(cl, _):
@@ -239,7 +240,11 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
         return body
 
     def sub_block(cl, sub_index, params):
-        c, last = cl
+        c, last, perm = cl
+        if reorder:  # cell order for this sub-block's list; perm[i]: the original slot of i
+            order = neighbors.cell_order(c.state.pos, c.tags.active, params.length, cfg)
+            c, last = _permuted(c, order), _take(last, order)
+            perm = perm[order]
         nbrs = ghosts.build(c.state.pos, c.tags, params, cfg)
         c = c._replace(placed=jnp.zeros_like(c.placed))
         (c, last), _ = lax.scan(one_step(nbrs, params), (c, last), None, length=m)
@@ -264,7 +269,7 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
             flags=flags,
             max_count=jnp.maximum(c.max_count, nbrs.max_count),
             max_cell=jnp.maximum(c.max_cell, nbrs.max_cell),
-        ), last
+        ), last, perm
 
     block_fn = jax.checkpoint(sub_block) if remat else sub_block
 
@@ -284,10 +289,38 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
         c = c._replace(
             elapsed=jnp.zeros_like(c.elapsed), steps=zero_i, max_count=zero_i, max_cell=zero_i
         )
-        (c, _), _ = lax.scan(body, (c, first_rates(c, params)), jnp.arange(n_blocks * subs))
+        n = c.tags.active.shape[0]
+        if reorder:
+            _check_reorderable(c.accum, n)
+        perm = jnp.arange(n, dtype=jnp.int32) if reorder else None
+        (c, _, perm), _ = lax.scan(body, (c, first_rates(c, params), perm),
+                                   jnp.arange(n_blocks * subs))
+        if reorder:  # back to the original order: slot perm[i] gets particle i
+            c = _permuted(c, jnp.zeros_like(perm).at[perm].set(jnp.arange(n, dtype=jnp.int32)))
         return c
 
     return chunk
+
+
+def _take(tree, order):
+    """Every array of a pytree of per-particle arrays (leading axis N), reordered."""
+    return jax.tree.map(lambda a: a[order], tree)
+
+
+def _permuted(c: Carry, order) -> Carry:
+    """The carry with its particles reordered: slot i gets particle order[i]."""
+    return c._replace(state=_take(c.state, order), tags=_take(c.tags, order),
+                      placed=c.placed[order])
+
+
+def _check_reorderable(accum, n: int):
+    """Config.reorder permutes the particles within a chunk; an observer that keeps an array per
+    particle would see its slots change meaning."""
+    for leaf in jax.tree.leaves(accum):
+        if getattr(leaf, "shape", ())[:1] == (n,):
+            raise ValueError(
+                "this observer keeps an array per particle, which Config.reorder (the cell"
+                " ordering inside a chunk) would scramble; run with reorder=False")
 
 
 def init_carry(state: State, tags: Tags, params: Params, t_left, observer=None):

@@ -9,10 +9,9 @@ particle. Both overflows are returned as bit flags (jax-md's `did_buffer_overflo
 truncated without a flag.
 
 Construction (no quadratic work, no host round trip): sort the particles once by (column,
-height in eighths of a cell), find each candidate run by two binary searches in the sorted keys,
-keep the candidates within the cutoff, and compact them to the fixed width by their running
-count. All candidate arrays are candidate-major [M, N], so that every operation vectorises over
-the particles."""
+height in eighths of a cell), take each key's first sorted position from the prefix sum of the
+keys' histogram, and stream each particle's candidate runs one rank at a time, writing those
+within the cutoff to the next free row of the [K, N] list (see `build`)."""
 
 from __future__ import annotations
 
@@ -97,14 +96,51 @@ def _quantum(z, cfg: Config):
     return jnp.clip(jnp.floor((z - cfg.z_min) * (Z_QUANTA / cfg.cutoff)).astype(jnp.int32), 0, top)
 
 
-def running_count(mask):
-    """Inclusive running count of a bool [M, N] along its leading axis, as int32 [M, N].
+def stable_argsort(key, n_values: int):
+    """jnp.argsort(key, stable=True) of int keys in [0, n_values), by one to three single-array
+    sorts of key digits packed with the position (digit * N + i).
 
-    A scan (M vectorised additions of N-vectors): jnp.cumsum lowers to a reduce-window that is
-    quadratic in M on the CPU (measured: 3.5 ms against 0.3 ms for M = 60, N = 10^4)."""
-    step = lambda c, row: (c + row, c + row)  # noqa: E731
-    zero = jnp.zeros(mask.shape[1:], jnp.int32)
-    return lax.scan(step, zero, mask.astype(jnp.int32))[1]
+    XLA's CPU sort is several times faster for one array of integers than for the (key, index)
+    operand pair that argsort sorts (measured: 0.36 ms against 2.4 ms at N = 12 000). A key and
+    the position share one int32 when n_values * N < 2^31; otherwise the key is split into
+    digits that do, and sorted least significant digit first (each pass stable, since the
+    position breaks ties), an LSD radix sort.
+    """
+    n = key.shape[0]
+    base = (2**31 - 1) // max(n, 1)  # digit values that fit beside a position
+    if base < 2:
+        raise ValueError(f"{n} slots are too many to sort with int32 keys")
+    digits, span = 1, base
+    while span < n_values:
+        digits, span = digits + 1, span * base
+    iota = jnp.arange(n, dtype=jnp.int32)
+    order = iota
+    rest = key.astype(jnp.int32)
+    for d in range(digits):
+        digit = rest % base if d < digits - 1 else rest
+        packed = jnp.sort(digit[order] * n + iota) if d else jnp.sort(digit * n + iota)
+        step = packed % n  # positions, in this digit's stable order
+        order = order[step] if d else step
+        rest = rest // base
+    return order
+
+
+def _sort_key(pos, active, length, cfg: Config):
+    """int32 sort keys column * quanta + height quantum (inactive slots last), the columns and
+    the number of columns in use."""
+    ix, zq, nxu = _column_and_quantum(pos, length, cfg)
+    nq = cfg.nz_cells * Z_QUANTA
+    return jnp.where(active, ix * nq + zq, cfg.nx_cells * nq).astype(jnp.int32), ix, nxu
+
+
+def _n_keys(cfg: Config) -> int:
+    return cfg.nx_cells * cfg.nz_cells * Z_QUANTA + 1
+
+
+def cell_order(pos, active, length, cfg: Config):
+    """The permutation int32 [N] that sorts the particles by (grid column, height), inactive
+    slots last: particle order[i] goes to slot i (`Config.reorder`)."""
+    return stable_argsort(_sort_key(pos, active, length, cfg)[0], _n_keys(cfg))
 
 
 def build(pos, active, length, cfg: Config, n_targets: int | None = None) -> NeighborList:
@@ -119,61 +155,66 @@ def build(pos, active, length, cfg: Config, n_targets: int | None = None) -> Nei
         candidates): idx is then [K, n_targets]. For surface ghosts, which are neighbours but
         need no list of their own.
 
-    The particles are sorted by (grid column, height) once. A particle's candidates are then
-    three contiguous runs of the sorted order, one per neighbouring column, each holding the
-    particles of that column within the cutoff in z (two binary searches per run): 3
-    `cfg.cell_capacity` candidates, about 2 / 3 of the 3 x 3 cells' block. Those within the
-    cutoff are compacted to the fixed width K by their running count.
+    The particles are sorted once by key = (grid column, height in quanta of cutoff / 8), and
+    the first sorted position of every key is the exclusive prefix sum of the keys' histogram
+    (linear in N; no binary search). A particle's candidates are then three runs of the sorted
+    order, one per neighbouring column, holding the particles of that column within the cutoff
+    in z. The runs are streamed one candidate at a time (a scan over 3 `cfg.cell_capacity`
+    candidate ranks, each step an N-vector operation): those within the cutoff are written to
+    the next free row of the list. Nothing of size N x candidates is ever held, so the cost per
+    particle does not grow with N (a [candidates, N] compaction scatter did: 8 ms at 10^4 and
+    58 ms at 4 x 10^4 particles).
     """
     n = pos.shape[0]
     nt = n if n_targets is None else n_targets
     w_cap, k_max = cfg.cell_capacity, cfg.max_neighbors
     nq = cfg.nz_cells * Z_QUANTA
 
-    ix, zq, nxu = _column_and_quantum(pos, length, cfg)
-    key = jnp.where(active, ix * nq + zq, cfg.nx_cells * nq).astype(jnp.int32)
-    order = jnp.argsort(key).astype(jnp.int32)
-    key_sorted, pos_sorted = key[order], pos[order]
+    key, ix, nxu = _sort_key(pos, active, length, cfg)
+    n_keys = _n_keys(cfg)  # the last key is the inactive slots'
+    order = stable_argsort(key, n_keys)
+    x_sorted, z_sorted = pos[order, 0], pos[order, 1]
+    hist = jnp.zeros(n_keys + 1, jnp.int32).at[key].add(1)
+    first = lax.associative_scan(jnp.add, hist) - hist  # first sorted position of each key
 
     # the runs: column ix + o (o = -1, 0, 1), heights within the cutoff of each target's z
-    z_t = pos[:nt, 1]
-    offsets = jnp.arange(-1, 2, dtype=jnp.int32)[:, None]
-    col = ix[None, :nt] + offsets  # [3, nt]
+    x_t, z_t, act_t = pos[:nt, 0], pos[:nt, 1], active[:nt]
+    col = ix[None, :nt] + jnp.arange(-1, 2, dtype=jnp.int32)[:, None]  # [3, nt]
     if cfg.periodic:
         col_ok = jnp.ones(col.shape, bool)
         col = jnp.mod(col, nxu)
     else:
         col_ok = (col >= 0) & (col < cfg.nx_cells)
-    lo = jnp.searchsorted(key_sorted, col * nq + _quantum(z_t - cfg.cutoff, cfg)[None],
-                          side="left", method="scan").astype(jnp.int32)
-    hi = jnp.searchsorted(key_sorted, col * nq + _quantum(z_t + cfg.cutoff, cfg)[None],
-                          side="right", method="scan").astype(jnp.int32)
-    hi = jnp.where(col_ok, hi, lo)
-    run = hi - lo
-    max_cell = jnp.max(jnp.where(active[None, :nt], run, 0))
+    col = jnp.where(col_ok, col, 0)
+    lo = first[col * nq + _quantum(z_t - cfg.cutoff, cfg)[None]]
+    hi = jnp.where(col_ok, first[col * nq + _quantum(z_t + cfg.cutoff, cfg)[None] + 1], lo)
+    max_cell = jnp.max(jnp.where(act_t[None], hi - lo, 0))
 
-    slot = lo[:, None, :] + jnp.arange(w_cap, dtype=jnp.int32)[None, :, None]  # [3, W, nt]
-    in_run = (slot < hi[:, None, :]).reshape(3 * w_cap, nt)
-    slot = jnp.minimum(slot, n - 1).reshape(3 * w_cap, nt)
-    cand = order[slot]  # [M, nt], candidate-major: every operation below vectorises over nt
-    pc = pos_sorted[slot]
-    dx = minimum_image(pos[None, :nt, 0] - pc[..., 0], length, cfg.periodic)
-    dz = z_t[None, :] - pc[..., 1]
-    ok = (in_run & (cand != jnp.arange(nt, dtype=jnp.int32)[None, :])
-          & (dx * dx + dz * dz < cfg.cutoff**2) & active[None, :nt])
+    me = jnp.arange(nt, dtype=jnp.int32)
 
-    # compaction to the fixed width: the k-th kept candidate goes to row k (row K is a dump)
-    count = running_count(ok)
-    counts = count[-1]
-    target = jnp.where(ok & (count <= k_max), count - 1, k_max)
-    cols = jnp.broadcast_to(jnp.arange(nt, dtype=jnp.int32)[None, :], cand.shape)
-    idx = jnp.full((k_max + 1, nt), n, dtype=jnp.int32).at[target, cols].set(cand)[:k_max]
+    def candidate(carry, rank, lo_r, hi_r):
+        idx, count = carry
+        slot = jnp.minimum(lo_r + rank, n - 1)
+        b = order[slot]
+        dx = minimum_image(x_t - x_sorted[slot], length, cfg.periodic)
+        dz = z_t - z_sorted[slot]
+        ok = (lo_r + rank < hi_r) & (b != me) & (dx * dx + dz * dz < cfg.cutoff**2) & act_t
+        row = jnp.where(ok & (count < k_max), count, k_max)  # row K is a dump
+        return (idx.at[row, me].set(b, unique_indices=True), count + ok)
+
+    def run(carry, bounds):
+        lo_r, hi_r = bounds
+        ranks = jnp.arange(w_cap, dtype=jnp.int32)
+        return lax.scan(lambda c, r: (candidate(c, r, lo_r, hi_r), None), carry, ranks)[0], None
+
+    idx0 = jnp.full((k_max + 1, nt), n, dtype=jnp.int32)
+    (idx, counts), _ = lax.scan(run, (idx0, jnp.zeros(nt, jnp.int32)), (lo, hi))
 
     flags = jnp.where(max_cell > w_cap, status.CELL_OVERFLOW, 0) | jnp.where(
         jnp.max(counts) > k_max, status.NEIGHBOR_OVERFLOW, 0
     )
     return NeighborList(
-        idx=idx,
+        idx=idx[:k_max],
         ref_pos=pos,
         flags=flags.astype(jnp.int32),
         max_count=jnp.max(counts).astype(jnp.int32),

@@ -194,6 +194,12 @@ class Config:
         before: 0.00) and the flow settled 6 to 7 % slower; over the extrapolated bed the
         pressure carries 0.000 at every depth and U stays within 0.3 % of the column
         (measured, issue 13's note).
+      reorder: within a compiled chunk, keep the particles in cell order (by grid column, then
+        height), sorted again at every neighbour-list rebuild, so that the pair gathers read
+        nearby memory; each chunk returns them in their original order, so nothing outside a
+        chunk sees it. Scenes with open boundaries are never reordered (their buffers keep
+        per-slot bookkeeping). Results differ from reorder=False by round-off only (the sums
+        run in another order).
     """
 
     dp: float
@@ -225,6 +231,7 @@ class Config:
     shift_cap: float = 0.2
     shift_velocity: float = 0.2
     bed_density: str = "default"
+    reorder: bool = True
 
     def __post_init__(self):
         check_turbulence_model(self.turbulence)

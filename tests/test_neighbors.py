@@ -274,3 +274,40 @@ def test_list_unflagged_by_skin_check_is_complete_for_the_kernel_support(small_c
     assert int(_skin(moved, nbrs, sc.tags.active, sc.params.length, cfg)) == 0
     found, _ = _pairs(nbrs, moved.shape[0])
     assert _brute_pairs(moved, sc.tags.active, sc.params.length, 2.0 * cfg.h, True) <= found
+
+
+@pytest.mark.parametrize("n, n_values", [(1000, 50), (1000, 2**30), (7, 3)])
+def test_stable_argsort_equals_numpys_stable_argsort(n, n_values):
+    # 2**30 values beside 1000 positions do not share one int32: two radix digits
+    key = np.random.default_rng(n_values).integers(0, n_values, n)
+    got = jax.jit(neighbors.stable_argsort, static_argnums=1)(jax.numpy.asarray(key), n_values)
+    np.testing.assert_array_equal(np.asarray(got), np.argsort(key, kind="stable"))
+
+
+def test_reordered_chunks_return_the_particles_in_their_slots(small_channel):
+    # Config.reorder sorts the particles into cell order inside each chunk and puts them back at
+    # its end: the same run with and without it ends in the same state, slot by slot, to the
+    # round-off of sums taken in another order, and the fixed bed stays exactly in its slots
+    sc = small_channel
+    rng = np.random.default_rng(3)
+    perm = rng.permutation(sc.cfg.capacity)  # a scrambled slot order, as after a long run
+    fluid = np.asarray(sc.tags.kind) == jaxsph.FLUID
+    vel = np.asarray(sc.state.vel).copy()
+    vel[fluid, 0] = 0.3 + 0.01 * rng.standard_normal(fluid.sum())  # m/s: lists change
+    state = sc.state._replace(vel=jax.numpy.asarray(vel))
+    sc = dataclasses.replace(sc, state=jax.tree.map(lambda a: a[perm], state),
+                             tags=jax.tree.map(lambda a: a[perm], sc.tags))
+    runs = {r: jaxsph.simulate(sc.with_cfg(reorder=r), duration=DURATION, blocks_per_chunk=1)
+            for r in (False, True)}
+    off, on = runs[False], runs[True]
+    assert int(off.flags) == int(on.flags) == 0 and int(off.steps) == int(on.steps)
+    np.testing.assert_array_equal(np.asarray(on.tags.kind), np.asarray(sc.tags.kind))
+    bed = np.asarray(sc.tags.kind) == jaxsph.BED
+    np.testing.assert_array_equal(np.asarray(on.state.pos)[bed], np.asarray(sc.state.pos)[bed])
+    np.testing.assert_allclose(on.state.pos, off.state.pos, rtol=0, atol=1e-13)  # m
+    np.testing.assert_allclose(on.state.vel, off.state.vel, rtol=0, atol=1e-11)  # m/s
+    np.testing.assert_allclose(on.state.rho, off.state.rho, rtol=0, atol=1e-9)  # kg/m^3
+    # the scrambled start is far from cell order, so the reordered run did permute its slots
+    order = np.asarray(jax.jit(neighbors.cell_order, static_argnums=3)(
+        sc.state.pos, sc.tags.active, sc.params.length, sc.cfg))
+    assert np.mean(order == np.arange(len(order))) < 0.05
