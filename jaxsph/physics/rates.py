@@ -46,6 +46,16 @@ class Rates(NamedTuple):
     grad_c: jax.Array | None = None  # [N, 2] sum_b V_b grad_a W_ab (scheme "consistent")
 
 
+def pair_sum(x):
+    """sum_b x_ab of a pair array [K, N]: the sum over its neighbour axis, as a matrix-vector
+    product with ones. jnp.sum(x, 0), a reduction over the leading axis, is 20 times slower on
+    the CPU once N exceeds about 2 x 10^4 (measured: 7 ns against 0.35 ns per pair at
+    N = 4 x 10^4, benchmarks/step_throughput.py), and a tree of row additions makes XLA fuse and
+    recompute whole pair expressions inside each sum (a predictor-corrector step 9 times slower
+    at N = 10^4)."""
+    return jnp.ones(x.shape[0], x.dtype) @ x
+
+
 def pair_geometry(pos, nbrs: NeighborList, length, cfg: Config, pos_nb=None) -> Pairs:
     """Pair geometry of the list's targets `pos` [N, 2]; their neighbours' indices run over
     `pos_nb` [N + G, 2] (the particles and their surface ghosts), by default `pos` itself."""
@@ -76,7 +86,7 @@ def velocity_gradient(vel, volume, pairs: Pairs, vel_nb=None):
     wgt = volume[pairs.j] * pairs.f
     gx, gz = wgt * pairs.rx, wgt * pairs.rz
     grad = jnp.stack(
-        [jnp.sum(du * gx, 0), jnp.sum(du * gz, 0), jnp.sum(dw * gx, 0), jnp.sum(dw * gz, 0)], -1
+        [pair_sum(du * gx), pair_sum(du * gz), pair_sum(dw * gx), pair_sum(dw * gz)], -1
     )
     return grad, du, dw
 
@@ -107,9 +117,9 @@ def correction_matrix(volume, pairs: Pairs, apply):
     `where`, which gradients pass through.
     """
     wgt = -volume[pairs.j] * pairs.f
-    mxx = jnp.sum(wgt * pairs.rx * pairs.rx, 0)
-    mxz = jnp.sum(wgt * pairs.rx * pairs.rz, 0)
-    mzz = jnp.sum(wgt * pairs.rz * pairs.rz, 0)
+    mxx = pair_sum(wgt * pairs.rx * pairs.rx)
+    mxz = pair_sum(wgt * pairs.rx * pairs.rz)
+    mzz = pair_sum(wgt * pairs.rz * pairs.rz)
     det = mxx * mzz - mxz * mxz
     ok = apply & (det > 0.25)
     inv = 1.0 / jnp.where(ok, det, 1.0)
@@ -132,7 +142,7 @@ def density_diffusion(rho, rho_nb, volume, pairs: Pairs, params: Params, cfg: Co
     Since grad_a W_ab = F_ab r_ab, (x_b - x_a).grad_a W_ab / |r|^2 = -F_ab."""
     g_n = -params.gravity[..., 1]
     psi = (rho_nb[pairs.j] - rho) - cfg.rho0 * g_n * pairs.rz / cfg.sound_speed**2
-    return -2.0 * cfg.delta * cfg.h * cfg.sound_speed * jnp.sum(volume[pairs.j] * psi * pairs.f, 0)
+    return -2.0 * cfg.delta * cfg.h * cfg.sound_speed * pair_sum(volume[pairs.j] * psi * pairs.f)
 
 
 def extrapolated_bed_density(rho, rho_nb, fluid_nb, pairs: Pairs, params: Params, cfg: Config):
@@ -147,8 +157,8 @@ def extrapolated_bed_density(rho, rho_nb, fluid_nb, pairs: Pairs, params: Params
     w = jnp.where(inside, kernels.w(jnp.sqrt(jnp.where(inside, pairs.r2, cfg.h**2)), cfg.h), 0.0)
     # pairs.rz = z_w - z_f: the fluid particle's density carried down by -rz
     carried = rho_nb[pairs.j] - cfg.rho0 * g_n * pairs.rz / cfg.sound_speed**2
-    den = jnp.sum(w, 0)
-    return jnp.where(den > 0, jnp.sum(w * carried, 0) / jnp.where(den > 0, den, 1.0), rho)
+    den = pair_sum(w)
+    return jnp.where(den > 0, pair_sum(w * carried) / jnp.where(den > 0, den, 1.0), rho)
 
 
 def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config, dt,
@@ -207,7 +217,7 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
         dwdx, dwdz = corrected(corr, grad_u[:, 2], grad_u[:, 3])
         grad_u = jnp.stack([dudx, dudz, dwdx, dwdz], -1)
         wgt = volume_nb[j] * pairs.f
-        grad_c = jnp.stack([jnp.sum(wgt * pairs.rx, 0), jnp.sum(wgt * pairs.rz, 0)], -1)
+        grad_c = jnp.stack([pair_sum(wgt * pairs.rx), pair_sum(wgt * pairs.rz)], -1)
     evolves = fluid if cfg.bed_extrapolated else fluid | solid  # (an extrapolated bed: set above)
     drho = jnp.where(evolves, -rho * (grad_u[:, 0] + grad_u[:, 3]), 0.0)
     if cfg.consistent and cfg.delta > 0:
@@ -256,13 +266,13 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
     )
     mf = m * pairs.f
     # u_ab = u_a - u_b = -du
-    ax = jnp.sum(mf * (cxx * pairs.rx + cxz * pairs.rz - vc * du), 0)
-    az = jnp.sum(mf * (cxz * pairs.rx + czz * pairs.rz - vc * dw), 0)
+    ax = pair_sum(mf * (cxx * pairs.rx + cxz * pairs.rz - vc * du))
+    az = pair_sum(mf * (cxz * pairs.rx + czz * pairs.rz - vc * dw))
     acc = jnp.stack([ax, az], -1) + params.gravity
     acc_p = None
     if cfg.consistent:
         wp = (m / rho_nb)[j] * (p_nb[j] - p) * pairs.f
-        gpx, gpz = corrected(corr, jnp.sum(wp * pairs.rx, 0), jnp.sum(wp * pairs.rz, 0))
+        gpx, gpz = corrected(corr, pair_sum(wp * pairs.rx), pair_sum(wp * pairs.rz))
         acc_p = -jnp.stack([gpx, gpz], -1) * inv_rho[:, None]
         acc = acc + acc_p
 
@@ -279,7 +289,7 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
         return rho, out
     if acc_p is None:
         c_p = p_r2 + p_r2_nb[j]
-        acc_p = jnp.stack([-jnp.sum(mf * c_p * pairs.rx, 0), -jnp.sum(mf * c_p * pairs.rz, 0)], -1)
+        acc_p = jnp.stack([-pair_sum(mf * c_p * pairs.rx), -pair_sum(mf * c_p * pairs.rz)], -1)
         s_xx, s_zz = tau[:, 0] * inv_rho, tau[:, 2] * inv_rho
         c_xx = s_xx + (tau_nb[:, 0] * inv_rho_nb)[j]
         c_zz = s_zz + (tau_nb[:, 2] * inv_rho_nb)[j]
@@ -287,9 +297,9 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
         c_xx, c_zz = cxx, czz
     terms = {
         "pressure": acc_p,
-        "sps": jnp.stack([jnp.sum(mf * (c_xx * pairs.rx + cxz * pairs.rz), 0),
-                          jnp.sum(mf * (cxz * pairs.rx + c_zz * pairs.rz), 0)], -1),
-        "laminar": jnp.stack([jnp.sum(-mf * vc * du, 0), jnp.sum(-mf * vc * dw, 0)], -1),
+        "sps": jnp.stack([pair_sum(mf * (c_xx * pairs.rx + cxz * pairs.rz)),
+                          pair_sum(mf * (cxz * pairs.rx + c_zz * pairs.rz))], -1),
+        "laminar": jnp.stack([pair_sum(-mf * vc * du), pair_sum(-mf * vc * dw)], -1),
         "drag": drag,
     }
     terms = {k: jnp.where(fluid[:, None], v, 0.0) for k, v in terms.items()}
@@ -338,8 +348,8 @@ def shepard_density(state: State, tags: Tags, nbrs: NeighborList, params: Params
     h = cfg.h
     wab = jnp.where(pairs.valid, kernels.w(jnp.sqrt(jnp.where(pairs.valid, pairs.r2, 0.0)), h), 0.0)
     w0 = kernels.w(jnp.zeros((), rho.dtype), h)
-    num = w0 + jnp.sum(wab, 0)  # uniform mass: m cancels
-    den = w0 / rho + jnp.sum(wab / ext.rho[pairs.j], 0)
+    num = w0 + pair_sum(wab)  # uniform mass: m cancels
+    den = w0 / rho + pair_sum(wab / ext.rho[pairs.j])
     apply = tags.active & ((tags.kind == FLUID) | (tags.kind == BED))
     return jnp.where(apply, num / den, rho)
 
