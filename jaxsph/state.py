@@ -200,6 +200,11 @@ class Config:
         chunk sees it. Scenes with open boundaries are never reordered (their buffers keep
         per-slot bookkeeping). Results differ from reorder=False by round-off only (the sums
         run in another order).
+      tile: the largest tile of targets of a rate evaluation (`physics.rates.tile_size`): each
+        pass runs over tiles of at most this many particles so that its pair arrays stay in the
+        CPU's cache; 0 is one tile of all; None (default) is one tile up to 12 288 particles
+        and tiles of at most 8192 beyond on the CPU, one tile on other backends. Results do not
+        depend on it beyond round-off.
     """
 
     dp: float
@@ -232,6 +237,7 @@ class Config:
     shift_velocity: float = 0.2
     bed_density: str = "default"
     reorder: bool = True
+    tile: int | None = None
 
     def __post_init__(self):
         check_turbulence_model(self.turbulence)

@@ -287,3 +287,25 @@ def test_turbulent_channel_holds_its_column_and_the_bed_carries_no_pressure_fric
     late = np.mean(np.asarray(late), 0)
     assert late[0] / u_col == pytest.approx(1.0, abs=0.03), late[0] / u_col
     assert np.all(np.abs(late[1:]) < 0.02), late[1:]
+
+
+@pytest.mark.parametrize("scheme", ["consistent", "k17"])
+def test_rates_in_tiles_equal_the_rates_in_one_tile(small_channel, scheme):
+    # Config.tile splits each pass over tiles of targets (physics.rates.Tiles); 520 particles in
+    # tiles of at most 96 (six tiles of 88, the last one padded) must give the same rates and
+    # budget terms to round-off
+    from jaxsph.physics.rates import tile_size
+
+    sc = jaxsph.channel(**SMALL_CHANNEL, scheme=scheme, velocity=lambda z: 2.0 * z, jitter=0.2)
+    one, tiled = sc.cfg.replace(tile=0), sc.cfg.replace(tile=96)
+    assert tile_size(tiled, sc.cfg.capacity) == 88
+    nbrs = _build(sc.state.pos, sc.tags, sc.params, one)
+    assert not int(nbrs.flags)
+    r1, r2 = (_rates(sc.state, sc.tags, nbrs, sc.params, c) for c in (one, tiled))
+    for a, b in zip(r1, r2, strict=True):
+        if a is not None:
+            np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-9)
+    t1, t2 = (jax.jit(acceleration_terms, static_argnums=4)(sc.state, sc.tags, nbrs, sc.params, c)
+              for c in (one, tiled))
+    for k in t1:
+        np.testing.assert_allclose(t2[k], t1[k], rtol=1e-12, atol=1e-9)

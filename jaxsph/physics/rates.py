@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 
 from jaxsph import ghosts, kernels
 from jaxsph.neighbors import NeighborList, minimum_image
@@ -59,15 +60,21 @@ def pair_sum(x):
 def pair_geometry(pos, nbrs: NeighborList, length, cfg: Config, pos_nb=None) -> Pairs:
     """Pair geometry of the list's targets `pos` [N, 2]; their neighbours' indices run over
     `pos_nb` [N + G, 2] (the particles and their surface ghosts), by default `pos` itself."""
+    return pair_geometry_of(pos, nbrs.idx, length, cfg, pos_nb)
+
+
+def pair_geometry_of(pos, idx, length, cfg: Config, pos_nb=None) -> Pairs:
+    """`pair_geometry` of targets `pos` [n, 2] with neighbour indices idx [K, n] (a tile of a
+    list)."""
     pos_nb = pos if pos_nb is None else pos_nb
     n = pos_nb.shape[0]
-    j = jnp.minimum(nbrs.idx, n - 1)  # [K, N]
+    j = jnp.minimum(idx, n - 1)  # [K, n]
     x, z = pos[:, 0], pos[:, 1]
     rx = minimum_image(x - pos_nb[:, 0][j], length, cfg.periodic)
     rz = z - pos_nb[:, 1][j]
     r2 = rx * rx + rz * rz
     h = cfg.h
-    valid = (nbrs.idx < n) & (r2 < (kernels.SUPPORT * h) ** 2)
+    valid = (idx < n) & (r2 < (kernels.SUPPORT * h) ** 2)
     r = jnp.sqrt(jnp.where(valid, r2, h * h))  # guarded: padding pairs may sit at r = 0
     f = jnp.where(valid, kernels.grad_factor(r, h), 0.0)
     return Pairs(j=j, rx=rx, rz=rz, r2=r2, f=f, valid=valid)
@@ -161,6 +168,68 @@ def extrapolated_bed_density(rho, rho_nb, fluid_nb, pairs: Pairs, params: Params
     return jnp.where(den > 0, pair_sum(w * carried) / jnp.where(den > 0, den, 1.0), rho)
 
 
+CPU_TILE = 8192  # largest tile of targets on the CPU (Config.tile = None)
+
+
+def tile_size(cfg: Config, n: int) -> int:
+    """Targets per tile of a rate evaluation of n targets (0: one tile of all).
+
+    Config.tile, if set, is the largest tile. By default on the CPU, up to 1.5 CPU_TILE targets
+    are one tile (measured: 10^4 particles run as fast in one tile as any tiling, their pair
+    arrays still fit the cache), and more are split into the fewest tiles of at most CPU_TILE
+    of equal size (so that padding stays below 8 slots a tile). Other backends get one tile: a
+    GPU wants the whole array in one kernel.
+    """
+    if cfg.tile is not None:
+        largest = cfg.tile
+    elif jax.default_backend() == "cpu" and n > 1.5 * CPU_TILE:
+        largest = CPU_TILE
+    else:
+        return 0
+    if largest <= 0 or n <= largest:
+        return 0
+    count = -(-n // largest)
+    return 8 * -(-n // (8 * count))
+
+
+class Tiles:
+    """Evaluation of per-target functions over tiles of the targets of a neighbour list.
+
+    `map(fn, **arrays)` calls fn with a dict of the targets' arrays (leading axis the targets)
+    and "idx", the [K, tile] slice of the list, for each tile in turn (`lax.map`), and joins
+    the per-target outputs. The pair arrays of one tile ([K, tile] each; 8192 targets make
+    0.8 MB per array) stay in the CPU's cache; for the whole list they do not beyond about 10^4
+    particles, and the evaluation becomes bound by memory bandwidth (measured, leapfrog step:
+    4.5 ms at 10^4 particles, 158 ms untiled against 110 ms in tiles at 1.6 x 10^5). The pair
+    geometry is recomputed in each pass of a tile rather than stored for all pairs. With size 0,
+    or one tile's worth of targets, fn sees all targets at once.
+    """
+
+    def __init__(self, idx, pos_nb_count: int, size: int):
+        self.idx, self.fill, self.n = idx, pos_nb_count, idx.shape[1]
+        self.size = size if 0 < size < self.n else 0
+        if self.size:
+            self.count = -(-self.n // self.size)
+            pad = self.count * self.size - self.n
+            k = idx.shape[0]
+            idx = jnp.pad(idx, ((0, 0), (0, pad)), constant_values=pos_nb_count)
+            self.idx_tiles = idx.reshape(k, self.count, self.size).transpose(1, 0, 2)
+
+    def map(self, fn, **arrays):
+        if not self.size:
+            return fn({**arrays, "idx": self.idx})
+        pad = self.count * self.size - self.n
+
+        def tiled(a):
+            a = jnp.pad(a, [(0, pad)] + [(0, 0)] * (a.ndim - 1))
+            return a.reshape((self.count, self.size) + a.shape[1:])
+
+        xs = {k: tiled(a) for k, a in arrays.items()}
+        xs["idx"] = self.idx_tiles
+        out = lax.map(fn, xs)
+        return jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[: self.n], out)
+
+
 def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config, dt,
            split: bool = False):
     """Evaluates Eqs. 16 and 17 for every particle; with dt, also advances the density (above).
@@ -191,38 +260,55 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
     """
     ghosts_on = cfg.ghost_capacity > 0
     # targets: the N particles; neighbours: the N particles and, with ghosts, their G images
-    # (suffix _nb: arrays over the neighbour slots, gathered with pairs.j)
+    # (suffix _nb: arrays over the neighbour slots, gathered with pairs.j). Each pass is a
+    # function of one tile of targets (`over_tiles`), so that on the CPU its pair arrays stay
+    # in cache; the neighbours' arrays are whole.
     src = nbrs.ghost_src
     ext = ghosts.extend(state, tags, nbrs, params, cfg)[0] if ghosts_on else state
     pos, vel, rho = state
+    n = rho.shape[0]
     fluid = (tags.kind == FLUID) & tags.active
     solid = (tags.kind == BED) & tags.active
-    pairs = pair_geometry(pos, nbrs, params.length, cfg, ext.pos)
-    j = pairs.j
     m = params.mass
+    tiles = Tiles(nbrs.idx, pos_nb_count=ext.rho.shape[0], size=tile_size(cfg, n))
+
+    def geometry(t):
+        return pair_geometry_of(t["pos"], t["idx"], params.length, cfg, ext.pos)
+
     if cfg.bed_extrapolated:  # the bed's density, set from the fluid above it
         fluid_nb = fluid if not ghosts_on else jnp.concatenate(
             [fluid, jnp.zeros(src.shape, bool)])
-        rho = jnp.where(solid, extrapolated_bed_density(rho, ext.rho, fluid_nb, pairs, params,
-                                                        cfg), rho)
-        ext = ext._replace(rho=jnp.concatenate([rho, ext.rho[rho.shape[0]:]]))
+        rho_bed = tiles.map(lambda t: extrapolated_bed_density(
+            t["rho"], ext.rho, fluid_nb, geometry(t), params, cfg), pos=pos, rho=rho)
+        rho = jnp.where(solid, rho_bed, rho)
+        ext = ext._replace(rho=jnp.concatenate([rho, ext.rho[n:]]))
 
     # pass 1: velocity gradient -> continuity and SPS stress
     volume_nb = m / ext.rho
-    grad_u, du, dw = velocity_gradient(vel, volume_nb, pairs, ext.vel)
-    grad_c = None
-    if cfg.consistent:
-        corr = correction_matrix(volume_nb, pairs, fluid)
-        dudx, dudz = corrected(corr, grad_u[:, 0], grad_u[:, 1])
-        dwdx, dwdz = corrected(corr, grad_u[:, 2], grad_u[:, 3])
-        grad_u = jnp.stack([dudx, dudz, dwdx, dwdz], -1)
-        wgt = volume_nb[j] * pairs.f
-        grad_c = jnp.stack([pair_sum(wgt * pairs.rx), pair_sum(wgt * pairs.rz)], -1)
+
+    def pass1(t):
+        pairs = geometry(t)
+        grad_u = velocity_gradient(t["vel"], volume_nb, pairs, ext.vel)[0]
+        out = {"grad_u": grad_u}
+        if cfg.consistent:
+            corr = correction_matrix(volume_nb, pairs, t["fluid"])
+            dudx, dudz = corrected(corr, grad_u[:, 0], grad_u[:, 1])
+            dwdx, dwdz = corrected(corr, grad_u[:, 2], grad_u[:, 3])
+            out["grad_u"] = jnp.stack([dudx, dudz, dwdx, dwdz], -1)
+            wgt = volume_nb[pairs.j] * pairs.f
+            out["grad_c"] = jnp.stack([pair_sum(wgt * pairs.rx), pair_sum(wgt * pairs.rz)], -1)
+            out["corr"] = corr
+            if cfg.delta > 0:
+                out["diffusion"] = density_diffusion(t["rho"], ext.rho, volume_nb, pairs,
+                                                     params, cfg)
+        return out
+
+    one = tiles.map(pass1, pos=pos, vel=vel, rho=rho, fluid=fluid)
+    grad_u, grad_c, corr = one["grad_u"], one.get("grad_c"), one.get("corr")
     evolves = fluid if cfg.bed_extrapolated else fluid | solid  # (an extrapolated bed: set above)
     drho = jnp.where(evolves, -rho * (grad_u[:, 0] + grad_u[:, 3]), 0.0)
-    if cfg.consistent and cfg.delta > 0:
-        drho = drho + jnp.where(
-            fluid, density_diffusion(rho, ext.rho, volume_nb, pairs, params, cfg), 0.0)
+    if "diffusion" in one:
+        drho = drho + jnp.where(fluid, one["diffusion"], 0.0)
     rho_nb = ext.rho
     if dt is not None:
         rho = rho + dt * drho  # drho is zero where the density does not evolve
@@ -254,27 +340,47 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
         p_r2, p_r2_nb = jnp.zeros_like(p), jnp.zeros_like(p_nb)
     else:
         p_r2, p_r2_nb = p * inv_rho * inv_rho, p_nb * inv_rho_nb * inv_rho_nb
-    sxx = tau[:, 0] * inv_rho - p_r2
-    sxz = tau[:, 1] * inv_rho
-    szz = tau[:, 2] * inv_rho - p_r2
+    s_t = jnp.stack([tau[:, 0] * inv_rho - p_r2, tau[:, 1] * inv_rho,
+                     tau[:, 2] * inv_rho - p_r2], -1)
     sxx_nb = tau_nb[:, 0] * inv_rho_nb - p_r2_nb
     sxz_nb = tau_nb[:, 1] * inv_rho_nb
     szz_nb = tau_nb[:, 2] * inv_rho_nb - p_r2_nb
-    cxx, cxz, czz = sxx + sxx_nb[j], sxz + sxz_nb[j], szz + szz_nb[j]
-    vc = viscosity.laminar_pair_coefficient(
-        rho, rho_nb[j], pairs.r2, nu=params.nu, eta2=cfg.eta2_factor * cfg.h**2
-    )
-    mf = m * pairs.f
-    # u_ab = u_a - u_b = -du
-    ax = pair_sum(mf * (cxx * pairs.rx + cxz * pairs.rz - vc * du))
-    az = pair_sum(mf * (cxz * pairs.rx + czz * pairs.rz - vc * dw))
-    acc = jnp.stack([ax, az], -1) + params.gravity
-    acc_p = None
+    volume_new_nb = m / rho_nb  # (after the density update)
+
+    def pass2(t):
+        pairs = geometry(t)
+        j, sv = pairs.j, t["s"]
+        du = ext.vel[:, 0][j] - t["vel"][:, 0]  # u_b - u_a; u_ab = -du
+        dw = ext.vel[:, 1][j] - t["vel"][:, 1]
+        cxx, cxz, czz = sv[:, 0] + sxx_nb[j], sv[:, 1] + sxz_nb[j], sv[:, 2] + szz_nb[j]
+        vc = viscosity.laminar_pair_coefficient(
+            t["rho"], rho_nb[j], pairs.r2, nu=params.nu, eta2=cfg.eta2_factor * cfg.h**2
+        )
+        mf = m * pairs.f
+        out = {"acc": jnp.stack([pair_sum(mf * (cxx * pairs.rx + cxz * pairs.rz - vc * du)),
+                                 pair_sum(mf * (cxz * pairs.rx + czz * pairs.rz - vc * dw))], -1)}
+        if cfg.consistent:
+            wp = volume_new_nb[j] * (p_nb[j] - t["p"]) * pairs.f
+            gpx, gpz = corrected(t["corr"], pair_sum(wp * pairs.rx), pair_sum(wp * pairs.rz))
+            out["pressure"] = -jnp.stack([gpx, gpz], -1) * t["inv_rho"][:, None]
+        if split:
+            if not cfg.consistent:
+                c_p = t["p_r2"] + p_r2_nb[j]
+                out["pressure"] = jnp.stack([-pair_sum(mf * c_p * pairs.rx),
+                                             -pair_sum(mf * c_p * pairs.rz)], -1)
+                cxx = sv[:, 0] + t["p_r2"] + (tau_nb[:, 0] * inv_rho_nb)[j]
+                czz = sv[:, 2] + t["p_r2"] + (tau_nb[:, 2] * inv_rho_nb)[j]
+            out["sps"] = jnp.stack([pair_sum(mf * (cxx * pairs.rx + cxz * pairs.rz)),
+                                    pair_sum(mf * (cxz * pairs.rx + czz * pairs.rz))], -1)
+            out["laminar"] = jnp.stack([pair_sum(-mf * vc * du), pair_sum(-mf * vc * dw)], -1)
+        return out
+
+    extra = {"corr": corr} if cfg.consistent else {}
+    two = tiles.map(pass2, pos=pos, vel=vel, rho=rho, s=s_t, p=p, inv_rho=inv_rho, p_r2=p_r2,
+                    **extra)
+    acc = two["acc"] + params.gravity
     if cfg.consistent:
-        wp = (m / rho_nb)[j] * (p_nb[j] - p) * pairs.f
-        gpx, gpz = corrected(corr, pair_sum(wp * pairs.rx), pair_sum(wp * pairs.rz))
-        acc_p = -jnp.stack([gpx, gpz], -1) * inv_rho[:, None]
-        acc = acc + acc_p
+        acc = acc + two["pressure"]
 
     if cfg.drag:
         drag = roughness.drag_acceleration(
@@ -287,21 +393,8 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
     out = Rates(drho=drho, acc=acc, nu_t=nu_t, grad_u=grad_u, tau=tau, drag=drag, grad_c=grad_c)
     if not split:
         return rho, out
-    if acc_p is None:
-        c_p = p_r2 + p_r2_nb[j]
-        acc_p = jnp.stack([-pair_sum(mf * c_p * pairs.rx), -pair_sum(mf * c_p * pairs.rz)], -1)
-        s_xx, s_zz = tau[:, 0] * inv_rho, tau[:, 2] * inv_rho
-        c_xx = s_xx + (tau_nb[:, 0] * inv_rho_nb)[j]
-        c_zz = s_zz + (tau_nb[:, 2] * inv_rho_nb)[j]
-    else:
-        c_xx, c_zz = cxx, czz
-    terms = {
-        "pressure": acc_p,
-        "sps": jnp.stack([pair_sum(mf * (c_xx * pairs.rx + cxz * pairs.rz)),
-                          pair_sum(mf * (cxz * pairs.rx + c_zz * pairs.rz))], -1),
-        "laminar": jnp.stack([pair_sum(-mf * vc * du), pair_sum(-mf * vc * dw)], -1),
-        "drag": drag,
-    }
+    terms = {"pressure": two["pressure"], "sps": two["sps"], "laminar": two["laminar"],
+             "drag": drag}
     terms = {k: jnp.where(fluid[:, None], v, 0.0) for k, v in terms.items()}
     return rho, out, terms
 
