@@ -22,4 +22,4 @@ print("missing (jaxsph runs without tqdm: plain progress lines):", missing or "n
 import jaxsph  # noqa: F401  (importable from this checkout)
 PY
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
-timeout 480 python benchmarks/gpu_bench.py --dp 0.002
+timeout 480 python benchmarks/gpu_bench.py

@@ -62,6 +62,7 @@ from calibration.models import (
     unpad,
 )
 from jaxsph import FLUID, grow, init_carry, make_chunk, status
+from jaxsph.batch import over_members
 from jaxsph.batch import stack
 from jaxsph.columns import ColumnConfig
 from jaxsph.runner import ChannelSpec, build_scenes
@@ -182,7 +183,7 @@ def _rollout_program(cfg, n_chunks: int, observer: RowObserver, batched: bool, g
 
     f = jax.value_and_grad(value, has_aux=True) if grad else value
     if batched:
-        f = jax.vmap(f, in_axes=(0, 0, 0, 0, 0, None))
+        f = over_members(f, in_axes=(0, 0, 0, 0, 0, None))
     return jax.jit(f)
 
 

@@ -11,10 +11,12 @@ capacity and the neighbour grid are taken as the largest any member needs.
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from jaxsph.state import Config, Params, State, Tags
 
@@ -43,6 +45,42 @@ class Batch:
         """(state, tags, params) of member i."""
         take = lambda tree: jax.tree.map(lambda a: a[i], tree)  # noqa: E731
         return take(self.state), take(self.tags), take(self.params)
+
+
+def member_mapping() -> str:
+    """How a batch's members are mapped: "vmap" (one vectorised program over all members) on
+    accelerators, "map" (`lax.map`, one member after the other inside the compiled program) on
+    the CPU, unless the environment variable JAXSPH_BATCH says "vmap" or "map". On the CPU the
+    vectorised batch is slower: its gathers and scatters carry a batch dimension, and its pair
+    arrays hold every member at once. Measured on 12 tests x 4 R_d x 3 members at 4 mm
+    (benchmarks/batch_throughput.py): one step of all 144 members 171 ms vectorised, 110 ms one
+    member at a time, and vectorised groups of 15 members twice the time of one at a time.
+    Results are the same either way."""
+    mode = os.environ.get("JAXSPH_BATCH", "")
+    if mode not in ("", "vmap", "map"):
+        raise ValueError(f"JAXSPH_BATCH={mode!r}; expected 'vmap' or 'map'")
+    return mode or ("map" if jax.default_backend() == "cpu" else "vmap")
+
+
+def over_members(fn, in_axes=0, mode: str | None = None):
+    """fn mapped over the leading member axis of its arguments, as `member_mapping` says (or
+    `mode`). in_axes: 0 or None per positional argument, as for jax.vmap (None: shared)."""
+    mode = mode or member_mapping()
+    if mode == "vmap":
+        return jax.vmap(fn, in_axes=in_axes)
+
+    def mapped(*args):
+        axes = in_axes if isinstance(in_axes, (tuple, list)) else (in_axes,) * len(args)
+        if any(ax not in (0, None) for ax in axes):
+            raise ValueError(f"in_axes must be 0 or None, got {in_axes}")
+
+        def one(xs):
+            it = iter(xs)
+            return fn(*[next(it) if ax == 0 else a for a, ax in zip(args, axes, strict=True)])
+
+        return lax.map(one, tuple(a for a, ax in zip(args, axes, strict=True) if ax == 0))
+
+    return mapped
 
 
 def common_config(cfgs) -> Config:

@@ -16,15 +16,14 @@ The ghosts live in `Config.ghost_capacity` fixed slots appended after the partic
 a neighbour list and a rate evaluation: the state never holds them. They are neighbours but have
 no neighbour list of their own (the list is [K, N]: its indices run over the N + G slots), so a
 rate evaluation costs only the extra pairs across the surface. Their sources are chosen at
-each neighbour rebuild as the highest fluid particles (`lax.top_k`), and their positions, velocities
-and densities follow the sources at every evaluation. If a fluid particle within the cutoff below
+each neighbour rebuild as the fluid particles within the cutoff below the surface, and their
+positions, velocities and densities follow the sources at every evaluation. If a fluid particle within the cutoff below
 the surface found no slot, the list sets status.GHOST_OVERFLOW and the host grows the slots.
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
-from jax import lax
 
 from jaxsph import neighbors, status
 from jaxsph.neighbors import NeighborList
@@ -52,20 +51,21 @@ def ghost_slots(nx: int, cfg: Config) -> int:
 
 
 def select(pos, tags: Tags, params: Params, cfg: Config):
-    """The ghost sources: indices [G] of the highest fluid particles, which of them lie within
-    the list cutoff below the surface (bool [G]), and the overflow flag."""
+    """The ghost sources: indices [G] of the fluid particles within the list cutoff below the
+    surface (in slot order, padded with other slots), which of them are in use (bool [G]), and
+    the overflow flag if more than G particles are within the band."""
     g = cfg.ghost_capacity
     n = pos.shape[0]
     if g >= n:
         raise ValueError(f"ghost_capacity = {g} must be smaller than the {n} particle slots")
     z_s = surface_elevation(params.depth, cfg.dp)
     fluid = (tags.kind == FLUID) & tags.active
-    z = lax.stop_gradient(jnp.where(fluid, pos[:, 1], -jnp.inf))
-    top, src = lax.top_k(z, g + 1)
-    band = z_s - cfg.cutoff
-    active = top[:g] > band
-    flag = jnp.where(top[g] > band, status.GHOST_OVERFLOW, 0).astype(jnp.int32)
-    return src[:g].astype(jnp.int32), active, flag
+    band = fluid & (pos[:, 1] > z_s - cfg.cutoff)
+    # the band's slots first: a stable partition by one packed sort (lax.top_k of the heights
+    # cost 1.1 ms at 10^4 particles and 5 ms at 4 x 10^4, this 0.4 and 2)
+    src = neighbors.stable_argsort(jnp.where(band, 0, 1), 2)[:g]
+    flag = jnp.where(jnp.sum(band) > g, status.GHOST_OVERFLOW, 0).astype(jnp.int32)
+    return src, band[src], flag
 
 
 def mirror_positions(pos_src, params: Params, cfg: Config):

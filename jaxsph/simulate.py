@@ -21,6 +21,7 @@ import jax
 import numpy as np
 
 from jaxsph import sharding, status
+from jaxsph.batch import over_members
 from jaxsph.integrate import Carry, Observer, init_carry, make_chunk
 from jaxsph.state import Config, Params, State, Tags
 
@@ -59,7 +60,7 @@ def compiled_chunk(cfg: Config, n_blocks: int, observer, batched: bool, boundary
     """The jitted (and, for a batch, vmapped) chunk; cached per static configuration."""
     fn = make_chunk(cfg, n_blocks, observer, boundary)
     if batched:
-        fn = jax.vmap(fn)
+        fn = over_members(fn)
     return jax.jit(fn, donate_argnums=())
 
 

@@ -45,7 +45,7 @@ def test_gradient_of_rollout_loss_matches_central_differences(dt):
 
 @pytest.mark.slow  # (48 s on a busy 2-core CPU, most of it compiling the reverse pass)
 def test_gradient_through_the_consistent_scheme_matches_central_differences():
-    """Scheme "consistent": the surface ghosts (chosen by top_k, positions mirrored about the
+    """Scheme "consistent": the surface ghosts (chosen by a sort, positions mirrored about the
     traced depth), the corrected gradients, density diffusion and the capped shifting all let
     the gradient with respect to R_d, S0 and H through."""
     scene = jaxsph.channel(**SMALL, velocity=lambda z: 0.3 * np.ones_like(z), dt=5e-5,
