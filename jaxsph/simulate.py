@@ -56,11 +56,13 @@ class Result(NamedTuple):
 
 
 @functools.lru_cache(maxsize=64)
-def compiled_chunk(cfg: Config, n_blocks: int, observer, batched: bool, boundary=None):
-    """The jitted (and, for a batch, vmapped) chunk; cached per static configuration."""
+def compiled_chunk(cfg: Config, n_blocks: int, observer, batched: bool, boundary=None,
+                   mode: str | None = None):
+    """The jitted (and, for a batch, mapped over its members: `batch.over_members`, with
+    `mode`) chunk; cached per static configuration."""
     fn = make_chunk(cfg, n_blocks, observer, boundary)
     if batched:
-        fn = over_members(fn)
+        fn = over_members(fn, mode=mode)
     return jax.jit(fn, donate_argnums=())
 
 
@@ -196,7 +198,10 @@ def simulate(
             break
         t_left = np.where(running, t_end - t_now, 0.0)
         carry = carry._replace(t_left=jax.numpy.asarray(t_left, carry.t_left.dtype))
-        fn = compiled_chunk(cfg, blocks_per_chunk, observer, batched, boundary)
+        # a batch sharded over several devices is vectorised, so that its member axis can be
+        # partitioned (a lax.map over members would run them one after the other)
+        fn = compiled_chunk(cfg, blocks_per_chunk, observer, batched, boundary,
+                            "vmap" if mesh is not None else None)
         new = fn(carry, params)
         flags = np.asarray(new.flags)
         cap = int(np.bitwise_or.reduce(flags.ravel() & status.CAPACITY)) if flags.size else 0
