@@ -88,7 +88,8 @@ def common_config(cfgs) -> Config:
     first = cfgs[0]
     for c in cfgs[1:]:
         diff = [f.name for f in dataclasses.fields(Config) if f.name not in _SIZE_FIELDS
-                and f.name not in ("cell_capacity", "max_neighbors", "ghost_capacity")
+                and f.name not in ("cell_capacity", "max_neighbors", "ghost_capacity",
+                                   "bed_slots")
                 and getattr(c, f.name) != getattr(first, f.name)]
         if diff:
             raise ValueError(f"scenes in one batch must share their static options; they differ in"
@@ -104,6 +105,7 @@ def common_config(cfgs) -> Config:
         cell_capacity=max(c.cell_capacity for c in cfgs),
         max_neighbors=max(c.max_neighbors for c in cfgs),
         ghost_capacity=max(c.ghost_capacity for c in cfgs),
+        bed_slots=max(c.bed_slots for c in cfgs),
     )
 
 

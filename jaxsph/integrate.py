@@ -106,8 +106,12 @@ def unstable_flags(state: State, tags: Tags, cfg: Config):
     return flags.astype(jnp.int32)
 
 
-def make_step(cfg: Config):
+def make_step(cfg: Config, bed_slots: int = 0):
     """Returns step(state, tags, nbrs, params, t_left, last) -> (state, dt, rates).
+
+    bed_slots: the bed particles are in the first bed_slots slots (the chunk's cell order with
+    the bed first), so that the extrapolated bed density is evaluated there only
+    (`physics.rates.compute_rates`); 0: anywhere.
 
     cfg.integrator == "predictor-corrector" (the spec's scheme; `last` is unused): one Monaghan
     (1989) step, two evaluations of the rates,
@@ -143,10 +147,10 @@ def make_step(cfg: Config):
 
     def predictor_corrector(state: State, tags: Tags, nbrs, params: Params, t_left, last=None):
         moving, evolving = masks(tags)
-        r0 = compute_rates(state, tags, nbrs, params, cfg)
+        r0 = compute_rates(state, tags, nbrs, params, cfg, bed_slots)
         dt = time_step(state, tags, r0, params, t_left)
         half = _advance(state, state, r0, moving, evolving, 0.5 * dt)
-        r1 = compute_rates(half, tags, nbrs, params, cfg)
+        r1 = compute_rates(half, tags, nbrs, params, cfg, bed_slots)
         mid = _advance(half, state, r1, moving, evolving, 0.5 * dt)
         new = State(*(2.0 * m - s for m, s in zip(mid, state, strict=True)))
         return shift(_wrap(new, params, cfg), r1, moving, dt, params, cfg), dt, r1
@@ -157,7 +161,7 @@ def make_step(cfg: Config):
         vel = jnp.where(moving[:, None], state.vel + 0.5 * dt * last.acc, state.vel)
         pos = jnp.where(moving[:, None], state.pos + dt * vel, state.pos)
         drift = _wrap(State(pos, vel, state.rho), params, cfg)
-        rho, r1 = drift_rates(drift, tags, nbrs, params, cfg, dt)
+        rho, r1 = drift_rates(drift, tags, nbrs, params, cfg, dt, bed_slots)
         vel = jnp.where(moving[:, None], vel + 0.5 * dt * r1.acc, vel)
         return shift(drift._replace(vel=vel, rho=rho), r1, moving, dt, params, cfg), dt, r1
 
@@ -196,7 +200,6 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
 
     Not jitted here, so that callers can vmap it first; see `simulate.compiled_chunk`.
     """
-    step = make_step(cfg)
     m = cfg.rebuild_every
     subs = cfg.shepard_every // m
 
@@ -204,6 +207,8 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
     if leapfrog and boundary is not None:
         raise ValueError(LEAPFROG_OPEN_ENDS)
     reorder = cfg.reorder and boundary is None
+    bed_first = reorder and cfg.bed_slots > 0 and cfg.bed_extrapolated
+    step = make_step(cfg, bed_slots=cfg.bed_slots if bed_first else 0)
 
     def one_step(nbrs, params):
         def body(cl, _):
@@ -242,7 +247,8 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
     def sub_block(cl, sub_index, params):
         c, last, perm = cl
         if reorder:  # cell order for this sub-block's list; perm[i]: the original slot of i
-            order = neighbors.cell_order(c.state.pos, c.tags.active, params.length, cfg)
+            bed = (c.tags.kind == BED) & c.tags.active if bed_first else None
+            order = neighbors.cell_order(c.state.pos, c.tags.active, params.length, cfg, bed)
             c, last = _permuted(c, order), _take(last, order)
             perm = perm[order]
         nbrs = ghosts.build(c.state.pos, c.tags, params, cfg)

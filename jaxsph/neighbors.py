@@ -137,10 +137,14 @@ def _n_keys(cfg: Config) -> int:
     return cfg.nx_cells * cfg.nz_cells * Z_QUANTA + 1
 
 
-def cell_order(pos, active, length, cfg: Config):
+def cell_order(pos, active, length, cfg: Config, first=None):
     """The permutation int32 [N] that sorts the particles by (grid column, height), inactive
-    slots last: particle order[i] goes to slot i (`Config.reorder`)."""
-    return stable_argsort(_sort_key(pos, active, length, cfg)[0], _n_keys(cfg))
+    slots last: particle order[i] goes to slot i (`Config.reorder`). With `first` (bool [N]),
+    those particles come before all others, each group in cell order."""
+    key = _sort_key(pos, active, length, cfg)[0]
+    if first is None:
+        return stable_argsort(key, _n_keys(cfg))
+    return stable_argsort(jnp.where(first, key, key + _n_keys(cfg)), 2 * _n_keys(cfg))
 
 
 def build(pos, active, length, cfg: Config, n_targets: int | None = None) -> NeighborList:

@@ -146,6 +146,7 @@ def channel(
             probe = Config(dp=dp, capacity=1, nx_cells=3, nz_cells=1, z_min=0.0, **cfg_kw)
             nx_max = int(round((length_max or length) / dp))
             cfg_kw = {**cfg_kw, "ghost_capacity": ghosts.ghost_slots(max(nx, nx_max), probe)}
+        cfg_kw.setdefault("bed_slots", len(bed))  # (Config.bed_slots; a batch takes the most)
     if cfg_kw.get("ghost_capacity"):
         surface = float(ghosts.surface_elevation(depth, dp))
     return _assemble(

@@ -205,6 +205,10 @@ class Config:
         CPU's cache; 0 is one tile of all; None (default) is one tile up to 12 288 particles
         and tiles of at most 8192 beyond on the CPU, one tile on other backends. Results do not
         depend on it beyond round-off.
+      bed_slots: with reorder and the extrapolated bed, the cell order puts the bed particles
+        first, and the bed's density is evaluated on the first bed_slots slots only (where the
+        bed has more particles, on all of them); 0: on all slots. `scenes.channel` sets it to
+        its bed's particle count. Results do not depend on it beyond round-off.
     """
 
     dp: float
@@ -238,6 +242,7 @@ class Config:
     bed_density: str = "default"
     reorder: bool = True
     tile: int | None = None
+    bed_slots: int = 0
 
     def __post_init__(self):
         check_turbulence_model(self.turbulence)

@@ -309,3 +309,22 @@ def test_rates_in_tiles_equal_the_rates_in_one_tile(small_channel, scheme):
               for c in (one, tiled))
     for k in t1:
         np.testing.assert_allclose(t2[k], t1[k], rtol=1e-12, atol=1e-9)
+
+
+def test_bed_density_on_the_bed_slots_alone_equals_it_on_every_slot(small_channel):
+    # Config.bed_slots: with the bed in the first slots (the chunk's cell order puts it there),
+    # the extrapolated bed density is evaluated there only; with the bed elsewhere, everywhere
+    sc = jaxsph.channel(**SMALL_CHANNEL, velocity=lambda z: 2.0 * z, jitter=0.2)
+    bed = np.asarray(sc.tags.kind) == jaxsph.BED
+    assert sc.cfg.bed_slots == bed.sum() == 120 and sc.cfg.bed_extrapolated
+    rates = jax.jit(compute_rates, static_argnums=(4, 5))
+    for order in (np.concatenate([np.flatnonzero(bed), np.flatnonzero(~bed)]),  # bed first
+                  np.arange(len(bed))):  # the scene's own order: fluid first
+        s = jax.tree.map(lambda a: a[order], sc.state)
+        t = jax.tree.map(lambda a: a[order], sc.tags)
+        nbrs = _build(s.pos, t, sc.params, sc.cfg)
+        full = rates(s, t, nbrs, sc.params, sc.cfg, 0)
+        head = rates(s, t, nbrs, sc.params, sc.cfg, sc.cfg.bed_slots)
+        for a, b in zip(full, head, strict=True):
+            if a is not None:
+                np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-9)

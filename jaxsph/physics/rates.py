@@ -98,12 +98,14 @@ def velocity_gradient(vel, volume, pairs: Pairs, vel_nb=None):
     return grad, du, dw
 
 
-def compute_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config):
-    """Evaluates Eqs. 16 and 17 for every particle (see `_rates`)."""
-    return _rates(state, tags, nbrs, params, cfg, None)[1]
+def compute_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config,
+                  bed_slots: int = 0):
+    """Evaluates Eqs. 16 and 17 for every particle (see `_rates`; bed_slots: `_bed_density`)."""
+    return _rates(state, tags, nbrs, params, cfg, None, bed_slots=bed_slots)[1]
 
 
-def drift_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config, dt):
+def drift_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config, dt,
+                bed_slots: int = 0):
     """One evaluation that also advances the density: rho' = rho + dt drho (fluid and bed), drho
     from this state's velocity gradient (pass 1), and the momentum equation evaluated with rho'
     (pass 2). Returns (rho', rates). This staggers density against velocity as the leapfrog
@@ -111,7 +113,7 @@ def drift_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cf
     acoustic (density-velocity) oscillation is integrated by the Stormer-Verlet scheme, which
     is stable, instead of by simultaneous explicit updates, which amplify it.
     """
-    return _rates(state, tags, nbrs, params, cfg, dt)
+    return _rates(state, tags, nbrs, params, cfg, dt, bed_slots=bed_slots)
 
 
 def correction_matrix(volume, pairs: Pairs, apply):
@@ -231,7 +233,7 @@ class Tiles:
 
 
 def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config, dt,
-           split: bool = False):
+           split: bool = False, bed_slots: int = 0):
     """Evaluates Eqs. 16 and 17 for every particle; with dt, also advances the density (above).
 
     Fluid particles get the full momentum equation; bed (dummy) particles get only the continuity
@@ -278,8 +280,22 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
     if cfg.bed_extrapolated:  # the bed's density, set from the fluid above it
         fluid_nb = fluid if not ghosts_on else jnp.concatenate(
             [fluid, jnp.zeros(src.shape, bool)])
-        rho_bed = tiles.map(lambda t: extrapolated_bed_density(
-            t["rho"], ext.rho, fluid_nb, geometry(t), params, cfg), pos=pos, rho=rho)
+        def bed_density(t):
+            return extrapolated_bed_density(t["rho"], ext.rho, fluid_nb, geometry(t), params, cfg)
+
+        def everywhere(rho):
+            return tiles.map(bed_density, pos=pos, rho=rho)
+
+        def in_head(rho):  # the bed occupies the first bed_slots slots: evaluate there only
+            head = Tiles(nbrs.idx[:, :bed_slots], pos_nb_count=ext.rho.shape[0],
+                         size=tile_size(cfg, bed_slots))
+            return rho.at[:bed_slots].set(head.map(bed_density, pos=pos[:bed_slots],
+                                                   rho=rho[:bed_slots]))
+
+        if 0 < bed_slots < n:
+            rho_bed = lax.cond(jnp.any(solid[bed_slots:]), everywhere, in_head, rho)
+        else:
+            rho_bed = everywhere(rho)
         rho = jnp.where(solid, rho_bed, rho)
         ext = ext._replace(rho=jnp.concatenate([rho, ext.rho[n:]]))
 
