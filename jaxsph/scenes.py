@@ -142,11 +142,12 @@ def channel(
     surface = depth
     cfg_kw = {**cfg_kw, "scheme": scheme}
     if scheme == "consistent" and cfg_kw.get("periodic", True):
+        nx_max = max(nx, int(round((length_max or length) / dp)))
         if "ghost_capacity" not in cfg_kw:
             probe = Config(dp=dp, capacity=1, nx_cells=3, nz_cells=1, z_min=0.0, **cfg_kw)
-            nx_max = int(round((length_max or length) / dp))
-            cfg_kw = {**cfg_kw, "ghost_capacity": ghosts.ghost_slots(max(nx, nx_max), probe)}
-        cfg_kw.setdefault("bed_slots", len(bed))  # (Config.bed_slots; a batch takes the most)
+            cfg_kw = {**cfg_kw, "ghost_capacity": ghosts.ghost_slots(nx_max, probe)}
+        # Config.bed_slots, sized like the ghost slots by the longest scene of a batch
+        cfg_kw.setdefault("bed_slots", BED_ROWS * nx_max)
     if cfg_kw.get("ghost_capacity"):
         surface = float(ghosts.surface_elevation(depth, dp))
     return _assemble(
