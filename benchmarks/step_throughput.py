@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxsph
-from jaxsph import ghosts, status
+from jaxsph import ghosts, neighbors, status
 from jaxsph.integrate import init_carry
 from jaxsph.physics.rates import compute_rates, shepard_density
 from jaxsph.simulate import compiled_chunk, grow
@@ -125,6 +125,9 @@ def time_pieces(scene, cfg, repeats: int):
     rates = jax.jit(compute_rates, static_argnums=4)
     shepard = jax.jit(shepard_density, static_argnums=4)
     st, tags, params = scene.state, scene.tags, scene.params
+    if cfg.reorder:  # the slots in the cell order a chunk keeps them in
+        order = neighbors.cell_order(st.pos, tags.active, params.length, cfg)
+        st, tags = jax.tree.map(lambda a: a[order], st), jax.tree.map(lambda a: a[order], tags)
     nbrs = jax.block_until_ready(build(st.pos, tags, params, cfg))
     jax.block_until_ready(rates(st, tags, nbrs, params, cfg))
     calls = 10
@@ -217,7 +220,7 @@ def main(argv=None):
     t_build, t_rates, t_shepard, kmax = time_pieces(scene, scene.cfg, args.repeats)
     cfg = scene.cfg
     print(f"\npieces at N = {scene.n_particles} (median of {args.repeats} x 10 calls, jitted "
-          "alone):")
+          "alone, slots in cell order):")
     print(f"  neighbour build      : {1e3 * t_build:8.3f} ms  (largest count {kmax}, K = "
           f"{cfg.max_neighbors}, cell capacity {cfg.cell_capacity})")
     print(f"  compute_rates (once) : {1e3 * t_rates:8.3f} ms")
