@@ -15,8 +15,9 @@ padding waste (empty slots over all slots) is reported per bucket and in all. A 
 one compiled chunk (mode "map"), side by side (`jaxsph.batch.over_members`; `jaxsph.simulate`
 uses "map" on the CPU and "vmap" elsewhere). Measured once with vectorised groups of 15
 members inside a `lax.map` (`lax.map(batch_size=15)`): 37.5 ms a step of the first bucket
-against 18.5 one member at a time and 59 all vectorised; not kept. Compilation is excluded: each bucket is compiled and
-run once, then timed over `--chunks` chunks of 30 steps, median of `--repeats`.
+against 18.5 one member at a time and 59 all vectorised; not kept. Compilation is excluded:
+each bucket is compiled and run once, then timed over `--chunks` chunks of 30 steps, median of
+`--repeats`.
 """
 
 from __future__ import annotations
@@ -28,22 +29,19 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+import step_throughput as st
 
-from jaxsph import status
 from jaxsph.batch import over_members, stack
-from jaxsph.cases import flume_cases
+from jaxsph.cases import SPHERE_DIAMETER, flume_cases
 from jaxsph.integrate import init_carry, make_chunk
 from jaxsph.runner import ChannelSpec, build_scenes
-from jaxsph.simulate import grow
-
-SPHERE = 0.024  # m, d_s of the reference study's beds
 
 
 def member_scenes(specs, *, dp, rds, members, cfg_kw):
     """All members of the given tests: for each test, R_d and member, one scene."""
     out = []
     for spec in specs:
-        base = build_scenes([spec], dp=dp, sphere_diameter=SPHERE, init="column",
+        base = build_scenes([spec], dp=dp, sphere_diameter=SPHERE_DIAMETER, init="column",
                             turbulence="mixing-length", cfg_kw=cfg_kw, dtype=None,
                             length_over_h=2.0)[0]
         for rd in rds:
@@ -72,19 +70,8 @@ def compiled(cfg, mode, blocks):
 def time_bucket(batch, mode, chunks, repeats):
     init = jax.vmap(init_carry, in_axes=(0, 0, 0, None))
     carry0 = init(batch.state, batch.tags, batch.params, 1e6)
-    cfg = batch.cfg
-    while True:  # grow the capacities (or rebuild more often) until a chunk runs clean
-        fn = compiled(cfg, mode, 1)
-        t0 = time.perf_counter()
-        warm = jax.block_until_ready(fn(carry0, batch.params))
-        compile_s = time.perf_counter() - t0
-        flags = int(np.bitwise_or.reduce(np.asarray(warm.flags)))
-        if flags & status.CAPACITY:
-            cfg = grow(cfg, warm, flags)
-            continue
-        if flags:
-            raise RuntimeError(f"a member of the batch became unstable: {status.describe(flags)}")
-        break
+    fn, warm, cfg, compile_s = st.clean_warm_chunk(
+        batch.cfg, 1, carry0, batch.params, compile=lambda cfg: compiled(cfg, mode, 1))
     times = []
     for _ in range(repeats):
         carry = warm

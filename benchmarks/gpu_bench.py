@@ -15,11 +15,11 @@ from __future__ import annotations
 import argparse
 import time
 
+import batch_throughput as bt
 import jax
 import numpy as np
-
-import batch_throughput as bt
 import step_throughput as st
+
 from jaxsph.batch import stack
 from jaxsph.cases import flume_cases
 from jaxsph.runner import ChannelSpec
@@ -53,8 +53,9 @@ def workload(dp, rd_count, members, buckets, repeats, flow_time):
         total += per_step
         print(f"  bucket of {batch.size} members up to {batch.cfg.capacity} particles:"
               f" {1e3 * per_step:.2f} ms/step (compile {compile_s:.0f} s)", flush=True)
-    print(f"workload {len(scenes)} members at d_p = {dp} m: {len(scenes) / total:.1f} member-steps/s,"
-          f" {active_all / total:.3e} particle-steps/s, padding {1 - active_all / slots_all:.1%}")
+    print(f"workload {len(scenes)} members at d_p = {dp} m: {len(scenes) / total:.1f}"
+          f" member-steps/s, {active_all / total:.3e} particle-steps/s,"
+          f" padding {1 - active_all / slots_all:.1%}")
     # the time step of the first member's lattice start (C = 1: h / (c0 + u_max))
     cfg = scenes[0].cfg
     u_max = float(np.max(np.abs(np.asarray(scenes[0].state.vel))))

@@ -16,9 +16,9 @@ started from a uniform 0.5 m/s so that particles move and the lists change, in t
 scheme ("consistent", with surface ghosts) unless --scheme says otherwise. The particles start
 in a random order (--order shuffled, the default: after tens of seconds of a sheared flow the
 slots of neighbours are scattered) or in the lattice's row order (--order lattice); --reorder
-on / off times each size with and without `Config.reorder` (cell-ordered particles). The depth is fixed
-(H = 50 mm, 25 fluid rows over 3 bed rows) and the length L is chosen to hit each size, so every
-size has the same work per particle and the fitted exponent measures the scaling alone.
+on / off times each size with and without `Config.reorder` (cell-ordered particles). The depth
+is fixed (H = 50 mm, 25 fluid rows over 3 bed rows) and the length L is chosen to hit each size,
+so every size has the same work per particle and the fitted exponent measures the scaling alone.
 
 Compilation is excluded: each size is compiled once (`compiled_chunk`) and run once as a warm-up;
 then `--chunks` chunks are timed, `--repeats` times, and the median is reported.
@@ -73,22 +73,24 @@ def _ready(carry):
     return carry
 
 
-def clean_warm_chunk(cfg, blocks: int, carry0, params, before_attempt=None):
+def clean_warm_chunk(cfg, blocks: int, carry0, params, before_attempt=None, compile=None):
     """Compiles and runs one chunk from carry0, growing the capacities after an overflow (as
-    simulate() would) until a chunk runs clean; raises if the scene became unstable.
+    simulate() would) until a chunk runs clean; raises if the scene (or a member of a batch)
+    became unstable.
 
     Returns (fn, warm, cfg, seconds): the compiled chunk, its clean output, the configuration it
     needed, and the seconds of the last attempt (compile + first run). `before_attempt()` is
-    called before each attempt (e.g. to reset counters of what the tracing does).
+    called before each attempt (e.g. to reset counters of what the tracing does). `compile(cfg)`
+    gives the chunk to run (default: the single scene's `compiled_chunk`).
     """
     while True:
         if before_attempt is not None:
             before_attempt()
-        fn = compiled_chunk(cfg, blocks, None, False)
+        fn = compile(cfg) if compile else compiled_chunk(cfg, blocks, None, False)
         t0 = time.perf_counter()
         warm = _ready(fn(carry0, params))
         seconds = time.perf_counter() - t0
-        flags = int(warm.flags)
+        flags = int(np.bitwise_or.reduce(np.ravel(np.asarray(warm.flags))))  # a batch: any member
         if flags & status.CAPACITY:
             cfg = grow(cfg, warm, flags)
             continue

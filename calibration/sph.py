@@ -62,8 +62,7 @@ from calibration.models import (
     unpad,
 )
 from jaxsph import FLUID, grow, init_carry, make_chunk, status
-from jaxsph.batch import over_members
-from jaxsph.batch import stack
+from jaxsph.batch import over_members, stack
 from jaxsph.columns import ColumnConfig
 from jaxsph.runner import ChannelSpec, build_scenes
 

@@ -17,8 +17,9 @@ a neighbour list and a rate evaluation: the state never holds them. They are nei
 no neighbour list of their own (the list is [K, N]: its indices run over the N + G slots), so a
 rate evaluation costs only the extra pairs across the surface. Their sources are chosen at
 each neighbour rebuild as the fluid particles within the cutoff below the surface, and their
-positions, velocities and densities follow the sources at every evaluation. If a fluid particle within the cutoff below
-the surface found no slot, the list sets status.GHOST_OVERFLOW and the host grows the slots.
+positions, velocities and densities follow the sources at every evaluation. If a fluid particle
+within the cutoff below the surface found no slot, the list sets status.GHOST_OVERFLOW and the
+host grows the slots.
 """
 
 from __future__ import annotations

@@ -66,7 +66,6 @@ def cells_along_x(length, cfg: Config):
     return jnp.clip(n, 3, cfg.nx_cells)
 
 
-SEARCH = "scan_unrolled"
 Z_QUANTA = 8  # sort-key quanta per cell height: z is keyed to cutoff / 8
 
 

@@ -320,8 +320,7 @@ def test_bed_density_on_the_bed_slots_alone_equals_it_on_every_slot(small_channe
     rates = jax.jit(compute_rates, static_argnums=(4, 5))
     for order in (np.concatenate([np.flatnonzero(bed), np.flatnonzero(~bed)]),  # bed first
                   np.arange(len(bed))):  # the scene's own order: fluid first
-        s = jax.tree.map(lambda a: a[order], sc.state)
-        t = jax.tree.map(lambda a: a[order], sc.tags)
+        s, t = jax.tree.map(lambda a, o=order: a[o], (sc.state, sc.tags))
         nbrs = _build(s.pos, t, sc.params, sc.cfg)
         full = rates(s, t, nbrs, sc.params, sc.cfg, 0)
         head = rates(s, t, nbrs, sc.params, sc.cfg, sc.cfg.bed_slots)

@@ -208,7 +208,7 @@ class Tiles:
     """
 
     def __init__(self, idx, pos_nb_count: int, size: int):
-        self.idx, self.fill, self.n = idx, pos_nb_count, idx.shape[1]
+        self.idx, self.n = idx, idx.shape[1]
         self.size = size if 0 < size < self.n else 0
         if self.size:
             self.count = -(-self.n // self.size)
