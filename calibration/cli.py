@@ -3,30 +3,35 @@
     jaxsph calibrate                                   # all twelve tests, lattice column, sweep
     jaxsph calibrate --tests S004H40,S002H80 --model continuum --method gradient
     jaxsph calibrate --profile piv.csv --depth 0.05 --slope 0.004 --sphere-diameter 0.024
+    jaxsph calibrate --model sph --dp 0.004            # the 2D particle solver (hours on a CPU)
+    jaxsph calibrate --model sph --resume calibration_out   # continue an interrupted one
 
 Writes DIR/calibration.csv (one row per test or profile), DIR/fit.json (the power laws and the
 validation tests' comparison), DIR/calibrated.json ({test_id: R_d in m}),
 DIR/reference_<id>.csv (the reference profiles used; a reconstruction says so in its header),
-the figures (PNG), and prints a table.
+the figures (PNG), and prints a table. With --model sph (calibration/multifidelity.py) the CSV
+adds R_d_lo, R_d_hi (the ensemble's interval), R_d_run, U_spread, members, sim_time and stages;
+DIR/profiles_2d.csv holds the 2D row profiles (u, du/dz, shear stress), DIR/column_vs_2d.png the
+column's R_d beside the 2D R_d, and DIR/2d/ the checkpoints of the 2D stages.
 Exit codes: 0 success, 2 bad input (a message, no traceback).
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import sys
 import time
+
+import numpy as np
 
 EXIT_OK, EXIT_BAD_INPUT = 0, 2
 DEFAULT_MODEL = "lattice"
 COLUMNS = ("test_id", "role", "R_d", "R_d/H", "U_model", "U_data", "mae_u", "mae_u_lower",
            "mae_u_middle", "mae_u_upper", "mae_dudz", "bulk_error", "model", "method", "loss",
            "seconds", "reference", "depth", "slope", "u_star", "converged", "note")
-# The CPU default of the 2D level: a coarse, short objective (see calibration/sph.py).
-SPH_DEFAULTS = dict(spinup=0.05, average=0.02, bucket=6)
-SPH_DESCENT = dict(steps=12, learning_rate=0.4)  # each 2D iteration is a spin-up and a rollout
 
 
 class BadInput(ValueError):
@@ -103,19 +108,16 @@ def build_profiles(args):
 
 
 def build_model(level: str, args, profiles):
+    """The column model of a column level (the 2D level is `_calibrate_2d`)."""
     from calibration.models import ColumnModel
-    from calibration.sph import SphModel
     from jaxsph.columns import ColumnConfig
 
-    dp = args.dp if args.dp is not None else (0.004 if level == "sph" else 0.002)
+    dp = args.dp if args.dp is not None else 0.002
     if not dp > 0:
         raise BadInput(f"--dp {dp} must be a positive spacing in m (e.g. 0.002)")
-    if level == "sph":
-        model = SphModel(dp=dp, turbulence=args.turbulence, **SPH_DEFAULTS)
-    else:
-        depth_max = max([0.1] + [p.depth for p in profiles])
-        model = ColumnModel(ColumnConfig(model=level, dp=dp, turbulence=args.turbulence,
-                                         max_depth=depth_max))
+    depth_max = max([0.1] + [p.depth for p in profiles])
+    model = ColumnModel(ColumnConfig(model=level, dp=dp, turbulence=args.turbulence,
+                                     max_depth=depth_max))
     try:
         model.check(profiles)
     except ValueError as e:
@@ -124,8 +126,9 @@ def build_model(level: str, args, profiles):
 
 
 def write_csv(results, path):
+    extra = [k for r in results for k in r.extra if k not in COLUMNS]
     with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=COLUMNS)
+        w = csv.DictWriter(f, fieldnames=list(COLUMNS) + list(dict.fromkeys(extra)))
         w.writeheader()
         for r in results:
             w.writerow(r.row())
@@ -176,6 +179,26 @@ def _calibrate(args) -> int:
 
     profiles = build_profiles(args)
     level, notes = resolve_model(args, depth=min(p.depth for p in profiles))
+    method = getattr(args, "method", None) or ("multifidelity" if level == "sph" else "sweep")
+    args.method = method
+    if level == "sph" and method == "gradient":
+        from calibration.sph import RELIABLE_ROLLOUT_STEPS
+
+        raise BadInput(
+            "--model sph --method gradient would descend along the gradient through the 2D runs,"
+            f" but gradients through the particle solver are verified only up to"
+            f" {RELIABLE_ROLLOUT_STEPS} steps (about 2 s of flow at d_p = 4 mm;"
+            " benchmarks/gradient_horizon.py), far short of the tens of seconds a steady 2D flow"
+            " needs. Use --method multifidelity (the default with --model sph: the column's exact"
+            " gradient corrected by a few 2D runs) or --method sweep")
+    if level == "sph":
+        return _calibrate_2d(args, profiles, notes)
+    if method == "multifidelity":
+        raise BadInput("--method multifidelity corrects the lattice column with 2D particle runs;"
+                       " use it with --model sph (the column levels take sweep or gradient)")
+    if getattr(args, "resume", None):
+        raise BadInput("--resume continues a 2D calibration (--model sph); the column levels"
+                       " finish in seconds, so just run them again")
     model = build_model(level, args, profiles)
     out = args.out or "calibration_out"
     try:
@@ -190,19 +213,16 @@ def _calibrate(args) -> int:
                    " measured bulk velocity U (Eq. 21, kappa = 0.41, B_r = 8.5), NOT"
                    " measurements")
     _say(args, f"calibrating {len(profiles)} profile(s): model {level}, method {args.method},"
-               f" loss {args.loss}, d_p = {getattr(model, 'dp', None) or model.cfg.dp} m")
+               f" loss {args.loss}, d_p = {model.cfg.dp} m")
     t0 = time.perf_counter()
-    kw = {}
-    if level == "sph":
-        kw = {} if args.method == "sweep" else dict(SPH_DESCENT)
-    results = fit.calibrate(model, profiles, method=args.method, loss=args.loss, **kw)
+    results = fit.calibrate(model, profiles, method=args.method, loss=args.loss)
     wall = time.perf_counter() - t0
     for p in profiles:
         data.write_profile_csv(p, os.path.join(out, f"reference_{p.test_id}.csv"))
     write_csv(results, os.path.join(out, "calibration.csv"))
     study = analysis.fit_study(results)
     study["settings"] = {"model": level, "method": args.method, "loss": args.loss,
-                         "dp": getattr(model, "dp", None) or model.cfg.dp,
+                         "dp": model.cfg.dp,
                          "turbulence": args.turbulence, "sphere_diameter": args.sphere_diameter,
                          "wall_seconds": wall,
                          "references": sorted({p.reference for p in profiles})}
@@ -213,7 +233,7 @@ def _calibrate(args) -> int:
     figs = plots.study_figures(results, study, out)
     _say(args, table(results))
     for r in results:
-        if "fell back" in r.note or not r.ok or r.model == "sph":
+        if "fell back" in r.note or not r.ok:
             _say(args, f"{r.profile.test_id}: {r.note}")
     law = study.get("depth_law")
     if law:
@@ -227,3 +247,120 @@ def _calibrate(args) -> int:
     _say(args, f"wrote {os.path.join(out, 'calibration.csv')}, {os.path.join(out, 'fit.json')},"
                f" {len(figs)} figures  ({wall:.1f} s)")
     return EXIT_OK
+
+
+def _settings_2d(args):
+    from calibration.ensemble import EnsembleSettings
+
+    dp = args.dp if args.dp is not None else 0.004
+    s = EnsembleSettings(dp=dp, duration=args.time, window=args.window, members=args.members,
+                         length_over_h=args.length, turbulence=args.turbulence)
+    try:
+        s.check()
+    except ValueError as e:
+        raise BadInput(f"{e} (--dp, --time, --window, --members, --length)") from None
+    if args.max_stages < 1:
+        raise BadInput(f"--max-stages {args.max_stages}: need at least one 2D stage")
+    return s
+
+
+def _calibrate_2d(args, profiles, notes) -> int:
+    """`--model sph`: the multi-fidelity search (or the plain 2D sweep) of calibration/
+    multifidelity.py, with checkpoints under OUT/2d and --resume OUT."""
+    from calibration import analysis, data, fit, multifidelity, plots
+
+    settings = _settings_2d(args)
+    column = multifidelity.low_fidelity(settings, profiles)
+    try:
+        column.check(profiles)
+        for p in profiles:
+            rows = int(round(p.depth / settings.dp))
+            if rows < 10:
+                raise ValueError(f"d_p = {settings.dp} m gives {rows} particles over H ="
+                                 f" {p.depth} m; use --dp <= {p.depth / 10:.4g}")
+    except ValueError as e:
+        raise BadInput(str(e)) from None
+    if len({p.sphere_diameter for p in profiles}) > 1:
+        raise BadInput("the profiles of one 2D calibration must share the sphere diameter")
+    out = args.resume or args.out or "calibration_out"
+    workdir = os.path.join(out, "2d")
+    if args.resume:
+        if not os.path.isdir(workdir):
+            raise BadInput(f"--resume {args.resume}: no interrupted 2D calibration there (no"
+                           f" {workdir}); pass the --out folder of the earlier run")
+    elif os.path.isdir(workdir) and any(f.endswith(".h5") for _, _, fs in os.walk(workdir)
+                                        for f in fs):
+        raise BadInput(f"{workdir} holds the runs of an earlier 2D calibration; continue it with"
+                       f" --resume {out}, or choose another --out")
+    try:
+        os.makedirs(workdir, exist_ok=True)
+    except OSError as e:
+        raise BadInput(f"cannot create the output folder {out!r}: {e}") from None
+    for n in notes:
+        _say(args, n)
+    _say(args, f"calibrating {len(profiles)} profile(s) with the 2D particle solver: method"
+               f" {args.method}, loss {args.loss}, d_p = {settings.dp} m, {settings.members}"
+               f" members, {settings.duration:g} s runs averaged over the last"
+               f" {settings.window:g} s, L = {settings.length_over_h:g} H")
+    log = None if args.quiet else (lambda *m: print(*m, flush=True))
+    t0, c0 = time.perf_counter(), time.process_time()
+    col = fit.sweep(column, profiles, loss=args.loss)
+    rd0 = [c.rd for c in col]
+    try:
+        if args.method == "sweep":
+            results = multifidelity.sweep2d(profiles, settings, loss=args.loss, workdir=workdir,
+                                            log=log, rd0=rd0)
+        else:
+            results = multifidelity.search(profiles, settings, loss=args.loss,
+                                           max_stages=args.max_stages, workdir=workdir,
+                                           log=log, rd0=rd0)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; continue with the same options and --resume {out}",
+              file=sys.stderr)
+        return 1
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    for p in profiles:
+        data.write_profile_csv(p, os.path.join(out, f"reference_{p.test_id}.csv"))
+    write_csv(results, os.path.join(out, "calibration.csv"))
+    write_profiles_2d(results, os.path.join(out, "profiles_2d.csv"))
+    study = analysis.fit_study(results)
+    study["column_vs_2d"] = [
+        {"test_id": r.profile.test_id, "R_d_column": c.rd, "R_d_2d": r.rd,
+         "R_d_lo": r.extra["R_d_lo"], "R_d_hi": r.extra["R_d_hi"],
+         "ratio": r.rd / c.rd, "mae_u_column": c.metrics["mae_u"],
+         "mae_u_2d": r.metrics["mae_u"]} for r, c in zip(results, col, strict=True)]
+    study["settings"] = {"model": "sph", "method": args.method, "loss": args.loss,
+                         **dataclasses.asdict(settings), "max_stages": args.max_stages,
+                         "sphere_diameter": args.sphere_diameter, "wall_seconds": wall,
+                         "cpu_seconds": cpu, "stages_mean": float(np.mean(
+                             [r.extra["stages"] for r in results])),
+                         "references": sorted({p.reference for p in profiles})}
+    with open(os.path.join(out, "fit.json"), "w") as f:
+        json.dump(_json_safe(study), f, indent=2)
+    with open(os.path.join(out, "calibrated.json"), "w") as f:
+        json.dump({r.profile.test_id: r.rd for r in results}, f, indent=2)
+    figs = plots.study_figures(results, study, out)
+    figs.append(plots.column_vs_2d(results, col, os.path.join(out, "column_vs_2d.png")))
+    _say(args, table(results))
+    for r in results:
+        _say(args, f"{r.profile.test_id}: R_d = {1e3 * r.rd:.3f} mm (members"
+                   f" {1e3 * r.extra['R_d_lo']:.3f} .. {1e3 * r.extra['R_d_hi']:.3f}), U ="
+                   f" {r.metrics['U_model']:.4f} +- {r.extra['U_spread']:.4f} m/s; {r.note}")
+    _say(args, "column against 2D R_d [mm]: " + ", ".join(
+        f"{v['test_id']} {1e3 * v['R_d_column']:.2f} / {1e3 * v['R_d_2d']:.2f}"
+        for v in study["column_vs_2d"]))
+    _say(args, f"wrote {os.path.join(out, 'calibration.csv')}, {os.path.join(out, 'fit.json')},"
+               f" {len(figs)} figures  (wall {wall:.0f} s, CPU {cpu:.0f} s)")
+    return EXIT_OK
+
+
+def write_profiles_2d(results, path):
+    """The 2D runs' row profiles at each answer: test_id, z, u, du/dz, tau_xz / rho."""
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["test_id", "z", "u", "dudz", "tau_xz"])
+        for r in results:
+            p = r.profile_2d or {}
+            for row in zip(*(p.get(k, []) for k in ("z", "u", "dudz", "tau")), strict=True):
+                w.writerow([r.profile.test_id, *(f"{v:.6g}" for v in row)])
+    return path

@@ -51,6 +51,9 @@ class Calibration:
       ok: the model converged / stayed stable at the calibrated R_d.
       note: how the value was refined, or why a fallback was taken.
       history: the sweep's (stage, rd, objective) or the descent's path (rd, objective, grad).
+      extra: further columns of calibration.csv (the 2D search's R_d_lo, R_d_hi, U_spread,
+        members, sim_time, stages).
+      profile_2d: the 2D runs' row profile at the answer (z, u, du/dz, tau_xz / rho), if any.
     """
 
     profile: object
@@ -64,6 +67,8 @@ class Calibration:
     ok: bool = True
     note: str = ""
     history: dict = dataclasses.field(default_factory=dict)
+    extra: dict = dataclasses.field(default_factory=dict)
+    profile_2d: dict | None = None
 
     @property
     def rd_over_h(self) -> float:
@@ -80,7 +85,7 @@ class Calibration:
             "bulk_error": m["bulk_error"], "model": self.model, "method": self.method,
             "loss": self.loss, "seconds": self.seconds,
             "reference": p.reference, "depth": p.depth, "slope": p.slope, "u_star": p.u_star,
-            "converged": self.ok, "note": self.note,
+            "converged": self.ok, "note": self.note, **self.extra,
         }
 
 

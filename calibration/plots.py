@@ -82,6 +82,13 @@ def rd_over_h_vs_depth(results, study, path):
                     color="k", mfc="k" if fill else "none",
                     label={"C": "calibration tests (C)", "V": "validation tests (V)",
                            "-": "other profiles"}[role])
+            lo = np.array([r.extra.get("R_d_lo", np.nan) for r in sel], float)
+            hi = np.array([r.extra.get("R_d_hi", np.nan) for r in sel], float)
+            if np.isfinite(lo).any():  # the 2D ensemble's interval of R_d
+                h = np.array([r.profile.depth for r in sel])
+                y = np.array([r.rd_over_h for r in sel])
+                ax.errorbar(h, y, yerr=[np.clip(y - lo / h, 0, None), np.clip(hi / h - y, 0, None)],
+                            fmt="none", ecolor="k", elinewidth=0.8, capsize=2)
     law = study.get("depth_law")
     if law:
         x = np.linspace(min(r.profile.depth for r in results),
@@ -131,6 +138,8 @@ def sweep_curves(results, path):
         if "rd" not in h:
             continue
         x, y = np.asarray(h["rd"]), np.asarray(h["objective"])
+        if not y.size:
+            continue
         color = f"C{k % 10}"
         if r.method == "sweep":
             order = np.argsort(x)
@@ -146,6 +155,29 @@ def sweep_curves(results, path):
     ax.set_ylabel("velocity MAE [m/s]" if loss == "mae" else "|U_model - U_data| [m/s]")
     ax.legend(fontsize=6.5, ncol=2)
     ax.set_title(_title(results) + ("  (stars: calibrated)"), fontsize=9)
+    return _save(fig, path)
+
+
+def column_vs_2d(results, column_results, path):
+    """The 2D R_d (with the ensemble's interval) against the lattice column's R_d per test."""
+    fig, ax = plt.subplots(figsize=(5, 4.2))
+    c = np.array([r.rd for r in column_results]) * 1e3
+    d = np.array([r.rd for r in results]) * 1e3
+    lo = np.array([r.extra.get("R_d_lo", np.nan) for r in results], float) * 1e3
+    hi = np.array([r.extra.get("R_d_hi", np.nan) for r in results], float) * 1e3
+    ax.errorbar(c, d, yerr=[np.clip(d - lo, 0, None), np.clip(hi - d, 0, None)], fmt="ko",
+                ms=4, capsize=2, elinewidth=0.8)
+    for x, y, r in zip(c, d, results, strict=True):
+        ax.annotate(r.profile.test_id, (x, y), fontsize=6, xytext=(3, 3),
+                    textcoords="offset points")
+    top = 1.1 * max(np.nanmax(c), np.nanmax(d))
+    ax.plot([0, top], [0, top], "0.6", lw=0.8, label="2D = column")
+    ax.set_xlim(0, top)
+    ax.set_ylim(0, top)
+    ax.set_xlabel("R_d of the mirrored lattice column [mm]")
+    ax.set_ylabel("R_d of the 2D particle solver [mm]")
+    ax.legend(fontsize=8)
+    ax.set_title(_title(results), fontsize=9)
     return _save(fig, path)
 
 

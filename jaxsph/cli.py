@@ -102,11 +102,29 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--tolerance", type=float, default=0.05,
                    help="--fidelity auto: largest acceptable relative error of the depth-mean"
                         " velocity against the finest 2D result (default 0.05)")
-    c.add_argument("--method", default="sweep", choices=["sweep", "gradient"],
-                   help="vectorised sweep with refinement, or gradient descent (default sweep)")
+    c.add_argument("--method", default=None, choices=["sweep", "gradient", "multifidelity"],
+                   help="vectorised sweep with refinement, gradient descent, or (--model sph)"
+                        " the multi-fidelity search that corrects the lattice column with a few"
+                        " 2D stages (default: sweep; multifidelity with --model sph)")
     c.add_argument("--loss", default="mae", choices=["mae", "bulk"],
                    help="velocity MAE against the profile, or the bulk-velocity error")
     _add_physics_options(c)
+    g = c.add_argument_group("2D runs (--model sph)")
+    g.add_argument("--time", type=float, default=30.0,
+                   help="simulated seconds of each 2D run from the column start (default 30:"
+                        " from the column start the 2D flow is within 0.03 %% of its 80 s value"
+                        " by 30 s; docs/results.md)")
+    g.add_argument("--window", type=float, default=5.0,
+                   help="the last WINDOW seconds of each run are averaged (default 5)")
+    g.add_argument("--members", type=int, default=3,
+                   help="realisations per R_d, differing by a tiny initial displacement"
+                        " (default 3)")
+    g.add_argument("--length", type=float, default=2.0,
+                   help="periodic channel length L / H of the 2D runs (default 2)")
+    g.add_argument("--max-stages", type=int, default=4,
+                   help="2D stages at most of the multi-fidelity search (default 4)")
+    g.add_argument("--resume", default=None, metavar="DIR",
+                   help="continue an interrupted 2D calibration from its output folder")
     c.add_argument("--out", default="calibration_out", help="output folder (default "
                                                             "calibration_out)")
     c.add_argument("--quiet", action="store_true")

@@ -1,0 +1,501 @@
+"""Ensembles of long 2D runs: the particle solver's steady flow at given R_d, with its spread.
+
+    settings = EnsembleSettings(dp=0.004, duration=30.0, window=5.0, members=3)
+    stage = run_ensemble(specs, settings, workdir="out/stage_1")   # specs: ChannelSpec list
+    stage.u_at(i, z)          # member-mean velocity of channel i at elevations z [m/s]
+    stage.bulk                # [channels, members] time-averaged U of each member [m/s]
+
+Every (channel, member) is one periodic channel of length `length_over_h` H started from the SPH
+lattice column's steady profile at its R_d (`init="column"`). The members of a channel differ
+only by a tiny random displacement of the fluid particles (`noise` d_p along each axis, seeded
+by the member's index), so the spread of their results measures how much of an answer depends
+on the particle arrangement rather than on R_d.
+
+**Buckets.** Channels of different depths have different particle counts, and a batch is
+padded to its largest member. The channels are sorted by size and cut into `buckets` groups of
+consecutive sizes, the cuts chosen to minimise the padded slots (an exact search over the cut
+points). Each bucket is one compiled batch of all its channels' members
+(`jaxsph.batch.over_members`: one member after the other on a CPU, vectorised on an
+accelerator); the padding waste is reported.
+
+**Run length (Choice).** The default 30 s, averaged over its last 5 s, rests on the long runs of
+the consistent scheme (docs/results.md, 2D consistency): from the column start every flume test
+relaxes exponentially from about 1 % above its final U with an e-folding time of 6 to 8 s; at
+30 s all twelve are within 0.03 % of their U at 40 to 80 s, and none drifted by more than 0.0001
+m/s between 25 and 80 s (the five tests run to 80 s at 4 mm). Each member's own drift over its
+last two windows is reported (`drift`) and a member whose drift exceeds the steady test's 2 % is
+flagged unsteady.
+
+**Checkpoints.** With a `workdir`, each bucket's carry and time series go to
+`workdir/bucket_<b>.h5` every `checkpoint_every` wall seconds and at its end; a rerun with the
+same inputs skips finished buckets and resumes an unfinished one from its checkpoint.
+
+**Failures.** A member that becomes unstable stops (its status bits say why, with the step and
+time) and is excluded from the ensemble means; the other members go on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph import FLUID, io, status
+from jaxsph.batch import stack
+from jaxsph.diagnostics import depth_mean_velocity
+from jaxsph.runner import ChannelSpec, initial_velocity
+from jaxsph.scenes import channel
+from jaxsph.simulate import simulate
+
+STEADY_TOL = 0.02  # the spec's steady test: successive window means within 2 %
+
+
+@dataclasses.dataclass(frozen=True)
+class RowObserver:
+    """dt-weighted time averages per particle row over the last `window` seconds of a run (an
+    `jaxsph.Observer`): u, z, du/dz and the SPS shear stress tau_xz / rho.
+
+    Bin k holds the fluid particles with z within half a row spacing of row k + 1 of the
+    channel's lattice (z = (k + 1) dz, dz = H / round(H / d_p)), so that each bin follows one
+    row and its mean elevation is measured rather than assumed.
+
+    Attributes:
+      n_bins: rows held (static): at least the deepest member's row count.
+      dp: the particle spacing d_p [m] (static).
+      window: average over the steps with at most this much simulated time left [s] (data, not
+        static; default: the whole run).
+    """
+
+    n_bins: int
+    dp: float
+    window: float = dataclasses.field(default=float("inf"), compare=False, hash=False)
+
+    def init(self, state, tags, params):
+        dt = state.rho.dtype
+        zb = jnp.zeros(self.n_bins, dt)
+        return {"window": jnp.asarray(min(self.window, 1e30), dt),
+                "w": zb, "wu": zb, "wz": zb, "wdudz": zb, "wtau": zb}
+
+    def update(self, acc, state, tags, params, rates, dt, t_left):
+        w = jnp.where(t_left <= acc["window"], dt, 0.0)
+        fluid = (tags.kind == FLUID) & tags.active
+        dz = params.depth / jnp.maximum(jnp.round(params.depth / self.dp), 1.0)
+        z = state.pos[:, 1]
+        b = jnp.floor(z / dz + 0.5).astype(jnp.int32) - 1
+        ok = fluid & (b >= 0) & (b < self.n_bins)
+        b = jnp.where(ok, b, self.n_bins)
+        wt = jnp.where(ok, w, 0.0)
+
+        def binned(v):
+            return jax.ops.segment_sum(wt * v, b, num_segments=self.n_bins + 1)[:-1]
+
+        new = dict(acc)
+        new["w"] = acc["w"] + binned(jnp.ones_like(z))
+        new["wu"] = acc["wu"] + binned(state.vel[:, 0])
+        new["wz"] = acc["wz"] + binned(z)
+        new["wdudz"] = acc["wdudz"] + binned(rates.grad_u[:, 1])
+        new["wtau"] = acc["wtau"] + binned(rates.tau[:, 1])
+        return new
+
+
+def rows_at(z_query, acc):
+    """The row-averaged profile of an accumulator interpolated at z_query [M], u(0) = 0 (jnp).
+
+    Empty rows (above the surface, or rows no particle visited) repeat the last full row, so
+    that the nodes stay ordered and the profile is constant above the top row. Also returns the
+    bulk velocity: the time-averaged mean u of the fluid particles in the rows.
+    """
+    w, wu, wz = acc["w"], acc["wu"], acc["wz"]
+    full = w > 0
+    safe = jnp.where(full, w, 1.0)
+    last = jax.lax.cummax(jnp.where(full, jnp.arange(w.shape[0]), 0), axis=0)
+    z_rows = jnp.where(full[last], (wz / safe)[last], 0.0)
+    u_rows = jnp.where(full[last], (wu / safe)[last], 0.0)
+    zero = jnp.zeros(1, wu.dtype)
+    u = jnp.interp(z_query, jnp.concatenate([zero, z_rows]), jnp.concatenate([zero, u_rows]))
+    bulk = jnp.sum(wu) / jnp.maximum(jnp.sum(w), 1e-30)
+    return u, bulk
+
+
+def row_profile(acc) -> dict:
+    """The rows that particles visited: z, u, du/dz [1/s], tau_xz / rho [m^2/s^2] (numpy)."""
+    a = {k: np.asarray(v, np.float64) for k, v in acc.items()}
+    full = a["w"] > 0
+    w = a["w"][full]
+    return {"z": a["wz"][full] / w, "u": a["wu"][full] / w, "dudz": a["wdudz"][full] / w,
+            "tau": a["wtau"][full] / w}
+
+
+@dataclasses.dataclass(frozen=True)
+class EnsembleSettings:
+    """How the 2D runs of a calibration stage are made (module docstring).
+
+    Attributes:
+      dp: particle spacing d_p [m].
+      duration: simulated time of each run [s].
+      window: the last `window` seconds are averaged [s].
+      members: realisations per channel (>= 1).
+      noise: the members' random initial displacement, at most noise * d_p per axis.
+      length_over_h: periodic channel length L / H.
+      buckets: batches of similar size (at most; fewer when there are fewer channels).
+      integrator, cfl, sound_speed, scheme, turbulence: the particle solver (`jaxsph.Config`).
+      dtype: "float32" or "float64".
+      seed: base seed of the members' displacements.
+      checkpoint_every: wall seconds between checkpoints of a bucket.
+      chunk: simulated seconds between host checks (progress, checkpoint, time series).
+    """
+
+    dp: float = 0.004
+    duration: float = 30.0
+    window: float = 5.0
+    members: int = 3
+    noise: float = 0.01
+    length_over_h: float = 2.0
+    buckets: int = 3
+    integrator: str = "leapfrog"
+    cfl: float = 1.0
+    sound_speed: float = 16.0
+    scheme: str = "consistent"
+    turbulence: str = "mixing-length"
+    dtype: str = "float32"
+    seed: int = 0
+    checkpoint_every: float = 300.0
+    chunk: float = 0.5
+
+    def check(self):
+        """Raises ValueError, saying what to change, for settings that cannot run."""
+        if not self.dp > 0:
+            raise ValueError(f"d_p = {self.dp} m must be positive")
+        if not 0 < self.window < self.duration:
+            raise ValueError(f"the averaging window ({self.window} s) must be positive and"
+                             f" shorter than the run ({self.duration} s)")
+        if self.members < 1:
+            raise ValueError(f"members = {self.members}: need at least one realisation")
+        if not 0 <= self.noise < 0.5:
+            raise ValueError(f"noise = {self.noise} d_p must lie in [0, 0.5)")
+        if not self.length_over_h > 0:
+            raise ValueError(f"length_over_h = {self.length_over_h}: the channel length must be a"
+                             " positive multiple of the depth")
+        if self.buckets < 1:
+            raise ValueError(f"buckets = {self.buckets}: need at least one")
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"unknown dtype {self.dtype!r}; expected float32 or float64")
+
+    @property
+    def jnp_dtype(self):
+        return jnp.float32 if self.dtype == "float32" else jnp.float64
+
+
+DEFAULT_SETTINGS = EnsembleSettings()
+
+
+def best_cuts(sizes, count: int) -> list[list[int]]:
+    """Indices of `sizes` in at most `count` groups of consecutive sizes (sorted), the cuts
+    minimising the padded total sum over groups of (largest size x members)."""
+    order = [int(i) for i in np.argsort(np.asarray(sizes), kind="stable")]
+    s = [float(sizes[i]) for i in order]
+    n, count = len(s), max(1, min(count, len(s)))
+    # cost[k][j]: the least padded total of the first j sizes in k groups
+    inf = float("inf")
+    cost = [[inf] * (n + 1) for _ in range(count + 1)]
+    cut = [[0] * (n + 1) for _ in range(count + 1)]
+    cost[0][0] = 0.0
+    for k in range(1, count + 1):
+        for j in range(1, n + 1):
+            for i in range(k - 1, j):
+                c = cost[k - 1][i] + s[j - 1] * (j - i)
+                if c < cost[k][j]:
+                    cost[k][j], cut[k][j] = c, i
+    k = min(range(1, count + 1), key=lambda k: (cost[k][n], k))
+    groups, j = [], n
+    while k > 0:
+        i = cut[k][j]
+        groups.append(order[i:j])
+        j, k = i, k - 1
+    return groups[::-1]
+
+
+def padding_waste(sizes, groups) -> float:
+    """Empty slots over all slots when each group is padded to its largest member."""
+    slots = sum(max(sizes[i] for i in g) * len(g) for g in groups)
+    return 1.0 - sum(sizes) / slots
+
+
+@dataclasses.dataclass
+class EnsembleResult:
+    """The runs of one stage (arrays over [channels, members]; numpy).
+
+    Attributes:
+      specs: the channels (ChannelSpec, with their R_d).
+      settings: the EnsembleSettings.
+      bulk: time-averaged mean velocity U of each member over the window [m/s].
+      drift: relative change of U between the last two windows of each member.
+      flags: status bits of each member (0 = ok).
+      fail_time: time at which a member became unstable [s] (nan if it did not).
+      accum: per channel, the members' row accumulators (dict of [members, rows] arrays).
+      series: per channel: "t" [chunks] and "u" [chunks, members], the mean velocity in time.
+      wall, cpu: seconds of the stage (all buckets; the CPU time of this process).
+      padding: the buckets' padding waste.
+      particles: particles of each channel.
+    """
+
+    specs: list
+    settings: EnsembleSettings
+    bulk: np.ndarray
+    drift: np.ndarray
+    flags: np.ndarray
+    fail_time: np.ndarray
+    accum: list
+    series: list
+    wall: float
+    cpu: float
+    padding: float
+    particles: list
+
+    @property
+    def ok(self) -> np.ndarray:
+        """[channels, members]: stable and steady (drift within the steady test's 2 %; a run
+        too short for two windows has no drift and is not held to the test)."""
+        return ((self.flags & status.UNSTABLE) == 0) & np.isfinite(self.bulk) & ~(
+            np.abs(self.drift) >= STEADY_TOL)
+
+    def status_of(self, i: int, k: int) -> str:
+        if (self.flags[i, k] & status.UNSTABLE) != 0:
+            return (f"unstable at t = {self.fail_time[i, k]:.3f} s:"
+                    f" {status.describe(int(self.flags[i, k]))}")
+        if abs(self.drift[i, k]) >= STEADY_TOL:
+            return f"not steady: U changed by {100 * self.drift[i, k]:+.2f} % between windows"
+        if not np.isfinite(self.drift[i, k]):
+            return "ok (run shorter than two windows: no steady test)"
+        return "ok"
+
+    def member_u_at(self, i: int, z) -> np.ndarray:
+        """[members, M] each member's time-averaged velocity at elevations z [m/s]."""
+        acc = self.accum[i]
+        z = jnp.asarray(z, jnp.float64)
+        return np.stack([np.asarray(rows_at(z, {k: jnp.asarray(v[m], jnp.float64)
+                                                for k, v in acc.items()})[0])
+                         for m in range(self.bulk.shape[1])])
+
+    def u_at(self, i: int, z) -> np.ndarray:
+        """The mean over the channel's good members of the velocity at z [m/s] (nan if none)."""
+        good = self.ok[i]
+        if not good.any():
+            return np.full(np.shape(z), np.nan)
+        return self.member_u_at(i, z)[good].mean(0)
+
+    def profile(self, i: int) -> dict:
+        """The good members' mean row profile of channel i (row_profile of the summed rows)."""
+        good = self.ok[i] if self.ok[i].any() else np.ones(self.bulk.shape[1], bool)
+        acc = {k: np.asarray(v)[good].sum(0) for k, v in self.accum[i].items() if k != "window"}
+        return row_profile(acc)
+
+    def summary(self, i: int) -> dict:
+        good = self.ok[i]
+        u = self.bulk[i][good]
+        return {"U": float(u.mean()) if u.size else float("nan"),
+                "U_spread": float(u.std(ddof=1)) if u.size > 1 else 0.0,
+                "members_ok": int(good.sum()), "members": int(self.bulk.shape[1]),
+                "max_drift": float(np.max(np.abs(self.drift[i]))),
+                "status": [self.status_of(i, k) for k in range(self.bulk.shape[1])]}
+
+
+def _member_scene(spec: ChannelSpec, k: int, settings: EnsembleSettings, lmax, hmax, velocity,
+                  sphere_diameter):
+    s = settings
+    return channel(depth=spec.depth, slope=spec.slope, rd=spec.rd, dp=s.dp,
+                   length=s.length_over_h * spec.depth, sphere_diameter=sphere_diameter,
+                   velocity=velocity, length_max=lmax, depth_max=hmax, jitter=s.noise,
+                   seed=s.seed + 7919 * k + 1, scheme=s.scheme, dtype=s.jnp_dtype,
+                   turbulence=s.turbulence, integrator=s.integrator, cfl=s.cfl,
+                   sound_speed=s.sound_speed)
+
+
+def channel_particles(spec: ChannelSpec, settings: EnsembleSettings) -> int:
+    """Particles of one member (fluid and bed), for the bucketing."""
+    from jaxsph.scenes import BED_ROWS
+
+    nx = int(round(settings.length_over_h * spec.depth / settings.dp))
+    return nx * (int(round(spec.depth / settings.dp)) + BED_ROWS)
+
+
+def _inputs(specs, settings, sphere_diameter, group) -> dict:
+    return io_roundtrip({"specs": [dataclasses.asdict(specs[i]) for i in group],
+                         "settings": dataclasses.asdict(settings),
+                         "sphere_diameter": sphere_diameter})
+
+
+def io_roundtrip(d):
+    return json.loads(json.dumps(d))
+
+
+def run_ensemble(specs, settings: EnsembleSettings = DEFAULT_SETTINGS, *,
+                 sphere_diameter: float = 0.024, workdir: str | None = None,
+                 log=print, label: str = "stage") -> EnsembleResult:
+    """Runs every channel of `specs` (ChannelSpec, each with its R_d) as `settings.members`
+    realisations, bucketed by size, and returns their averages (module docstring).
+
+    Args:
+      specs: the channels.
+      settings: how (EnsembleSettings).
+      sphere_diameter: d_s [m] of every channel.
+      workdir: folder for the buckets' checkpoints (None: none kept).
+      log: called with one progress line per host check interval (None: silent).
+      label: names the stage in the progress lines.
+    """
+    settings.check()
+    s = settings
+    members = s.members
+    sizes = [channel_particles(sp, s) for sp in specs]
+    groups = best_cuts(sizes, s.buckets)
+    waste = padding_waste(sizes, groups)
+    n_rows = int(max(round(sp.depth / s.dp) for sp in specs)) + 1
+    observer = RowObserver(n_bins=n_rows, dp=s.dp, window=s.window)
+    nspec = len(specs)
+    bulk = np.full((nspec, members), np.nan)
+    drift = np.full((nspec, members), np.nan)
+    flags = np.zeros((nspec, members), np.int64)
+    fail_time = np.full((nspec, members), np.nan)
+    accum, series = [None] * nspec, [None] * nspec
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    if workdir is not None:
+        os.makedirs(workdir, exist_ok=True)
+    say = log or (lambda *a: None)
+    say(f"{label}: {nspec} channels x {members} members in {len(groups)} buckets"
+        f" ({', '.join(str(len(g) * members) for g in groups)} members; padding waste"
+        f" {100 * waste:.1f} %), {s.duration:g} s each at d_p = {s.dp:g} m")
+    for b, group in enumerate(groups):
+        out = _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, label,
+                          len(groups))
+        for j, i in enumerate(group):
+            sl = slice(j * members, (j + 1) * members)
+            acc = {k: np.asarray(v)[sl] for k, v in out["accum"].items()}
+            accum[i] = acc
+            bulk[i] = acc["wu"].sum(1) / np.maximum(acc["w"].sum(1), 1e-30)
+            flags[i] = out["flags"][sl]
+            fail_time[i] = out["fail_time"][sl]
+            t, u = out["t"], out["u"][:, sl]
+            series[i] = {"t": t, "u": u}
+            drift[i] = _drift(t, u, s.window)
+            bulk[i] = np.where((flags[i] & status.UNSTABLE) != 0, np.nan, bulk[i])
+    return EnsembleResult(specs=list(specs), settings=s, bulk=bulk, drift=drift, flags=flags,
+                          fail_time=fail_time, accum=accum, series=series,
+                          wall=time.perf_counter() - wall0, cpu=time.process_time() - cpu0,
+                          padding=waste, particles=sizes)
+
+
+def _drift(t, u, window) -> np.ndarray:
+    """Relative change of each member's mean U between the last two windows ([members])."""
+    t = np.asarray(t, float)
+    u = np.asarray(u, float)
+    if t.size == 0:
+        return np.full(u.shape[1:], np.nan)
+    last = t > t[-1] - window + 1e-9
+    prev = (t > t[-1] - 2 * window + 1e-9) & ~last
+    if not prev.any() or not last.any():
+        return np.full(u.shape[1:], np.nan)
+    a, b = u[prev].mean(0), u[last].mean(0)
+    return (b - a) / np.maximum(np.abs(b), 1e-30)
+
+
+def _bucket_batch(group, specs, s, sphere_diameter):
+    lmax = max(s.length_over_h * specs[i].depth for i in group)
+    hmax = max(specs[i].depth for i in group)
+    scenes = []
+    for i in group:
+        vel = _column_start(specs[i], s, sphere_diameter)
+        scenes += [_member_scene(specs[i], k, s, lmax, hmax, vel, sphere_diameter)
+                   for k in range(s.members)]
+    return stack(scenes)
+
+
+@functools.lru_cache(maxsize=64)
+def _column_start_cached(depth, slope, rd, dp, sphere_diameter, turbulence):
+    spec = ChannelSpec(depth=depth, slope=slope, rd=rd)
+    return initial_velocity(spec, "column", dp=dp, sphere_diameter=sphere_diameter,
+                            turbulence=turbulence)
+
+
+def _column_start(spec, s, sphere_diameter):
+    return _column_start_cached(float(spec.depth), float(spec.slope), float(spec.rd), s.dp,
+                                float(sphere_diameter), s.turbulence)
+
+
+def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, label, n_buckets):
+    """One bucket's batch from its start or its checkpoint, to the end of the run."""
+    inputs = _inputs(specs, s, sphere_diameter, group)
+    path = None if workdir is None else os.path.join(workdir, f"bucket_{b}.h5")
+    batch = _bucket_batch(group, specs, s, sphere_diameter)
+    size = batch.size
+    carry, t0, steps0 = None, 0.0, 0
+    log = {"t": [], "u": []}
+    if path is not None and os.path.exists(path):
+        ck = io.read_checkpoint(path)
+        if ck["inputs"] != inputs:
+            raise ValueError(f"{path!r} holds runs with other inputs (channels, R_d or settings);"
+                             " remove it, or resume with the same options")
+        t_done = np.asarray(ck["time"], float)
+        log = {"t": list(np.asarray(ck["series"].get("t", []))),
+               "u": list(np.asarray(ck["series"].get("u", np.zeros((0, size)))))}
+        carry = io.carry_from_dict(ck["carry"], s.jnp_dtype)
+        kept = {k: v for k, v in ck["config"].items()
+                if k in ("cell_capacity", "max_neighbors", "rebuild_every", "skin", "capacity",
+                         "ghost_capacity")}
+        batch = dataclasses.replace(batch, cfg=batch.cfg.replace(**kept))
+        if np.all(t_done >= s.duration - 1e-9):
+            say(f"{label}: bucket {b + 1}/{n_buckets} already finished in {path}")
+            return _bucket_out(carry, ck["flags"], np.full(size, np.nan), log)
+        t0, steps0 = t_done, np.asarray(ck["steps"])
+        say(f"{label}: bucket {b + 1}/{n_buckets} resumed at t = {float(np.min(t0)):.2f} s")
+    last_ck, wall0 = [time.perf_counter()], time.perf_counter()
+    last_say = [-np.inf]
+
+    def on_chunk(info):
+        c = info["carry"]
+        u = np.asarray(depth_mean_velocity(c.state, c.tags))
+        t = np.asarray(info["time"], float)
+        log["t"].append(float(t.min()))
+        log["u"].append(u)
+        now = time.perf_counter()
+        if now - last_say[0] > 60.0 or t.min() >= s.duration - 1e-9:
+            last_say[0] = now
+            bad = int(np.sum((np.asarray(info["flags"]) & status.UNSTABLE) != 0))
+            say(f"{label}: bucket {b + 1}/{n_buckets} ({size} members) t = {t.min():6.2f} /"
+                f" {s.duration:g} s, wall {now - wall0:6.0f} s, U = {u.min():.4f} .."
+                f" {u.max():.4f} m/s" + (f", {bad} unstable" if bad else ""))
+        if path is not None and now - last_ck[0] > s.checkpoint_every:
+            _save(path, c, info, steps0, inputs, log)
+            last_ck[0] = now
+
+    dt_est = s.cfl * 1.2 * s.dp / (s.sound_speed + 1.0)
+    chunk = min(s.chunk, s.window / 5)  # at least five points of U(t) in each window
+    blocks = max(1, int(round(chunk / dt_est / batch.cfg.shepard_every)))
+    res = simulate(batch, duration=s.duration, observer=observer, callback=on_chunk,
+                   carry=carry, time_offset=t0, t_end=s.duration, blocks_per_chunk=blocks)
+    from jaxsph.runner import _final_carry
+
+    final = _final_carry(res)
+    if path is not None:
+        io.write_checkpoint(path, carry=final, time=res.time, steps=res.steps + steps0,
+                            flags=res.flags, cfg=res.cfg, inputs=inputs,
+                            series={"t": np.asarray(log["t"]), "u": np.asarray(log["u"])})
+    return _bucket_out(final, res.flags, res.fail_time, log)
+
+
+def _save(path, carry, info, steps0, inputs, log):
+    io.write_checkpoint(path, carry=carry, time=info["time"], steps=info["steps"] + steps0,
+                        flags=info["flags"], cfg=info["cfg"], inputs=inputs,
+                        series={"t": np.asarray(log["t"]), "u": np.asarray(log["u"])})
+
+
+def _bucket_out(carry, flags, fail_time, log):
+    acc = carry.accum
+    return {"accum": {k: np.asarray(v) for k, v in acc.items()},
+            "flags": np.asarray(flags, np.int64), "fail_time": np.asarray(fail_time, float),
+            "t": np.asarray(log["t"], float), "u": np.asarray(log["u"], float)}

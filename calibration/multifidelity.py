@@ -1,0 +1,311 @@
+"""Calibrating R_d with the 2D particle solver: a multi-fidelity search, and a plain 2D sweep.
+
+    results = search(profiles, EnsembleSettings(dp=0.004), workdir="out")   # a few 2D stages
+    results = sweep2d(profiles, EnsembleSettings(dp=0.004), factors=(0.6, 0.8, 1, 1.25, 1.5))
+
+**The search (Choice).** The cheap model is the consistent scheme's own 1D reduction, the
+mirrored SPH lattice column at the same d_p (`ColumnConfig(model="lattice",
+scheme="consistent")`): its steady profile u_c(R, z), and its exact dependence on R_d, cost
+milliseconds. The 2D solver is its expensive correction:
+
+1. R_0 = the column's own calibration (`fit.sweep` of the column against the reference);
+2. stage k runs the 2D ensemble at R_k (`ensemble.run_ensemble`) and measures the additive
+   correction d_k(z) = u_2D(R_k, z) - u_c(R_k, z) at the reference elevations (and the same for
+   the bulk velocity). With two or more stages the correction is interpolated linearly in R
+   between them (a secant), else held constant;
+3. R_(k+1) = the minimum over R of the loss of the corrected model u_c(R, z) + d(R, z), found on
+   a dense grid of column evaluations (one vmapped call) and refined by a parabola;
+4. a test stops at stage k when |R_(k+1) - R_k| is within `rd_tol` R_k, or when R_k lies inside
+   the ensemble's interval (the members cannot tell R_k from the minimum); its answer is
+   R_(k+1), the corrected model's minimum next to the last 2D run (`R_d_run`, within rd_tol of
+   it, whose profile and metrics are the ones reported). Only the tests that have not stopped
+   run the next stage, for at most `max_stages`.
+
+**The interval.** Each member m gives its own correction d_(k,m) and its own minimiser R*_m of
+the corrected model; (R_d_lo, R_d_hi) = (min, max) over the good members. It measures how much
+the answer depends on the particle arrangement (the ensemble), not the uncertainty of the
+reference data.
+
+**The sweep** runs the 2D ensemble at fixed multiples of the column's R_0 (one stage of tests x
+R values) and takes the vertex of the parabola through the best point and its neighbours; it is
+the plain method the search is compared with (`benchmarks/calibrate_2d.py`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+
+import jax.numpy as jnp
+import numpy as np
+
+from calibration import fit, losses
+from calibration.ensemble import DEFAULT_SETTINGS, EnsembleSettings, run_ensemble
+from calibration.models import ColumnModel, make_targets, member_metrics, rd_upper
+from jaxsph.columns import ColumnConfig
+from jaxsph.runner import ChannelSpec
+
+GRID = 97  # R values of the dense column grid of step 3
+
+
+def low_fidelity(settings: EnsembleSettings, profiles) -> ColumnModel:
+    """The 2D scheme's 1D reduction at the settings' d_p (the cheap model of the search)."""
+    depth_max = max([0.1] + [p.depth for p in profiles])
+    cfg = ColumnConfig(model="lattice", dp=settings.dp, turbulence=settings.turbulence,
+                       max_depth=depth_max,
+                       scheme="consistent" if settings.scheme == "consistent" else "k17")
+    return ColumnModel(cfg=cfg, bucket=GRID, sweep_points=12)
+
+
+def _specs(profiles, rd):
+    return [ChannelSpec(depth=p.depth, slope=p.slope, rd=float(r), test_id=p.test_id,
+                        bulk_velocity=p.bulk_velocity) for p, r in zip(profiles, rd, strict=True)]
+
+
+@dataclasses.dataclass
+class Corrected:
+    """The corrected cheap model of one test: u_c(R, z) + d(R, z) (step 2 of the search)."""
+
+    rd: list  # R_k of the 2D stages [m]
+    du: list  # [M] corrections d_k(z) at the reference elevations [m/s]
+    dbulk: list  # corrections of the bulk velocity [m/s]
+
+    def at(self, r):
+        """(d(r, z) [len(r), M], d_bulk(r) [len(r)]) by linear interpolation in R (constant
+        beyond the stages' range: a secant is not extrapolated)."""
+        r = np.atleast_1d(np.asarray(r, float))
+        order = np.argsort(self.rd)
+        x = np.asarray(self.rd, float)[order]
+        du = np.asarray(self.du, float)[order]
+        db = np.asarray(self.dbulk, float)[order]
+        if len(x) == 1:
+            return np.repeat(du, len(r), 0), np.repeat(db, len(r))
+        out = np.stack([np.interp(r, x, du[:, j]) for j in range(du.shape[1])], -1)
+        return out, np.interp(r, x, db)
+
+
+def _grid(r_center, r_max):
+    """GRID values of R over [r_center / 2, 2 r_center] (log-spaced), clipped to (0, r_max]."""
+    g = r_center * np.exp(np.linspace(np.log(0.5), np.log(2.0), GRID))
+    return np.minimum(g, r_max)
+
+
+def corrected_minima(column, profile, corrections, loss: str, r_center: float) -> list:
+    """The minimiser R* of the corrected model's loss for one test and each of `corrections`
+    (`Corrected`), from one dense column grid around r_center (a single vmapped evaluation,
+    shared by all corrections) and a parabola through the best three grid points."""
+    weights = losses.loss_weights(loss)
+    grid = _grid(r_center, rd_upper(profile))
+    t = make_targets([profile], repeats=len(grid))
+    ev = column.evaluate(grid, t, weights)
+    n = len(profile.z)
+    out = []
+    for corr in corrections:
+        du, db = corr.at(grid)
+        u = ev.u_model.copy()
+        u[:, :n] += du
+        m = member_metrics(t, jnp.asarray(u), jnp.asarray(ev.metrics["U_model"] + db))
+        obj = np.where(ev.ok, np.asarray(losses.objective(m, jnp.asarray(weights)), float),
+                       np.inf)
+        j = int(np.argmin(obj))
+        r_best = float(grid[j])
+        if 0 < j < len(grid) - 1:
+            v = fit.parabola_vertex(grid[j - 1:j + 2], obj[j - 1:j + 2])
+            if v is not None and grid[j - 1] < v < grid[j + 1]:
+                r_best = float(v)
+        out.append(r_best)
+    return out
+
+
+def _stage_metrics(stage, i, profile, weights):
+    """The 2D stage's metrics for test i against its reference (member mean): the loss terms,
+    U_model (the members' mean U) and its spread."""
+    z = np.asarray(profile.z, float)
+    u2 = stage.u_at(i, z)
+    t = make_targets([profile])
+    summ = stage.summary(i)
+    m = member_metrics(t, jnp.asarray(u2[None]), jnp.asarray([summ["U"]]))
+    m = {k: float(np.asarray(v)[0]) for k, v in m.items()}
+    m["objective"] = float(np.asarray(losses.objective(
+        member_metrics(t, jnp.asarray(u2[None]), jnp.asarray([summ["U"]])),
+        jnp.asarray(weights)))[0])
+    return m, u2, summ
+
+
+def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str = "mae",
+           max_stages: int = 4, rd_tol: float = 0.02, workdir: str | None = None, log=print,
+           rd0=None):
+    """Calibrates every profile with the 2D solver by the multi-fidelity search (module
+    docstring). Returns a list of `fit.Calibration` (method "multifidelity") whose `extra` holds
+    R_d_lo, R_d_hi, R_d_run, U_spread, members, sim_time and stages, and whose history holds every
+    stage's R, 2D metrics and corrected-model prediction.
+
+    Args:
+      profiles: `calibration.data.Profile` list (their sphere diameters must agree).
+      settings: the 2D runs (EnsembleSettings).
+      loss: "mae" or "bulk" (losses.loss_weights).
+      max_stages: 2D stages at most per test.
+      rd_tol: a test stops when the next R would move by less than rd_tol R (or lies inside
+        the ensemble's interval).
+      workdir: folder for the checkpoints and stage records (None: none); a rerun with the same
+        folder and inputs resumes (finished stages are read back, not rerun).
+      log: progress lines (None: silent).
+      rd0: start values [m] per profile (default: the column's own calibration).
+    """
+    settings.check()
+    say = log or (lambda *a: None)
+    ds = {p.sphere_diameter for p in profiles}
+    if len(ds) > 1:
+        raise ValueError(f"the profiles of one 2D calibration must share the sphere diameter;"
+                         f" got {sorted(ds)} m. Calibrate them in separate runs")
+    column = low_fidelity(settings, profiles)
+    column.check(profiles)
+    weights = losses.loss_weights(loss)
+    t0 = time.perf_counter()
+    if rd0 is None:
+        col = fit.sweep(column, profiles, loss=loss)
+        rd = np.array([c.rd for c in col])
+        say("start: the mirrored lattice column's own calibration, R_d = "
+            + ", ".join(f"{p.test_id} {1e3 * r:.2f} mm" for p, r in zip(profiles, rd,
+                                                                        strict=True)))
+    else:
+        rd = np.asarray(rd0, float)
+    nt = len(profiles)
+    corr = [Corrected([], [], []) for _ in range(nt)]
+    hist = [{"rd": [], "objective": [], "U_model": [], "U_spread": [], "predicted": [],
+             "lo": [], "hi": [], "members_ok": []} for _ in range(nt)]
+    done = np.zeros(nt, bool)
+    answer = [None] * nt
+    wall_2d, cpu_2d, sim = 0.0, 0.0, np.zeros(nt)
+    for k in range(max_stages):
+        todo = np.flatnonzero(~done)
+        if not todo.size:
+            break
+        sub = [profiles[i] for i in todo]
+        wd = None if workdir is None else os.path.join(workdir, f"stage_{k + 1}")
+        stage = run_ensemble(_specs(sub, rd[todo]), settings,
+                             sphere_diameter=sub[0].sphere_diameter, workdir=wd, log=log,
+                             label=f"stage {k + 1}")
+        wall_2d += stage.wall
+        cpu_2d += stage.cpu
+        for j, i in enumerate(todo):
+            p = profiles[i]
+            m, u2, summ = _stage_metrics(stage, j, p, weights)
+            sim[i] += settings.duration * settings.members
+            if summ["members_ok"] == 0:
+                done[i] = True
+                answer[i] = (rd[i], m, u2, summ, stage, j,
+                             f"every member failed at stage {k + 1}: {summ['status']}")
+                continue
+            # the correction measured at R_k, from the members' mean and from each member
+            n = len(p.z)
+            t1 = make_targets([p])
+            evc = column.evaluate(np.array([rd[i]]), t1, weights)
+            uc, Uc = evc.u_model[0, :n], float(evc.metrics["U_model"][0])
+            corr[i].rd.append(float(rd[i]))
+            corr[i].du.append(u2 - uc)
+            corr[i].dbulk.append(summ["U"] - Uc)
+            members = stage.member_u_at(j, p.z)
+            per_member = [Corrected(corr[i].rd[:-1] + [float(rd[i])],
+                                    corr[i].du[:-1] + [members[mm] - uc],
+                                    corr[i].dbulk[:-1] + [float(stage.bulk[j, mm]) - Uc])
+                          for mm in np.flatnonzero(stage.ok[j])]
+            r_next, *r_members = corrected_minima(column, p, [corr[i], *per_member], loss,
+                                                  rd[i])
+            lo, hi = float(min(r_members)), float(max(r_members))
+            h = hist[i]
+            for key, v in (("rd", float(rd[i])), ("objective", m["objective"]),
+                           ("U_model", summ["U"]), ("U_spread", summ["U_spread"]),
+                           ("predicted", r_next), ("lo", lo), ("hi", hi),
+                           ("members_ok", summ["members_ok"])):
+                h[key].append(v)
+            move = abs(r_next - rd[i])
+            inside = lo - 1e-12 <= rd[i] <= hi + 1e-12
+            if move <= rd_tol * rd[i] or inside or k == max_stages - 1:
+                done[i] = True
+                why = ("the members' own minima bracket the R_d run" if inside else
+                       f"it moved by {100 * move / rd[i]:.2f} % <= {100 * rd_tol:g} %"
+                       if move <= rd_tol * rd[i] else
+                       f"stopped after max_stages = {max_stages}, still moving by"
+                       f" {100 * move / rd[i]:.2f} %")
+                answer[i] = (r_next, m, u2, summ, stage, j,
+                             f"multi-fidelity search, {k + 1} 2D stage(s): R_d is the corrected"
+                             f" column's minimum next to the last 2D run (at"
+                             f" {1e3 * rd[i]:.3f} mm, whose profile and metrics are reported);"
+                             f" {why}", (lo, hi), float(rd[i]))
+            else:
+                rd[i] = r_next
+        if workdir is not None:
+            _write_record(workdir, profiles, hist)
+    seconds = (time.perf_counter() - t0) / nt
+    out = []
+    for i, p in enumerate(profiles):
+        a = answer[i]
+        r, m, u2, summ, stage, j, note = a[:7]
+        lo, hi = a[7] if len(a) > 7 else (np.nan, np.nan)
+        extra = {"R_d_lo": lo, "R_d_hi": hi, "R_d_run": a[8] if len(a) > 8 else float(r),
+                 "U_spread": summ["U_spread"],
+                 "members": summ["members_ok"], "sim_time": float(sim[i]),
+                 "stages": len(hist[i]["rd"]), "cpu_2d": cpu_2d, "wall_2d": wall_2d}
+        out.append(fit.Calibration(profile=p, rd=float(r), model="sph", method="multifidelity",
+                                   loss=loss, metrics=m, u_model=u2, seconds=seconds,
+                                   ok=summ["members_ok"] > 0, note=note,
+                                   history={k: np.asarray(v) for k, v in hist[i].items()},
+                                   extra=extra, profile_2d=stage.profile(j)))
+    return out
+
+
+def _write_record(workdir, profiles, hist):
+    rec = {p.test_id: {k: [float(x) for x in v] for k, v in h.items()}
+           for p, h in zip(profiles, hist, strict=True)}
+    with open(os.path.join(workdir, "search.json"), "w") as f:
+        json.dump(rec, f, indent=1)
+
+
+def sweep2d(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str = "mae",
+            factors=(0.6, 0.8, 1.0, 1.25, 1.5), workdir: str | None = None, log=print,
+            rd0=None):
+    """The plain 2D sweep: the ensemble at R = factor x R_0 for every factor (one stage of tests x
+    factors), answer the parabola vertex through the best point and its neighbours (or the best
+    point). Returns `fit.Calibration`s (method "sweep") with the same extra fields as `search`."""
+    settings.check()
+    column = low_fidelity(settings, profiles)
+    column.check(profiles)
+    weights = losses.loss_weights(loss)
+    t0 = time.perf_counter()
+    rd = (np.array([c.rd for c in fit.sweep(column, profiles, loss=loss)]) if rd0 is None
+          else np.asarray(rd0, float))
+    f = np.asarray(factors, float)
+    rep = [p for p in profiles for _ in f]
+    rds = np.concatenate([np.minimum(r * f, rd_upper(p)) for p, r in zip(profiles, rd,
+                                                                           strict=True)])
+    stage = run_ensemble(_specs(rep, rds), settings, sphere_diameter=profiles[0].sphere_diameter,
+                         workdir=None if workdir is None else os.path.join(workdir, "sweep"),
+                         log=log, label="sweep")
+    out = []
+    for i, p in enumerate(profiles):
+        rows = range(i * len(f), (i + 1) * len(f))
+        res = [_stage_metrics(stage, j, p, weights) for j in rows]
+        obj = np.array([r[0]["objective"] for r in res])
+        x = rds[list(rows)]
+        b = int(np.nanargmin(obj))
+        r_best, note = float(x[b]), "best point of the 2D sweep"
+        if 0 < b < len(x) - 1:
+            v = fit.parabola_vertex(x[b - 1:b + 2], obj[b - 1:b + 2])
+            if v is not None and x[b - 1] < v < x[b + 1]:
+                r_best, note = float(v), "parabola vertex of the 2D sweep (not itself run)"
+        m, u2, summ = res[b]
+        extra = {"R_d_lo": np.nan, "R_d_hi": np.nan, "U_spread": summ["U_spread"],
+                 "members": summ["members_ok"], "sim_time": settings.duration
+                 * settings.members * len(f), "stages": 1, "cpu_2d": stage.cpu,
+                 "wall_2d": stage.wall}
+        out.append(fit.Calibration(
+            profile=p, rd=r_best, model="sph", method="sweep", loss=loss, metrics=m,
+            u_model=u2, seconds=(time.perf_counter() - t0) / len(profiles),
+            ok=summ["members_ok"] > 0, note=note,
+            history={"rd": x, "objective": obj,
+                     "U_model": np.array([r[2]["U"] for r in res])},
+            extra=extra, profile_2d=stage.profile(rows[b])))
+    return out

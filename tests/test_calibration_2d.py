@@ -1,0 +1,182 @@
+"""The 2D calibration (calibration/ensemble.py, calibration/multifidelity.py): the buckets, the
+corrected model, the multi-fidelity search on a stand-in 2D model with a known answer, one tiny
+real ensemble with its checkpoint, and the command line's checks.
+
+One real particle run only (S004H40, d_p = 4 mm, 10 columns, 2 members, 0.2 s: about 20 s on
+the CPU); the search's logic is tested on a stand-in whose 2D flow is a known function of R_d.
+"""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from calibration import data, ensemble, losses, multifidelity
+from calibration.ensemble import EnsembleSettings, best_cuts, padding_waste
+from calibration.models import make_targets, member_metrics
+from jaxsph.cli import main
+from jaxsph.runner import ChannelSpec
+
+SETTINGS = EnsembleSettings(dp=0.004, duration=30.0, window=5.0, members=3)
+
+
+def _padded(sizes, groups):
+    return sum(max(sizes[i] for i in g) * len(g) for g in groups)
+
+
+def test_best_cuts_pad_no_more_than_any_other_cut_of_the_sorted_sizes():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        sizes = list(rng.integers(100, 1500, rng.integers(1, 9)))
+        for count in (1, 2, 3, 4):
+            groups = best_cuts(sizes, count)
+            assert sorted(i for g in groups for i in g) == list(range(len(sizes)))
+            assert len(groups) <= count
+            s = sorted(sizes)
+            brute = min(
+                sum(max(s[a:b]) * (b - a) for a, b in itertools.pairwise((0, *cuts, len(s))))
+                for k in range(min(count, len(s)))
+                for cuts in itertools.combinations(range(1, len(s)), k))
+            assert _padded(sizes, groups) == brute
+
+
+def test_padding_waste_counts_the_empty_slots():
+    assert padding_waste([100, 200], [[0, 1]]) == pytest.approx(0.25)
+    assert padding_waste([100, 200], [[0], [1]]) == 0.0
+
+
+def test_the_corrected_model_holds_one_stage_and_interpolates_two_without_extrapolating():
+    c = multifidelity.Corrected([0.01], [np.array([0.1, 0.2])], [0.3])
+    du, db = c.at([0.005, 0.02])
+    np.testing.assert_allclose(du, [[0.1, 0.2], [0.1, 0.2]])
+    np.testing.assert_allclose(db, [0.3, 0.3])
+    c = multifidelity.Corrected([0.02, 0.01], [np.array([0.0, 1.0]), np.array([1.0, 0.0])],
+                                [2.0, 1.0])
+    du, db = c.at([0.005, 0.015, 0.03])
+    np.testing.assert_allclose(du, [[1.0, 0.0], [0.5, 0.5], [0.0, 1.0]])
+    np.testing.assert_allclose(db, [1.0, 1.5, 2.0])
+
+
+class _StandIn:
+    """A stand-in for a stage of 2D runs: each member's flow is the mirrored lattice column's at
+    its R_d times SCALE (the 2D solver's known bias), the members offset by +-OFFSET m/s."""
+
+    SCALE, OFFSET = 0.95, 2e-4
+    calls = []
+    memo = {}
+
+    def __init__(self, specs, settings, **kw):
+        type(self).calls.append([s.rd for s in specs])
+        self.column = multifidelity.low_fidelity(settings, PROFILES)
+        self.specs, self.wall, self.cpu = specs, 1.0, 1.0
+        m = settings.members
+        self.offsets = self.OFFSET * np.linspace(-1, 1, m)
+        self.ok = np.ones((len(specs), m), bool)
+        u = [self._u(i, PROFILES[0].z)[1] for i in range(len(specs))]
+        self.bulk = np.array(u)[:, None] + self.offsets[None]
+
+    def _u(self, i, z):
+        p = next(p for p in PROFILES if p.test_id == self.specs[i].test_id)
+        key = (p.test_id, self.specs[i].rd)
+        if key not in self.memo:
+            ev = self.column.evaluate(np.array([self.specs[i].rd]), make_targets([p]),
+                                      losses.loss_weights("mae"))
+            self.memo[key] = (ev.u_model[0, : len(p.z)], float(ev.metrics["U_model"][0]))
+        u, bulk = self.memo[key]
+        return self.SCALE * np.interp(z, p.z, u), self.SCALE * bulk
+
+    def member_u_at(self, i, z):
+        return self._u(i, z)[0][None] + self.offsets[:, None]
+
+    def u_at(self, i, z):
+        return self.member_u_at(i, z).mean(0)
+
+    def summary(self, i):
+        u = self.bulk[i]
+        return {"U": float(u.mean()), "U_spread": float(u.std(ddof=1)), "members_ok": len(u),
+                "members": len(u), "max_drift": 0.0, "status": ["ok"] * len(u)}
+
+    def profile(self, i):
+        return {"z": np.zeros(1), "u": np.zeros(1), "dudz": np.zeros(1), "tau": np.zeros(1)}
+
+
+PROFILES = [data.reconstruction("S004H40"), data.reconstruction("S002H60")]
+
+
+def test_the_search_finds_the_stand_in_solvers_own_minimum_in_few_stages(monkeypatch):
+    monkeypatch.setattr(multifidelity, "run_ensemble", _StandIn)
+    _StandIn.calls = []
+    res = multifidelity.search(PROFILES, SETTINGS, log=None, rd_tol=0.01)
+    column = multifidelity.low_fidelity(SETTINGS, PROFILES)
+    w = losses.loss_weights("mae")
+    for r, p in zip(res, PROFILES, strict=True):
+        # the stand-in's own minimum, by brute force on a fine grid
+        # (in batches of the column's bucket of 97, so that its compiled program serves them)
+        grid = np.geomspace(0.002, 0.024, 4 * multifidelity.GRID)
+        t = make_targets([p], repeats=multifidelity.GRID)
+        obj = []
+        for part in grid.reshape(4, -1):
+            ev = column.evaluate(part, t, w)
+            m = member_metrics(t, _StandIn.SCALE * ev.u_model,
+                               _StandIn.SCALE * ev.metrics["U_model"])
+            obj.append(np.asarray(losses.objective(m, w)))
+        best = grid[int(np.argmin(np.concatenate(obj)))]
+        assert r.rd == pytest.approx(best, rel=0.015)  # grid step 0.6 %, rd_tol 1 %
+        assert r.extra["stages"] <= 3
+        assert r.extra["R_d_lo"] <= r.extra["R_d_hi"]
+        assert r.method == "multifidelity" and "2D stage(s)" in r.note
+    # later stages run only the tests that have not stopped
+    assert len(_StandIn.calls[0]) == 2 and all(len(c) <= 2 for c in _StandIn.calls)
+
+
+def test_a_tiny_real_ensemble_runs_checkpoints_and_reads_back_without_rerunning(tmp_path,
+                                                                              monkeypatch):
+    s = EnsembleSettings(dp=0.004, duration=0.2, window=0.1, members=2, length_over_h=1.0,
+                         chunk=0.02)
+    spec = [ChannelSpec(depth=0.04, slope=0.004, rd=0.006, test_id="S004H40")]
+    a = ensemble.run_ensemble(spec, s, workdir=str(tmp_path), log=None)
+    assert a.flags.tolist() == [[0, 0]] and a.ok.all()
+    # the members differ by their displacement, but only a little (measured 1e-5 relative)
+    assert a.bulk[0, 0] != a.bulk[0, 1]
+    assert abs(a.bulk[0, 0] / a.bulk[0, 1] - 1) < 1e-3
+    u0 = ensemble._column_start(spec[0], s, 0.024)(np.array([0.02]))[0]
+    assert a.u_at(0, [0.02])[0] == pytest.approx(u0, rel=0.01)  # 0.2 s from the column start
+    prof = a.profile(0)
+    assert len(prof["z"]) == 10 and np.all(np.diff(prof["z"]) > 0)
+
+    def no_run(*args, **kw):
+        raise AssertionError("a finished bucket was run again")
+
+    monkeypatch.setattr(ensemble, "simulate", no_run)
+    b = ensemble.run_ensemble(spec, s, workdir=str(tmp_path), log=None)
+    np.testing.assert_array_equal(a.bulk, b.bulk)
+    with pytest.raises(ValueError, match="other inputs"):
+        ensemble.run_ensemble(spec, EnsembleSettings(**{**s.__dict__, "seed": 5}),
+                              workdir=str(tmp_path), log=None)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--members", "0"], "at least one realisation"),
+    (["--time", "5", "--window", "6"], "shorter than the run"),
+    (["--method", "gradient"], "verified only up to"),
+    (["--resume", "/nonexistent/folder"], "no interrupted 2D calibration there"),
+    (["--length", "-1"], "positive multiple of the depth"),
+])
+def test_the_2d_calibration_refuses_bad_input_with_a_message(tmp_path, capsys, argv, message):
+    code = main(["calibrate", "--model", "sph", "--tests", "S004H40", "--out",
+                 str(tmp_path / "out"), *argv])
+    assert code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_the_2d_calibration_will_not_overwrite_an_earlier_one_without_resume(tmp_path, capsys):
+    (tmp_path / "2d" / "stage_1").mkdir(parents=True)
+    (tmp_path / "2d" / "stage_1" / "bucket_0.h5").write_bytes(b"")
+    code = main(["calibrate", "--model", "sph", "--tests", "S004H40", "--out", str(tmp_path)])
+    assert code == 2
+    assert f"--resume {tmp_path}" in capsys.readouterr().err
+
+
+def test_multifidelity_needs_the_2d_model(capsys):
+    assert main(["calibrate", "--method", "multifidelity"]) == 2
+    assert "use it with --model sph" in capsys.readouterr().err
