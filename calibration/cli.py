@@ -254,11 +254,13 @@ def _settings_2d(args):
 
     dp = args.dp if args.dp is not None else 0.004
     s = EnsembleSettings(dp=dp, duration=args.time, window=args.window, members=args.members,
-                         length_over_h=args.length, turbulence=args.turbulence)
+                         columns=None if args.length is not None else args.columns,
+                         length_over_h=2.0 if args.length is None else args.length,
+                         turbulence=args.turbulence)
     try:
         s.check()
     except ValueError as e:
-        raise BadInput(f"{e} (--dp, --time, --window, --members, --length)") from None
+        raise BadInput(f"{e} (--dp, --time, --window, --members, --columns, --length)") from None
     if args.max_stages < 1:
         raise BadInput(f"--max-stages {args.max_stages}: need at least one 2D stage")
     return s
@@ -301,7 +303,8 @@ def _calibrate_2d(args, profiles, notes) -> int:
     _say(args, f"calibrating {len(profiles)} profile(s) with the 2D particle solver: method"
                f" {args.method}, loss {args.loss}, d_p = {settings.dp} m, {settings.members}"
                f" members, {settings.duration:g} s runs averaged over the last"
-               f" {settings.window:g} s, L = {settings.length_over_h:g} H")
+               f" {settings.window:g} s, L = " + (f"{settings.columns} d_p" if settings.columns
+                                                  else f"{settings.length_over_h:g} H"))
     log = None if args.quiet else (lambda *m: print(*m, flush=True))
     t0, c0 = time.perf_counter(), time.process_time()
     col = fit.sweep(column, profiles, loss=args.loss)

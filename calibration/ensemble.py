@@ -5,11 +5,20 @@
     stage.u_at(i, z)          # member-mean velocity of channel i at elevations z [m/s]
     stage.bulk                # [channels, members] time-averaged U of each member [m/s]
 
-Every (channel, member) is one periodic channel of length `length_over_h` H started from the SPH
-lattice column's steady profile at its R_d (`init="column"`). The members of a channel differ
+Every (channel, member) is one periodic channel, `columns` particle columns long (or
+`length_over_h` H), started from the SPH lattice column's steady profile at its R_d
+(`init="column"`). The members of a channel differ
 only by a tiny random displacement of the fluid particles (`noise` d_p along each axis, seeded
 by the member's index), so the spread of their results measures how much of an answer depends
 on the particle arrangement rather than on R_d.
+
+**Length (Choice).** A uniform flow needs no long channel: `columns` = 10 particle columns
+(L = 10 d_p, a little over 3 neighbour cutoffs, the fewest the cell grid allows being 9) instead of
+2 H. Measured (`benchmarks/domain_length.py`, results/domain_length.txt; d_p = 4 mm, 30 s from
+the column start): S002H60 at 30 (= 2 H), 15 and 10 columns ends at U = 0.21172, 0.21172 and
+0.21172 m/s with the members' 0.01 d_p displacement, and at 0.21172 and 0.21126 (-0.22 %) at 30
+and 10 columns from a 0.3 d_p disordered start; S004H40 at 20 and 10 columns 0.27587 and 0.27587.
+Over the twelve tests at 4 mm it is 2410 particles per member set instead of 8660.
 
 **Buckets.** Channels of different depths have different particle counts, and a batch is
 padded to its largest member. The channels are sorted by size and cut into `buckets` groups of
@@ -142,7 +151,9 @@ class EnsembleSettings:
       window: the last `window` seconds are averaged [s].
       members: realisations per channel (>= 1).
       noise: the members' random initial displacement, at most noise * d_p per axis.
-      length_over_h: periodic channel length L / H.
+      columns: periodic channel length L = columns x d_p (None: L = length_over_h x H). The
+        default 10 columns rests on a measurement (module docstring).
+      length_over_h: L / H where columns is None.
       buckets: batches of similar size (at most; fewer when there are fewer channels).
       integrator, cfl, sound_speed, scheme, turbulence: the particle solver (`jaxsph.Config`).
       dtype: "float32" or "float64".
@@ -156,6 +167,7 @@ class EnsembleSettings:
     window: float = 5.0
     members: int = 3
     noise: float = 0.01
+    columns: int | None = 10
     length_over_h: float = 2.0
     buckets: int = 3
     integrator: str = "leapfrog"
@@ -179,6 +191,9 @@ class EnsembleSettings:
             raise ValueError(f"members = {self.members}: need at least one realisation")
         if not 0 <= self.noise < 0.5:
             raise ValueError(f"noise = {self.noise} d_p must lie in [0, 0.5)")
+        if self.columns is not None and self.columns < 9:
+            raise ValueError(f"columns = {self.columns}: the neighbour grid needs a periodic"
+                             " length of at least 3 cutoffs (2h + skin), 9 columns of d_p")
         if not self.length_over_h > 0:
             raise ValueError(f"length_over_h = {self.length_over_h}: the channel length must be a"
                              " positive multiple of the depth")
@@ -186,6 +201,10 @@ class EnsembleSettings:
             raise ValueError(f"buckets = {self.buckets}: need at least one")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"unknown dtype {self.dtype!r}; expected float32 or float64")
+
+    def length(self, depth: float) -> float:
+        """The periodic length L of a channel of depth H [m]."""
+        return self.columns * self.dp if self.columns is not None else self.length_over_h * depth
 
     @property
     def jnp_dtype(self):
@@ -310,7 +329,7 @@ def _member_scene(spec: ChannelSpec, k: int, settings: EnsembleSettings, lmax, h
                   sphere_diameter):
     s = settings
     return channel(depth=spec.depth, slope=spec.slope, rd=spec.rd, dp=s.dp,
-                   length=s.length_over_h * spec.depth, sphere_diameter=sphere_diameter,
+                   length=s.length(spec.depth), sphere_diameter=sphere_diameter,
                    velocity=velocity, length_max=lmax, depth_max=hmax, jitter=s.noise,
                    seed=s.seed + 7919 * k + 1, scheme=s.scheme, dtype=s.jnp_dtype,
                    turbulence=s.turbulence, integrator=s.integrator, cfl=s.cfl,
@@ -321,7 +340,7 @@ def channel_particles(spec: ChannelSpec, settings: EnsembleSettings) -> int:
     """Particles of one member (fluid and bed), for the bucketing."""
     from jaxsph.scenes import BED_ROWS
 
-    nx = int(round(settings.length_over_h * spec.depth / settings.dp))
+    nx = int(round(settings.length(spec.depth) / settings.dp))
     return nx * (int(round(spec.depth / settings.dp)) + BED_ROWS)
 
 
@@ -404,8 +423,9 @@ def _drift(t, u, window) -> np.ndarray:
     return (b - a) / np.maximum(np.abs(b), 1e-30)
 
 
-def _bucket_batch(group, specs, s, sphere_diameter):
-    lmax = max(s.length_over_h * specs[i].depth for i in group)
+def bucket_batch(group, specs, s: EnsembleSettings, sphere_diameter: float = 0.024):
+    """The batch of every member of the channels specs[group] (one bucket)."""
+    lmax = max(s.length(specs[i].depth) for i in group)
     hmax = max(specs[i].depth for i in group)
     scenes = []
     for i in group:
@@ -431,7 +451,7 @@ def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, lab
     """One bucket's batch from its start or its checkpoint, to the end of the run."""
     inputs = _inputs(specs, s, sphere_diameter, group)
     path = None if workdir is None else os.path.join(workdir, f"bucket_{b}.h5")
-    batch = _bucket_batch(group, specs, s, sphere_diameter)
+    batch = bucket_batch(group, specs, s, sphere_diameter)
     size = batch.size
     carry, t0, steps0 = None, 0.0, 0
     log = {"t": [], "u": []}

@@ -119,8 +119,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--members", type=int, default=3,
                    help="realisations per R_d, differing by a tiny initial displacement"
                         " (default 3)")
-    g.add_argument("--length", type=float, default=2.0,
-                   help="periodic channel length L / H of the 2D runs (default 2)")
+    g.add_argument("--columns", type=int, default=10,
+                   help="periodic channel length of the 2D runs in particle columns, L ="
+                        " COLUMNS x d_p (default 10: a uniform flow needs no longer channel;"
+                        " measured against L = 2 H in docs/results.md)")
+    g.add_argument("--length", type=float, default=None,
+                   help="instead of --columns, the periodic channel length L / H")
     g.add_argument("--max-stages", type=int, default=4,
                    help="2D stages at most of the multi-fidelity search (default 4)")
     g.add_argument("--resume", default=None, metavar="DIR",

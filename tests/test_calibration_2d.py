@@ -131,7 +131,7 @@ def test_the_search_finds_the_stand_in_solvers_own_minimum_in_few_stages(monkeyp
 
 def test_a_tiny_real_ensemble_runs_checkpoints_and_reads_back_without_rerunning(tmp_path,
                                                                               monkeypatch):
-    s = EnsembleSettings(dp=0.004, duration=0.2, window=0.1, members=2, length_over_h=1.0,
+    s = EnsembleSettings(dp=0.004, duration=0.2, window=0.1, members=2, columns=10,
                          chunk=0.02)
     spec = [ChannelSpec(depth=0.04, slope=0.004, rd=0.006, test_id="S004H40")]
     a = ensemble.run_ensemble(spec, s, workdir=str(tmp_path), log=None)
@@ -161,6 +161,7 @@ def test_a_tiny_real_ensemble_runs_checkpoints_and_reads_back_without_rerunning(
     (["--method", "gradient"], "verified only up to"),
     (["--resume", "/nonexistent/folder"], "no interrupted 2D calibration there"),
     (["--length", "-1"], "positive multiple of the depth"),
+    (["--columns", "6"], "at least 3 cutoffs"),
 ])
 def test_the_2d_calibration_refuses_bad_input_with_a_message(tmp_path, capsys, argv, message):
     code = main(["calibrate", "--model", "sph", "--tests", "S004H40", "--out",

@@ -3,6 +3,7 @@
 import pathlib
 
 import nbformat
+import pytest
 from nbclient import NotebookClient
 
 NOTEBOOK = pathlib.Path(__file__).parents[1] / "notebooks" / "calibrate_roughness.ipynb"
@@ -21,3 +22,20 @@ def test_calibration_notebook_runs_top_to_bottom_on_its_small_setting(tmp_path, 
     assert "RECONSTRUCTION" in text
     assert "R_d/H = " in text and "(V): calibrated" in text  # the power law and a V test
     assert (tmp_path / "calibration_notebook_out" / "rd_over_h_vs_depth.png").exists()
+
+
+@pytest.mark.slow  # (about 10 minutes on the 2-core CPU: two or three 2D stages of 30 s)
+def test_the_notebooks_2d_section_calibrates_a_test_with_the_particle_solver(tmp_path,
+                                                                            monkeypatch):
+    nb = nbformat.read(NOTEBOOK, as_version=4)
+    monkeypatch.setenv("JAXSPH_NOTEBOOK_SMALL", "1")
+    monkeypatch.setenv("JAXSPH_NOTEBOOK_SPH", "1")
+    client = NotebookClient(nb, timeout=3600, kernel_name="python3",
+                            resources={"metadata": {"path": str(tmp_path)}})
+    client.execute()
+    text = "\n".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
+                     for o in c.get("outputs", []) if o.get("output_type") == "stream")
+    assert "2D particle solver: R_d = " in text and "2D stage(s)" in text
+    line = next(t for t in text.splitlines() if t.startswith("2D particle solver"))
+    mae = float(line.split("MAE_u = ")[1].split()[0])
+    assert mae < 0.02  # m/s: a calibrated 2D profile, not a failed run (U is about 0.30)
