@@ -110,8 +110,10 @@ def build(case, args):
     def ref(z):
         return np.asarray(columns.interpolate(cont, np.clip(z, 0.0, spec.depth)))
 
-    sc = channel(depth=spec.depth, slope=spec.slope, rd=rd, dp=args.dp, length=2 * spec.depth,
-                 velocity=vel, length_max=2 * args.hmax, depth_max=args.hmax, **opts)
+    length, lmax = ((args.columns * args.dp,) * 2 if args.columns else
+                    (2 * spec.depth, 2 * args.hmax))
+    sc = channel(depth=spec.depth, slope=spec.slope, rd=rd, dp=args.dp, length=length,
+                 velocity=vel, length_max=lmax, depth_max=args.hmax, **opts)
     return sc, ref, out["continuum"][1], extra
 
 
@@ -365,6 +367,9 @@ def main(argv=None):
                          " in the rows' variant column")
     ap.add_argument("--tag", default="", help="a name added to the variant column, so that a"
                                               " diagnostic run does not replace a kept row")
+    ap.add_argument("--columns", type=int, default=None,
+                    help="flume tests: channel length in particle columns (default L = 2 H);"
+                         " give a --tag too, so that the rows are kept apart")
     ap.add_argument("--time", type=float, default=100.0)
     ap.add_argument("--window", type=float, default=5.0)
     ap.add_argument("--chunk", type=float, default=0.5, help="simulated seconds per host check")

@@ -309,6 +309,12 @@ def _calibrate_2d(args, profiles, notes) -> int:
     t0, c0 = time.perf_counter(), time.process_time()
     col = fit.sweep(column, profiles, loss=args.loss)
     rd0 = [c.rd for c in col]
+    from calibration.models import ColumnModel
+    from jaxsph.columns import ColumnConfig
+
+    continuum = fit.sweep(ColumnModel(ColumnConfig(
+        model="continuum", dp=0.002, turbulence=args.turbulence,
+        max_depth=max([0.1] + [p.depth for p in profiles]))), profiles, loss=args.loss)
     try:
         if args.method == "sweep":
             results = multifidelity.sweep2d(profiles, settings, loss=args.loss, workdir=workdir,
@@ -328,10 +334,16 @@ def _calibrate_2d(args, profiles, notes) -> int:
     write_profiles_2d(results, os.path.join(out, "profiles_2d.csv"))
     study = analysis.fit_study(results)
     study["column_vs_2d"] = [
-        {"test_id": r.profile.test_id, "R_d_column": c.rd, "R_d_2d": r.rd,
-         "R_d_lo": r.extra["R_d_lo"], "R_d_hi": r.extra["R_d_hi"],
-         "ratio": r.rd / c.rd, "mae_u_column": c.metrics["mae_u"],
-         "mae_u_2d": r.metrics["mae_u"]} for r, c in zip(results, col, strict=True)]
+        {"test_id": r.profile.test_id, "R_d_column": c.rd, "R_d_continuum": cc.rd,
+         "R_d_2d": r.rd, "R_d_lo": r.extra["R_d_lo"], "R_d_hi": r.extra["R_d_hi"],
+         "ratio": r.rd / c.rd, "ratio_continuum": r.rd / cc.rd,
+         "mae_u_column": c.metrics["mae_u"], "mae_u_continuum": cc.metrics["mae_u"],
+         "mae_u_2d": r.metrics["mae_u"]}
+        for r, c, cc in zip(results, col, continuum, strict=True)]
+    study["column_vs_2d_note"] = (
+        "R_d_column: the mirrored lattice column at the 2D runs' d_p (the 2D scheme's own 1D"
+        " reduction, the search's cheap model); R_d_continuum: the finite-volume column (2 mm"
+        " cells), free of the particle lattice's discretisation")
     study["settings"] = {"model": "sph", "method": args.method, "loss": args.loss,
                          **dataclasses.asdict(settings), "max_stages": args.max_stages,
                          "sphere_diameter": args.sphere_diameter, "wall_seconds": wall,
@@ -343,15 +355,18 @@ def _calibrate_2d(args, profiles, notes) -> int:
     with open(os.path.join(out, "calibrated.json"), "w") as f:
         json.dump({r.profile.test_id: r.rd for r in results}, f, indent=2)
     figs = plots.study_figures(results, study, out)
-    figs.append(plots.column_vs_2d(results, col, os.path.join(out, "column_vs_2d.png")))
+    figs.append(plots.column_vs_2d(results, col, os.path.join(out, "column_vs_2d.png"),
+                                   continuum=continuum))
     _say(args, table(results))
     for r in results:
         _say(args, f"{r.profile.test_id}: R_d = {1e3 * r.rd:.3f} mm (members"
                    f" {1e3 * r.extra['R_d_lo']:.3f} .. {1e3 * r.extra['R_d_hi']:.3f}), U ="
                    f" {r.metrics['U_model']:.4f} +- {r.extra['U_spread']:.4f} m/s; {r.note}")
-    _say(args, "column against 2D R_d [mm]: " + ", ".join(
-        f"{v['test_id']} {1e3 * v['R_d_column']:.2f} / {1e3 * v['R_d_2d']:.2f}"
-        for v in study["column_vs_2d"]))
+    _say(args, "R_d [mm] of the continuum column / the mirrored lattice column / the 2D solver:")
+    for v in study["column_vs_2d"]:
+        _say(args, f"  {v['test_id']:>9} {1e3 * v['R_d_continuum']:7.3f}"
+                   f" {1e3 * v['R_d_column']:7.3f} {1e3 * v['R_d_2d']:7.3f}  (2D / lattice"
+                   f" {v['ratio']:.3f}, 2D / continuum {v['ratio_continuum']:.3f})")
     _say(args, f"wrote {os.path.join(out, 'calibration.csv')}, {os.path.join(out, 'fit.json')},"
                f" {len(figs)} figures  (wall {wall:.0f} s, CPU {cpu:.0f} s)")
     return EXIT_OK

@@ -194,6 +194,9 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
             p = profiles[i]
             m, u2, summ = _stage_metrics(stage, j, p, weights)
             sim[i] += settings.duration * settings.members
+            for mm, st in enumerate(summ["status"]):
+                if not st.startswith("ok"):
+                    say(f"stage {k + 1}: {p.test_id} member {mm + 1} excluded: {st}")
             if summ["members_ok"] == 0:
                 done[i] = True
                 answer[i] = (rd[i], m, u2, summ, stage, j,

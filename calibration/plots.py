@@ -158,23 +158,29 @@ def sweep_curves(results, path):
     return _save(fig, path)
 
 
-def column_vs_2d(results, column_results, path):
-    """The 2D R_d (with the ensemble's interval) against the lattice column's R_d per test."""
+def column_vs_2d(results, column_results, path, continuum=None):
+    """The 2D R_d (with the ensemble's interval) against the lattice column's R_d per test (and
+    against the continuum column's, open markers, when given)."""
     fig, ax = plt.subplots(figsize=(5, 4.2))
     c = np.array([r.rd for r in column_results]) * 1e3
     d = np.array([r.rd for r in results]) * 1e3
     lo = np.array([r.extra.get("R_d_lo", np.nan) for r in results], float) * 1e3
     hi = np.array([r.extra.get("R_d_hi", np.nan) for r in results], float) * 1e3
     ax.errorbar(c, d, yerr=[np.clip(d - lo, 0, None), np.clip(hi - d, 0, None)], fmt="ko",
-                ms=4, capsize=2, elinewidth=0.8)
-    for x, y, r in zip(c, d, results, strict=True):
+                ms=4, capsize=2, elinewidth=0.8, label="against the mirrored lattice column")
+    if continuum is not None:
+        cc = np.array([r.rd for r in continuum]) * 1e3
+        ax.plot(cc, d, "o", color="C0", mfc="none", ms=4,
+                label="against the continuum column")
+        c = np.concatenate([c, cc])
+    for x, y, r in zip(c, d, results, strict=False):
         ax.annotate(r.profile.test_id, (x, y), fontsize=6, xytext=(3, 3),
                     textcoords="offset points")
     top = 1.1 * max(np.nanmax(c), np.nanmax(d))
     ax.plot([0, top], [0, top], "0.6", lw=0.8, label="2D = column")
     ax.set_xlim(0, top)
     ax.set_ylim(0, top)
-    ax.set_xlabel("R_d of the mirrored lattice column [mm]")
+    ax.set_xlabel("R_d of the column [mm]")
     ax.set_ylabel("R_d of the 2D particle solver [mm]")
     ax.legend(fontsize=8)
     ax.set_title(_title(results), fontsize=9)

@@ -1,4 +1,11 @@
-"""The 2D particle solver as a calibration model.
+"""The 2D particle solver as a short, differentiable calibration model (`SphModel`).
+
+This is the library's model of short 2D rollouts with gradients through the particle solver
+(`fit.sweep` and `fit.descend` take it like a column model). It does not calibrate a steady 2D
+flow: its spin-up is a fraction of a second from the column start, a transient. The 2D
+calibration of `jaxsph calibrate --model sph` is calibration/multifidelity.py (ensembles of
+30 s runs, calibration/ensemble.py), whose runs are far longer than any rollout the gradient is
+verified for (below).
 
 The 2D objective of a member at R_d is one fixed procedure, so that a sweep and a descent
 minimise the same function of R_d:
@@ -52,6 +59,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from calibration import losses
+from calibration.ensemble import RowObserver, rows_at
 from calibration.models import (
     MIN_ROWS,
     ColumnModel,
@@ -61,7 +69,7 @@ from calibration.models import (
     pad_batch,
     unpad,
 )
-from jaxsph import FLUID, grow, init_carry, make_chunk, status
+from jaxsph import grow, init_carry, make_chunk, status
 from jaxsph.batch import over_members, stack
 from jaxsph.columns import ColumnConfig
 from jaxsph.runner import ChannelSpec, build_scenes
@@ -93,66 +101,6 @@ def rollout_horizon_reason(steps: int) -> str | None:
     return (f"the differentiated rollout of {steps} steps is longer than the"
             f" {RELIABLE_ROLLOUT_STEPS} steps up to which gradients through the particle solver"
             f" were found to match finite differences ({HORIZON_SOURCE})")
-
-
-@dataclasses.dataclass(frozen=True)
-class RowObserver:
-    """dt-weighted time averages of u and z per particle row (an `jaxsph.Observer`).
-
-    Bin k holds the fluid particles with z within half a row spacing of row k + 1 of the
-    channel's lattice (z = (k + 1) dz, dz = H / round(H / d_p)), so that each bin follows one
-    row and its mean elevation is measured rather than assumed: a bin centre can be half a row
-    from the particles it averages when bins and rows do not line up.
-
-    Attributes:
-      n_bins: rows held (static): at least the deepest member's row count.
-      dp: the particle spacing d_p [m] (static).
-    """
-
-    n_bins: int
-    dp: float
-
-    def init(self, state, tags, params):
-        zb = jnp.zeros(self.n_bins, state.rho.dtype)
-        return {"w": zb, "wu": zb, "wz": zb}
-
-    def update(self, acc, state, tags, params, rates, dt, t_left):
-        w = dt
-        fluid = (tags.kind == FLUID) & tags.active
-        dz = params.depth / jnp.maximum(jnp.round(params.depth / self.dp), 1.0)
-        z = state.pos[:, 1]
-        b = jnp.floor(z / dz + 0.5).astype(jnp.int32) - 1
-        ok = fluid & (b >= 0) & (b < self.n_bins)
-        b = jnp.where(ok, b, self.n_bins)
-        wt = jnp.where(ok, w, 0.0)
-
-        def binned(v):
-            return jax.ops.segment_sum(wt * v, b, num_segments=self.n_bins + 1)[:-1]
-
-        new = dict(acc)
-        new["w"] = acc["w"] + binned(jnp.ones_like(z))
-        new["wu"] = acc["wu"] + binned(state.vel[:, 0])
-        new["wz"] = acc["wz"] + binned(z)
-        return new
-
-
-def rows_at(z_query, acc):
-    """The row-averaged profile of an accumulator interpolated at z_query [M], u(0) = 0 (jnp).
-
-    Empty rows (above the surface, or rows no particle visited) repeat the last full row, so
-    that the nodes stay ordered and the profile is constant above the top row. Also returns the
-    bulk velocity: the time-averaged mean u of the fluid particles in the rows.
-    """
-    w, wu, wz = acc["w"], acc["wu"], acc["wz"]
-    full = w > 0
-    safe = jnp.where(full, w, 1.0)
-    last = jax.lax.cummax(jnp.where(full, jnp.arange(w.shape[0]), 0), axis=0)
-    z_rows = jnp.where(full[last], (wz / safe)[last], 0.0)
-    u_rows = jnp.where(full[last], (wu / safe)[last], 0.0)
-    zero = jnp.zeros(1, wu.dtype)
-    u = jnp.interp(z_query, jnp.concatenate([zero, z_rows]), jnp.concatenate([zero, u_rows]))
-    bulk = jnp.sum(wu) / jnp.maximum(jnp.sum(w), 1e-30)
-    return u, bulk
 
 
 @functools.lru_cache(maxsize=16)
