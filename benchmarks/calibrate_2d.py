@@ -36,6 +36,10 @@ def main(argv=None):
     ap.add_argument("--dp", type=float, default=0.004)
     ap.add_argument("--time", type=float, default=30.0)
     ap.add_argument("--workdir", default="calibrate_2d_runs", help="checkpoints (resumable)")
+    ap.add_argument("--methods", nargs="+", default=["multifidelity", "sweep"],
+                    choices=["multifidelity", "sweep"],
+                    help="(the search's rows of the same tests are also in the calibration.csv"
+                         " of `jaxsph calibrate --model sph`, whose batch holds them)")
     args = ap.parse_args(argv)
     profiles = data.reconstructions(args.tests)
     settings = EnsembleSettings(dp=args.dp, duration=args.time)
@@ -43,7 +47,7 @@ def main(argv=None):
     col = fit.sweep(column, profiles)
     rd0 = [c.rd for c in col]
     rows = []
-    for method in ("multifidelity", "sweep"):
+    for method in args.methods:
         wall, cpu = time.perf_counter(), time.process_time()
         wd = os.path.join(args.workdir, method)
         if method == "sweep":
@@ -63,7 +67,8 @@ def main(argv=None):
                   f" {1e3 * c.rd:.3f}), MAE {r.metrics['mae_u']:.4f} m/s, U"
                   f" {r.metrics['U_model']:.4f}, {r.extra['sim_time']:.0f} member-s;"
                   f" wall {wall:.0f} s, CPU {cpu:.0f} s", flush=True)
-    write_rows(CSV, rows)
+    write_rows(CSV if args.methods == ["multifidelity", "sweep"] else
+               CSV.replace(".csv", f"_{'_'.join(args.methods)}.csv"), rows)
 
 
 if __name__ == "__main__":
