@@ -224,6 +224,10 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
                            ("predicted", r_next), ("lo", lo), ("hi", hi),
                            ("members_ok", summ["members_ok"])):
                 h[key].append(v)
+            say(f"stage {k + 1}: {p.test_id} R_d = {1e3 * rd[i]:.3f} mm: 2D U = {summ['U']:.4f}"
+                f" +- {summ['U_spread']:.4f} m/s (data {p.bulk_velocity:.4f}), MAE"
+                f" {m['mae_u']:.4f} m/s; the corrected column's minimum at {1e3 * r_next:.3f} mm"
+                f" (members {1e3 * lo:.3f} .. {1e3 * hi:.3f})")
             move = abs(r_next - rd[i])
             inside = lo - 1e-12 <= rd[i] <= hi + 1e-12
             if move <= rd_tol * rd[i] or inside or k == max_stages - 1:
