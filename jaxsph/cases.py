@@ -61,12 +61,34 @@ def get_case(test_id: str) -> FlumeCase:
     raise ValueError(f"unknown test id {test_id!r}; expected one of {', '.join(case_ids())}")
 
 
-def calibrated_rd(test_id: str) -> float | None:
-    """R_d of a flume test from the shipped default calibration (`jaxsph/data/calibrated.json`,
-    written by the default `jaxsph calibrate`), or None if it has none for this test."""
-    path = resources.files("jaxsph").joinpath("data/calibrated.json")
-    if not path.is_file():
-        return None
-    table = json.loads(path.read_text()).get("R_d", {})
+def calibrated_rd(test_id: str, *, dp: float | None = None,
+                  scheme: str | None = None) -> float | None:
+    """R_d of a flume test from the shipped calibrations, or None if there is none for it.
+
+    For a 2D run whose d_p and scheme are those of the shipped 2D calibration
+    (`jaxsph/data/calibrated_2d.json`, written by `jaxsph calibrate --model sph --dp 0.004`: the
+    2D solver's own R_d), that one; else the default column calibration
+    (`jaxsph/data/calibrated.json`, written by the default `jaxsph calibrate`).
+    """
     key = get_case(test_id).test_id
-    return float(table[key]) if key in table else None
+    if dp is not None and scheme is not None:
+        table = _table("calibrated_2d.json")
+        if (table and abs(float(table.get("dp", -1)) - dp) < 1e-12
+                and table.get("scheme") == scheme and key in table.get("R_d", {})):
+            return float(table["R_d"][key])
+    table = _table("calibrated.json")
+    return float(table["R_d"][key]) if table and key in table.get("R_d", {}) else None
+
+
+def calibrated_source(*, dp: float | None = None, scheme: str | None = None) -> str:
+    """Which shipped calibration `calibrated_rd` takes for these settings (for messages)."""
+    table = _table("calibrated_2d.json")
+    if (dp is not None and table and abs(float(table.get("dp", -1)) - dp) < 1e-12
+            and table.get("scheme") == scheme):
+        return "the 2D solver's own calibration at this d_p (jaxsph/data/calibrated_2d.json)"
+    return "the lattice column's calibration (jaxsph/data/calibrated.json)"
+
+
+def _table(name: str) -> dict | None:
+    path = resources.files("jaxsph").joinpath(f"data/{name}")
+    return json.loads(path.read_text()) if path.is_file() else None

@@ -42,9 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--depth", type=float, help="flow depth H in m (with --slope, any channel)")
     r.add_argument("--slope", type=float, help="bed slope S0 (dimensionless)")
     r.add_argument("--rd", type=float, default=None,
-                   help="roughness height R_d in m (default: the test's value in the shipped "
-                        "jaxsph/data/calibrated.json, from the default `jaxsph calibrate`; "
-                        "else d_s / 2)")
+                   help="roughness height R_d in m (default: the test's shipped calibrated"
+                        " value: for a periodic 2D run at d_p = 4 mm with the consistent scheme"
+                        " the 2D solver's own (jaxsph/data/calibrated_2d.json, from `jaxsph"
+                        " calibrate --model sph`), else the lattice column's"
+                        " (jaxsph/data/calibrated.json); else d_s / 2)")
     _add_physics_options(r)
     r.add_argument("--boundary", default="periodic", choices=["periodic", "inflow-outflow"],
                    help="streamwise ends (default periodic, enough for a uniform flow)")
@@ -194,6 +196,15 @@ def _run(args) -> int:
                        " with --boundary inflow-outflow use --scheme k17")
     if args.boundary == "periodic":  # (open channels have one scheme: left out of their inputs,
         cfg_kw["scheme"] = scheme  # so that their older run files still resume)
+    if (rd is None and args.fidelity == "sph" and args.boundary == "periodic"
+            and (args.all or args.test_id is not None)):
+        # the default R_d of a 2D run: the 2D solver's own calibration where one was made at this
+        # d_p and scheme, else the column's (spec choice: calibrated value, else d_s / 2)
+        import dataclasses
+
+        specs = [dataclasses.replace(s, rd=_default_rd(s.test_id, None, args, dp=dp,
+                                                        scheme=scheme)) for s in specs]
+        print(f"R_d: {cases.calibrated_source(dp=dp, scheme=scheme)} (--rd sets another)")
     length = 4.0 if args.length is None else args.length
     if args.length is not None and args.boundary != "periodic":
         raise BadInput("--length sets the periodic channel's length; the inflow-outflow channel"
@@ -324,13 +335,13 @@ def _print_table(rows, name):
               f"{'yes' if s['steady'] else 'no':>6} {un:>8}  {s['status']}")
 
 
-def _default_rd(test_id, rd, args):
+def _default_rd(test_id, rd, args, *, dp=None, scheme=None):
     from jaxsph import cases
 
     if rd is not None:
         return rd
     if test_id is not None:
-        stored = cases.calibrated_rd(test_id)
+        stored = cases.calibrated_rd(test_id, dp=dp, scheme=scheme)
         if stored is not None:
             return stored
     return args.sphere_diameter / 2

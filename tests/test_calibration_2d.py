@@ -181,3 +181,21 @@ def test_the_2d_calibration_will_not_overwrite_an_earlier_one_without_resume(tmp
 def test_multifidelity_needs_the_2d_model(capsys):
     assert main(["calibrate", "--method", "multifidelity"]) == 2
     assert "use it with --model sph" in capsys.readouterr().err
+
+
+def test_2d_runs_at_the_calibrated_spacing_take_the_2d_solvers_own_rd():
+    import json
+    import pathlib
+
+    from jaxsph import cases
+
+    root = pathlib.Path(__file__).parents[1]
+    shipped = json.loads((root / "jaxsph" / "data" / "calibrated_2d.json").read_text())
+    made = json.loads((root / "benchmarks" / "results" / "calibration_2d_4mm" /
+                       "calibrated.json").read_text())
+    assert shipped["R_d"] == made  # the shipped table is the recorded calibration's output
+    column = cases.calibrated_rd("S004H40")
+    assert cases.calibrated_rd("S004H40", dp=0.004, scheme="consistent") == made["S004H40"]
+    assert cases.calibrated_rd("S004H40", dp=0.002, scheme="consistent") == column
+    assert cases.calibrated_rd("S004H40", dp=0.004, scheme="k17") == column
+    assert made["S004H40"] != column
