@@ -1,19 +1,21 @@
-"""A real 2D calibration of one flume test: the particle solver at several R_d, one vmapped batch.
+"""A 2D sweep of R_d for one flume test: the particle solver at several R_d, as ensembles.
 
     python benchmarks/rd_sweep_2d.py --test S002H60 --dp 0.005 --rds 0.003,0.0055,0.008,0.01038 \
-        --time 40 --window 5
+        --time 40 --window 5 --scheme k17 --length 2
     python benchmarks/rd_sweep_2d.py --test S002H60 --dp 0.005 --rds 0.01038 --members 6 \
         --perturb 1e-3 --time 40 --window 5 --tag _ensemble     # realisation spread of U
 
-`speed_accuracy.py` linearises the calibrated R_d of a 2D run with the lattice column's dU/dR_d.
-That is only good near the column's answer, and the 2D runs end far from it. This script runs the
-2D periodic channel (leapfrog, C = 1, L = 2H, from each R_d's lattice column profile, as the study
-does) at every R_d given, takes U over the last window, and interpolates the R_d at which U meets
-the measured bulk velocity (nothing is extrapolated: if the measured U is outside the swept range
-it says so). With --members and --perturb, each R_d is run as an ensemble of realisations that
-differ only by a tiny initial position noise: the late 2D flow is chaotic, so one run's U is one
-sample, and the spread says how far one sample is from the ensemble mean. Writes
-rd_sweep_<test>_<dp><tag>.csv under --out.
+Runs the 2D periodic channel (leapfrog, C = 1, from each R_d's lattice column profile) at every
+R_d given, as `--members` realisations that differ by an initial displacement of `--perturb` d_p
+(`calibration.ensemble.run_ensemble`, the 2D calibration's own runner), takes U over the last
+window, and interpolates the R_d at which the members' mean U meets the measured bulk velocity
+(nothing is extrapolated: if the measured U is outside the swept range it says so). Writes
+rd_sweep_<test>_<dp><tag>.csv under --out. The multi-fidelity calibration of issue 14
+(`jaxsph calibrate --model sph`, benchmarks/calibrate_2d.py) replaces this for calibrating.
+
+The recorded results/rd_sweep_S002H60_5mm*.csv were made by this script's earlier version
+(commit 7f715f4 and before: the k17 scheme, L = 2 H, a Gaussian displacement of perturb d_p),
+with the reference study's scheme; they are the k17 record of docs/results.md.
 """
 
 from __future__ import annotations
@@ -24,8 +26,8 @@ import time
 
 import numpy as np
 from common import write_rows  # benchmarks/common.py
-from speed_accuracy import _cpu_s, _run_2d  # the study's 2D runs, reused
 
+from calibration.ensemble import EnsembleSettings, run_ensemble
 from jaxsph.cases import calibrated_rd
 from jaxsph.runner import ChannelSpec
 
@@ -51,7 +53,9 @@ def main(argv=None):
     ap.add_argument("--rds", default="0.002,0.006,0.010,0.014", help="R_d values [m]")
     ap.add_argument("--time", type=float, default=40.0)
     ap.add_argument("--window", type=float, default=5.0)
-    ap.add_argument("--length", type=float, default=2.0, help="L / H")
+    ap.add_argument("--length", type=float, default=None,
+                    help="L / H (default: 10 particle columns, as the 2D calibration)")
+    ap.add_argument("--scheme", default="consistent", choices=["consistent", "k17"])
     ap.add_argument("--integrator", default="leapfrog")
     ap.add_argument("--cfl", type=float, default=1.0)
     ap.add_argument("--members", type=int, default=1,
@@ -63,25 +67,32 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.members > 1 and not args.perturb > 0:
         ap.error("identical members give identical runs: give --perturb, e.g. 1e-3")
-    rds = [float(v) for v in args.rds.split(",") for _ in range(args.members)]
-    specs = [ChannelSpec.from_case(args.test, rd=r) for r in rds]
-    cpu0, t0 = _cpu_s(), time.perf_counter()
-    res = _run_2d("2d-periodic", specs, args.dp, args.time, args.window, args.length,
-                  args.integrator, args.cfl, perturb=args.perturb)
-    cpu, wall = _cpu_s() - cpu0, time.perf_counter() - t0
+    values = [float(v) for v in args.rds.split(",")]
+    specs = [ChannelSpec.from_case(args.test, rd=r) for r in values]
+    settings = EnsembleSettings(dp=args.dp, duration=args.time, window=args.window,
+                                members=args.members, noise=args.perturb,
+                                columns=None if args.length else 10,
+                                length_over_h=args.length or 2.0, integrator=args.integrator,
+                                cfl=args.cfl, scheme=args.scheme, buckets=1)
+    cpu0, t0 = time.process_time(), time.perf_counter()
+    res = run_ensemble(specs, settings, label=args.test)
+    cpu, wall = time.process_time() - cpu0, time.perf_counter() - t0
     u_data = specs[0].bulk_velocity
-    rows = []
-    for rd, r in zip(rds, res, strict=True):
-        rows.append({"test_id": args.test, "dp": args.dp, "rd": rd, "perturb": args.perturb,
-                     "sim_time": args.time,
-                     "scheme": f"{args.integrator} C={args.cfl:g}", "length_over_h": args.length,
-                     "U_model": r["U_model"], "U_data": u_data,
-                     "U_rel_error": (r["U_model"] - u_data) / u_data,
-                     "steady": r["steady"], "status": r["status"],
-                     "cpu_s_batch": cpu, "wall_s_batch": wall})
-        print(f"R_d = {1e3 * rd:5.1f} mm: U = {r['U_model']:.4f} m/s"
-              f" ({100 * rows[-1]['U_rel_error']:+.1f} % against the measured {u_data:.4f}),"
-              f" steady {rows[-1]['steady']}, {r['status']}", flush=True)
+    rows, rds = [], []
+    for i, rd in enumerate(values):
+        for k in range(args.members):
+            u = float(res.bulk[i, k])
+            rds.append(rd)
+            rows.append({"test_id": args.test, "dp": args.dp, "rd": rd, "perturb": args.perturb,
+                         "sim_time": args.time, "scheme": f"{args.scheme}, {args.integrator}"
+                         f" C={args.cfl:g}", "length": settings.length(specs[0].depth),
+                         "U_model": u, "U_data": u_data, "U_rel_error": (u - u_data) / u_data,
+                         "steady": bool(abs(res.drift[i, k]) < 0.02), "status": res.status_of(i, k),
+                         "cpu_s_batch": cpu, "wall_s_batch": wall})
+    for r in rows:
+        print(f"R_d = {1e3 * r['rd']:5.1f} mm: U = {r['U_model']:.4f} m/s"
+              f" ({100 * r['U_rel_error']:+.1f} % against the measured {u_data:.4f}),"
+              f" steady {r['steady']}, {r['status']}", flush=True)
     u_rd = {}  # the ensemble mean of each R_d
     for q in rows:
         u_rd.setdefault(q["rd"], []).append(q["U_model"])
