@@ -3,6 +3,8 @@
 # without any package index (the machines reach none; they have JAX with CUDA, optax, h5py and
 # matplotlib preinstalled), check that JAX sees the GPU, print the throughput figures.
 # Usage (from the repository root, on the device machine): bash benchmarks/gpu.sh
+#   bash benchmarks/gpu.sh calibrate   # then the 2D calibration's GPU setting: the twelve tests at
+#                                      # d_p = 2 mm (jaxsph calibrate --model sph --dp 0.002)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! python -m pip install --quiet --no-index --no-deps --no-build-isolation -e . >/tmp/jaxsph_pip.log 2>&1
@@ -23,3 +25,6 @@ import jaxsph  # noqa: F401  (importable from this checkout)
 PY
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 timeout 480 python benchmarks/gpu_bench.py
+if [ "${1:-}" = "calibrate" ]; then
+  time jaxsph calibrate --model sph --dp 0.002 --out calibration_2d_2mm
+fi
