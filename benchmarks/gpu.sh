@@ -26,5 +26,5 @@ PY
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 timeout 480 python benchmarks/gpu_bench.py
 if [ "${1:-}" = "calibrate" ]; then
-  time jaxsph calibrate --model sph --dp 0.002 --out calibration_2d_2mm
+  time python -m jaxsph.cli calibrate --model sph --dp 0.002 --out calibration_2d_2mm
 fi
