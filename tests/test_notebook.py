@@ -24,7 +24,7 @@ def test_calibration_notebook_runs_top_to_bottom_on_its_small_setting(tmp_path, 
     assert (tmp_path / "calibration_notebook_out" / "rd_over_h_vs_depth.png").exists()
 
 
-@pytest.mark.slow  # (about 10 minutes on the 2-core CPU: two or three 2D stages of 30 s)
+@pytest.mark.slow  # (3 minutes on the 2-core CPU, shared: one or two 2D stages of 30 s at 5 mm)
 def test_the_notebooks_2d_section_calibrates_a_test_with_the_particle_solver(tmp_path,
                                                                             monkeypatch):
     nb = nbformat.read(NOTEBOOK, as_version=4)
