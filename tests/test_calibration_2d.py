@@ -129,8 +129,8 @@ def test_the_search_finds_the_stand_in_solvers_own_minimum_in_few_stages(monkeyp
     assert len(_StandIn.calls[0]) == 2 and all(len(c) <= 2 for c in _StandIn.calls)
 
 
-def test_a_tiny_real_ensemble_runs_checkpoints_and_reads_back_without_rerunning(tmp_path,
-                                                                              monkeypatch):
+def test_a_tiny_real_ensemble_checkpoints_reads_back_and_resumes_to_the_same_result(
+        tmp_path, monkeypatch):
     s = EnsembleSettings(dp=0.004, duration=0.2, window=0.1, members=2, columns=10,
                          chunk=0.02)
     spec = [ChannelSpec(depth=0.04, slope=0.004, rd=0.006, test_id="S004H40")]
@@ -147,9 +147,31 @@ def test_a_tiny_real_ensemble_runs_checkpoints_and_reads_back_without_rerunning(
     def no_run(*args, **kw):
         raise AssertionError("a finished bucket was run again")
 
+    real = ensemble.simulate
     monkeypatch.setattr(ensemble, "simulate", no_run)
     b = ensemble.run_ensemble(spec, s, workdir=str(tmp_path), log=None)
     np.testing.assert_array_equal(a.bulk, b.bulk)
+
+    # interrupted after a checkpoint (one after every chunk), then resumed: the same result
+    s_ck = EnsembleSettings(**{**s.__dict__, "checkpoint_every": 0.0})
+
+    def interrupted(*args, callback=None, **kw):
+        n = [0]
+
+        def cb(info):
+            callback(info)
+            n[0] += 1
+            if n[0] == 4:
+                raise KeyboardInterrupt
+
+        return real(*args, callback=cb, **kw)
+
+    monkeypatch.setattr(ensemble, "simulate", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        ensemble.run_ensemble(spec, s_ck, workdir=str(tmp_path / "cut"), log=None)
+    monkeypatch.setattr(ensemble, "simulate", real)
+    c = ensemble.run_ensemble(spec, s_ck, workdir=str(tmp_path / "cut"), log=None)
+    np.testing.assert_array_equal(a.bulk, c.bulk)  # measured: bit-identical
     with pytest.raises(ValueError, match="other inputs"):
         ensemble.run_ensemble(spec, EnsembleSettings(**{**s.__dict__, "seed": 5}),
                               workdir=str(tmp_path), log=None)
