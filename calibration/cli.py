@@ -274,12 +274,7 @@ def _calibrate_2d(args, profiles, notes) -> int:
     settings = _settings_2d(args)
     column = multifidelity.low_fidelity(settings, profiles)
     try:
-        column.check(profiles)
-        for p in profiles:
-            rows = int(round(p.depth / settings.dp))
-            if rows < 10:
-                raise ValueError(f"d_p = {settings.dp} m gives {rows} particles over H ="
-                                 f" {p.depth} m; use --dp <= {p.depth / 10:.4g}")
+        column.check(profiles)  # (at least MIN_ROWS particle rows over every depth)
     except ValueError as e:
         raise BadInput(str(e)) from None
     if len({p.sphere_diameter for p in profiles}) > 1:

@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import os
 import time
 
@@ -58,7 +57,7 @@ import numpy as np
 from jaxsph import FLUID, io, status
 from jaxsph.batch import stack
 from jaxsph.diagnostics import depth_mean_velocity
-from jaxsph.runner import ChannelSpec, initial_velocity
+from jaxsph.runner import ChannelSpec, initial_velocity, json_roundtrip
 from jaxsph.scenes import channel
 from jaxsph.simulate import simulate
 
@@ -345,13 +344,9 @@ def channel_particles(spec: ChannelSpec, settings: EnsembleSettings) -> int:
 
 
 def _inputs(specs, settings, sphere_diameter, group) -> dict:
-    return io_roundtrip({"specs": [dataclasses.asdict(specs[i]) for i in group],
-                         "settings": dataclasses.asdict(settings),
-                         "sphere_diameter": sphere_diameter})
-
-
-def io_roundtrip(d):
-    return json.loads(json.dumps(d))
+    return json_roundtrip({"specs": [dataclasses.asdict(specs[i]) for i in group],
+                           "settings": dataclasses.asdict(settings),
+                           "sphere_diameter": sphere_diameter})
 
 
 def run_ensemble(specs, settings: EnsembleSettings = DEFAULT_SETTINGS, *,
@@ -490,7 +485,8 @@ def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, lab
                 f" {s.duration:g} s, wall {now - wall0:6.0f} s, U = {u.min():.4f} .."
                 f" {u.max():.4f} m/s" + (f", {bad} unstable" if bad else ""))
         if path is not None and now - last_ck[0] > s.checkpoint_every:
-            _save(path, c, info, steps0, inputs, log)
+            _save(path, c, info["time"], info["steps"] + steps0, info["flags"], info["cfg"],
+                  inputs, log)
             last_ck[0] = now
 
     dt_est = s.cfl * 1.2 * s.dp / (s.sound_speed + 1.0)
@@ -502,15 +498,14 @@ def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, lab
 
     final = _final_carry(res)
     if path is not None:
-        io.write_checkpoint(path, carry=final, time=res.time, steps=res.steps + steps0,
-                            flags=res.flags, cfg=res.cfg, inputs=inputs,
-                            series={"t": np.asarray(log["t"]), "u": np.asarray(log["u"])})
+        _save(path, final, res.time, res.steps + steps0, res.flags, res.cfg, inputs, log)
     return _bucket_out(final, res.flags, res.fail_time, log)
 
 
-def _save(path, carry, info, steps0, inputs, log):
-    io.write_checkpoint(path, carry=carry, time=info["time"], steps=info["steps"] + steps0,
-                        flags=info["flags"], cfg=info["cfg"], inputs=inputs,
+def _save(path, carry, t, steps, flags, cfg, inputs, log):
+    """A bucket's checkpoint: its carry, times, steps, status, configuration and U(t)."""
+    io.write_checkpoint(path, carry=carry, time=t, steps=steps, flags=flags, cfg=cfg,
+                        inputs=inputs,
                         series={"t": np.asarray(log["t"]), "u": np.asarray(log["u"])})
 
 

@@ -127,10 +127,9 @@ def _stage_metrics(stage, i, profile, weights):
     t = make_targets([profile])
     summ = stage.summary(i)
     m = member_metrics(t, jnp.asarray(u2[None]), jnp.asarray([summ["U"]]))
+    objective = losses.objective(m, jnp.asarray(weights))
     m = {k: float(np.asarray(v)[0]) for k, v in m.items()}
-    m["objective"] = float(np.asarray(losses.objective(
-        member_metrics(t, jnp.asarray(u2[None]), jnp.asarray([summ["U"]])),
-        jnp.asarray(weights)))[0])
+    m["objective"] = float(np.asarray(objective)[0])
     return m, u2, summ
 
 
@@ -200,7 +199,8 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
             if summ["members_ok"] == 0:
                 done[i] = True
                 answer[i] = (rd[i], m, u2, summ, stage, j,
-                             f"every member failed at stage {k + 1}: {summ['status']}")
+                             f"every member failed at stage {k + 1}: {summ['status']}",
+                             (np.nan, np.nan), float(rd[i]))
                 continue
             # the correction measured at R_k, from the members' mean and from each member
             n = len(p.z)
@@ -249,10 +249,8 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
     seconds = (time.perf_counter() - t0) / nt
     out = []
     for i, p in enumerate(profiles):
-        a = answer[i]
-        r, m, u2, summ, stage, j, note = a[:7]
-        lo, hi = a[7] if len(a) > 7 else (np.nan, np.nan)
-        extra = {"R_d_lo": lo, "R_d_hi": hi, "R_d_run": a[8] if len(a) > 8 else float(r),
+        r, m, u2, summ, stage, j, note, (lo, hi), r_run = answer[i]
+        extra = {"R_d_lo": lo, "R_d_hi": hi, "R_d_run": r_run,
                  "U_spread": summ["U_spread"],
                  "members": summ["members_ok"], "sim_time": float(sim[i]),
                  "stages": len(hist[i]["rd"]), "cpu_2d": cpu_2d, "wall_2d": wall_2d}
