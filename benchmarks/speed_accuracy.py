@@ -49,9 +49,9 @@ import time
 import numpy as np
 
 LEVELS = ("continuum", "lattice", "2d-periodic", "2d-inflow-outflow")
-FIELDS = ("test_id", "level", "dp", "length_over_h", "scheme", "sim_time", "wall_s", "cpu_s",
-          "particles", "particle_steps", "peak_rss_mb", "rd", "U_model", "U_data", "U_rel_error",
-          "mae", "mae_rel", "dudrd", "rd_cal", "steady", "status")
+FIELDS = ("test_id", "level", "dp", "length_over_h", "columns", "sph_scheme", "scheme", "sim_time",
+          "wall_s", "cpu_s", "particles", "particle_steps", "peak_rss_mb", "rd", "U_model",
+          "U_data", "U_rel_error", "mae", "mae_rel", "dudrd", "rd_cal", "steady", "status")
 
 
 def _peak_rss_mb() -> float:
@@ -100,11 +100,12 @@ def _accuracy(spec, z, u):
     return mae, mae / spec.bulk_velocity
 
 
-def _run_columns(level, specs, dp):
+def _run_columns(level, specs, dp, scheme="consistent"):
+    """The column level's steady profiles; the lattice column is that of the 2D `scheme`."""
     from jaxsph.runner import run_columns
 
     t0 = time.perf_counter()
-    res = run_columns(specs, model=level, dp=dp)
+    res = run_columns(specs, model=level, dp=dp, scheme=scheme)
     wall = time.perf_counter() - t0
     p = res["profiles"]
     rows = []
@@ -119,10 +120,11 @@ def _run_columns(level, specs, dp):
 
 
 def _run_2d(level, specs, dp, duration, window, length_factor, integrator="predictor-corrector",
-            cfl=0.25, perturb=0.0):
+            cfl=0.25, perturb=0.0, sph_scheme="consistent", columns=None):
     """The 2D runs of `specs` as one batch (see the module docstring); perturb > 0 moves member
     i's fluid particles by perturb x d_p x N(0, 1) (seed i) first, so that identical members
-    become independent realisations of the same flow (an ensemble)."""
+    become independent realisations of the same flow (an ensemble). Periodic channels are
+    `columns` particle columns long where given, else length_factor x H."""
     from jaxsph import diagnostics, status
     from jaxsph.batch import stack
     from jaxsph.diagnostics import ProfileObserver
@@ -144,11 +146,11 @@ def _run_2d(level, specs, dp, duration, window, length_factor, integrator="predi
                                        sphere_diameter=0.024, velocity=vel, cfl=cfl,
                                        integrator=integrator))
         else:
-            scenes.append(channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
-                                  length=length_factor * s.depth,
-                                  length_max=length_factor * hmax, depth_max=hmax, velocity=vel,
-                                  cfl=cfl, integrator=integrator,
-                                  scheme="k17"))  # (the shipped fidelity bounds are k17's)
+            length = columns * dp if columns else length_factor * s.depth
+            lmax = columns * dp if columns else length_factor * hmax
+            scenes.append(channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp, length=length,
+                                  length_max=lmax, depth_max=hmax, velocity=vel, cfl=cfl,
+                                  integrator=integrator, scheme=sph_scheme))
     if perturb > 0:
         import dataclasses
 
@@ -215,17 +217,20 @@ def child(args) -> None:
     level, dp = args.levels[0], args.dps[0]
     cpu0 = _cpu_s()
     if level in ("continuum", "lattice"):
-        rows = _run_columns(level, specs, dp)
+        rows = _run_columns(level, specs, dp, args.scheme)
     else:
         rows = _run_2d(level, specs, dp, args.time, args.window, args.length, args.integrator,
-                       args.cfl)
+                       args.cfl, sph_scheme=args.scheme, columns=args.columns)
     cpu = (_cpu_s() - cpu0) / len(specs)
     dudr = _column_sensitivity(specs, dp)
     rss = _peak_rss_mb()
     for s, r, g in zip(specs, rows, dudr, strict=True):
         rd_cal = s.rd + (s.bulk_velocity - r["U_model"]) / g
         r.update({"test_id": s.test_id, "level": level, "dp": dp,
-                  "length_over_h": args.length if level == "2d-periodic" else "",
+                  "length_over_h": (args.length if level == "2d-periodic" and not args.columns
+                                    else ""),
+                  "columns": args.columns if level == "2d-periodic" and args.columns else "",
+                  "sph_scheme": args.scheme if level != "continuum" else "",
                   "scheme": scheme_name(args) if level.startswith("2d") else "",
                   "peak_rss_mb": rss, "cpu_s": cpu, "rd": s.rd, "U_data": s.bulk_velocity,
                   "U_rel_error": (r["U_model"] - s.bulk_velocity) / s.bulk_velocity,
@@ -273,7 +278,9 @@ def measure(args) -> None:
                 cmd = [sys.executable, __file__, "--child", "--levels", level, "--dps", str(dp),
                        "--tests", ",".join(tests), "--time", str(args.time), "--window",
                        str(args.window), "--length", str(args.length), "--integrator",
-                       args.integrator, "--cfl", str(args.cfl)]
+                       args.integrator, "--cfl", str(args.cfl), "--scheme", args.scheme]
+                if args.columns:
+                    cmd += ["--columns", str(args.columns)]
                 print(f"[{datetime.datetime.now():%H:%M:%S}] {level} d_p = {dp} m,"
                       f" {len(tests)} test(s)", flush=True)
                 proc = subprocess.run(cmd, capture_output=True, text=True)
@@ -284,11 +291,12 @@ def measure(args) -> None:
                     print(f"  failed (rc {proc.returncode}): {' | '.join(tail)}", flush=True)
                     for t in tests:
                         rows.append({"test_id": t, "level": level, "dp": dp,
-                                     "length_over_h": args.length, "status":
+                                     "length_over_h": "" if args.columns else args.length,
+                                     "columns": args.columns or "", "status":
                                      "failed: " + " | ".join(tail)})
                     continue
                 for r in got:
-                    key = f"{r['test_id']}|{level}|{dp}|{r['length_over_h']}"
+                    key = f"{r['test_id']}|{level}|{dp}|{_length_label(r)}"
                     key += f"|{r['scheme']}" if r.get("scheme") else ""
                     if "series" in r:
                         series[key] = r.pop("series")
@@ -305,10 +313,18 @@ def measure(args) -> None:
                     json.dump(series, f)
 
 
+def _length_label(r) -> str:
+    """A 2D row's channel length as its keys spell it: L / H, or 'c<columns>' (L = columns d_p)."""
+    if r.get("columns"):
+        return f"c{int(float(r['columns']))}"
+    return str(r.get("length_over_h") or "")
+
+
 def _config_key(r):
     """What identifies a measured configuration of one test (the simulated time does not)."""
     lh = r.get("length_over_h") or ""
     return (r["test_id"], r["level"], float(r["dp"]), float(lh) if lh != "" else "",
+            _length_label(r) if r.get("columns") else "", r.get("sph_scheme") or "",
             r.get("scheme") or "")
 
 
@@ -330,7 +346,7 @@ def _series_key(series, r):
     """The key of a row's U(t) series in the series file (None if it has none)."""
     tail = f"|{r['scheme']}" if r.get("scheme") else ""
     for dp in (r["dp"], float(r["dp"])):  # keys were written with the child's float formatting
-        key = f"{r['test_id']}|{r['level']}|{dp}|{r['length_over_h']}" + tail
+        key = f"{r['test_id']}|{r['level']}|{dp}|{_length_label(r)}" + tail
         if key in series:
             return key
     return None
@@ -360,27 +376,28 @@ def reference_2d(rows):
 
 
 def summarise(rows):
-    """One row per (level, d_p, L/H, scheme): mean cost and errors over its tests, and each
-    test's U and R_cal differences from the finest steady 2D result of that test
-    (`reference_2d`), over the tests where the row itself is steady (`vs_tests` of them; a
-    transient run's U is a snapshot, not the level's answer). Every U is the row's own: a
+    """One row per (level, d_p, L/H or columns, 2D scheme, time stepping): mean cost and errors
+    over its tests, and each test's U and R_cal differences from the finest steady 2D result
+    of that test (`reference_2d`), over the tests where the row itself is steady (`vs_tests`
+    of them; a transient run's U is a snapshot, not the level's answer). Every U is the row's own: a
     column's steady value, a 2D run's mean over its last window."""
     ok = [r for r in rows if r.get("status") == "ok"]
     finest = reference_2d(ok)
     groups = {}
     for r in ok:
-        groups.setdefault((r["level"], _num(r, "dp"), r["length_over_h"], r.get("scheme") or ""),
-                          []).append(r)
+        groups.setdefault((r["level"], _num(r, "dp"), r["length_over_h"], r.get("columns") or "",
+                           r.get("sph_scheme") or "", r.get("scheme") or ""), []).append(r)
     out = []
-    for (level, dp, lh, scheme), rs in sorted(groups.items(),
-                                              key=lambda kv: (LEVELS.index(kv[0][0]), -kv[0][1],
-                                                              kv[0][3])):
+    for (level, dp, lh, cols, sph, scheme), rs in sorted(
+            groups.items(), key=lambda kv: (LEVELS.index(kv[0][0]), -kv[0][1], kv[0][5])):
         # the error of a level is that of its steady answers: transient rows are left out
         ref = [(r, finest[r["test_id"]]) for r in rs if r["test_id"] in finest and is_steady(r)]
         d_u = [abs(_num(r, "U_model") - _num(f, "U_model")) / _num(f, "U_model") for r, f in ref]
         d_rd = [abs(_num(r, "rd_cal") - _num(f, "rd_cal")) for r, f in ref]
         out.append({
-            "level": level, "dp": dp, "length_over_h": lh, "scheme": scheme, "tests": len(rs),
+            "level": level, "dp": dp, "length_over_h": lh,
+            "columns": int(float(cols)) if cols else "", "sph_scheme": sph, "scheme": scheme,
+            "tests": len(rs),
             "sim_time": float(np.max([_num(r, "sim_time") for r in rs])),
             "wall_s_per_test": float(np.mean([_num(r, "wall_s") for r in rs])),
             "cpu_s_per_test": float(np.mean([_num(r, "cpu_s") for r in rs])),
@@ -447,13 +464,37 @@ def pareto(points):
     return sorted(idx, key=lambda i: points[i][0])
 
 
-def reference_spread(out):
-    """The relative realisation spread (standard deviation / mean of U) of the 2D reference, from
-    the ensembles of `rd_sweep_2d.py --members` under `out` (the largest if there are several),
-    and where it comes from; (0, '') if no ensemble was run."""
+def reference_spread(out, spread_from=None):
+    """The relative realisation spread of the 2D reference and where it comes from; (0, '') if
+    nothing measured it.
+
+    Without `spread_from`: the standard deviation / mean of U of the ensembles of
+    `rd_sweep_2d.py --members` under `out` (the largest if there are several). With it, a
+    `consistency.py` results CSV: the largest |U_disordered - U_column start| / U_column start
+    over its pairs of runs that differ only by the start (jitter 0 against jitter > 0)."""
     import glob
 
     best, where = 0.0, ""
+    if spread_from is not None:
+        with open(spread_from) as f:
+            rows = [r for r in csv.DictReader(f) if r.get("status") == "ok"]
+
+        def same(r):
+            return tuple(r[k] for k in ("case", "scheme", "integrator", "cfl", "dp", "time",
+                                        "variant"))
+
+        starts = {same(r): r for r in rows if float(r["jitter"]) == 0}
+        for r in rows:
+            ref = starts.get(same(r))
+            if float(r["jitter"]) > 0 and ref is not None:
+                d = abs(_num(r, "U") / _num(ref, "U") - 1)
+                if d > best:
+                    best = d
+                    where = (f"{os.path.basename(spread_from)}: {r['case']} at d_p ="
+                             f" {1e3 * _num(r, 'dp'):g} mm, {_num(r, 'time'):g} s, from the"
+                             f" column start and from a {r['jitter']} d_p disordered start (the"
+                             f" largest of the pairs there)")
+        return best, where
     for path in sorted(glob.glob(os.path.join(out, "rd_sweep_*_ensemble.csv"))):
         with open(path) as f:
             rows = list(csv.DictReader(f))
@@ -473,6 +514,7 @@ FIGURE_GROUPS = {  # legend label: marker, colour, whether the d_p series is joi
     "continuum column": dict(marker="o", color="C0", line=True),
     "lattice column": dict(marker="s", color="C1", line=True),
     "2D periodic, 40-80 s, leapfrog C = 1": dict(marker="^", color="C2", line=True),
+    "2D periodic, 30 s, leapfrog C = 1, 10 columns": dict(marker="^", color="C2", line=True),
     "2D periodic, 6-10 s transients": dict(marker="D", color="0.45", line=False),
     "2D inflow/outflow, 6 s": dict(marker="v", color="C3", line=False),
 }
@@ -486,6 +528,8 @@ def _figure_group(s) -> str:
         return "2D inflow/outflow, 6 s"
     if s["scheme"] == "leapfrog C=1" and float(s["sim_time"]) >= 40:
         return "2D periodic, 40-80 s, leapfrog C = 1"
+    if s["scheme"] == "leapfrog C=1" and float(s["sim_time"]) >= 30 and s.get("columns"):
+        return "2D periodic, 30 s, leapfrog C = 1, 10 columns"
     return "2D periodic, 6-10 s transients"
 
 
@@ -567,7 +611,10 @@ def report(args) -> None:
     ref = "; ".join((ts[0] if len(ts) == 1 else f"{len(ts)} tests") + ": " + kind
                     for kind, ts in by_kind.items()) or "-"
     print(f"U_ref of panel (a), the finest steady 2D run of each test: {ref}")
-    fig.suptitle(f"Cost against accuracy of the model levels (2D: the k17 scheme); {machine}",
+    sph = sorted({r["sph_scheme"] or "k17" for r in rows if r["level"].startswith("2d")
+                  and "sph_scheme" in r} or {"k17"})  # (rows before the option were k17's)
+    fig.suptitle(f"Cost against accuracy of the model levels (2D: the {', '.join(sph)} scheme);"
+                 f" {machine}",
                  fontsize=11)
     fig.savefig(os.path.join(args.out, "speed_accuracy.png"), dpi=120, bbox_inches="tight")
     convergence_figure(rows, series, args.out)
@@ -588,13 +635,13 @@ def report(args) -> None:
         print(json.dumps(s))
     if args.fidelity_out:
         bounds = [{"level": s["level"], "dp": s["dp"], "length_over_h": s["length_over_h"],
-                   "scheme": s["scheme"],
+                   "columns": s["columns"], "sph_scheme": s["sph_scheme"], "scheme": s["scheme"],
                    "cpu_s_per_test": s["cpu_s_per_test"],
                    "error_bound": s["U_diff_vs_finest_2d_max"], "tests": s["vs_tests"],
                    **({"sim_time": s["sim_time"], "window": args.window}
                       if s["level"].startswith("2d") else {})}
                   for s in summary if np.isfinite(s["U_diff_vs_finest_2d_max"])]
-        spread, spread_from = reference_spread(args.out)
+        spread, spread_from = reference_spread(args.out, args.spread_from)
         doc = {"source": "python benchmarks/speed_accuracy.py --report (this file is its output)",
                "measured": f"{datetime.date.today()}, {machine}",
                "error": "max over the measured tests of |U - U_2D,finest| / U_2D,finest,"
@@ -688,6 +735,14 @@ def main(argv=None):
     ap.add_argument("--window", type=float, default=5.0,
                     help="2D: averaging window and the steady test's window [s]")
     ap.add_argument("--length", type=float, default=4.0, help="2D periodic: L / H")
+    ap.add_argument("--columns", type=int, default=None,
+                    help="2D periodic: instead of --length, L = COLUMNS x d_p")
+    ap.add_argument("--scheme", default="consistent", choices=["consistent", "k17"],
+                    help="2D scheme (default consistent, the solver's default)")
+    ap.add_argument("--spread-from", default=None, metavar="CSV",
+                    help="--report: take the 2D reference's realisation spread from the"
+                         " column-start and disordered-start pairs of this consistency.csv"
+                         " (default: the rd_sweep_*_ensemble.csv under --out)")
     ap.add_argument("--integrator", default="predictor-corrector",
                     help="2D: predictor-corrector (the spec's) or leapfrog")
     ap.add_argument("--cfl", type=float, default=0.25, help="2D: Courant number")

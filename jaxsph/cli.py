@@ -68,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
                         " (default with inflow/outflow ends, the only one they support yet)")
     r.add_argument("--length", type=float, default=None,
                    help="periodic channel length L in units of the depth H (default 4)")
+    r.add_argument("--columns", type=int, default=None,
+                   help="instead of --length, the periodic channel length in particle columns,"
+                        " L = COLUMNS x d_p (10 suffice for a uniform flow: docs/results.md)")
     r.add_argument("--sound-speed", type=float, default=16.0,
                    help="numerical sound speed c_0 in m/s (default 16)")
     r.add_argument("--init", default=None, choices=["rest", "log-law", "column"],
@@ -180,8 +183,6 @@ def _run(args) -> int:
             raise BadInput(str(e)) from None
         print(fidelity.describe(choice))
         args.fidelity, args.dp = fidelity.RUN_NAMES[choice.level], choice.dp
-        if args.fidelity == "sph" and args.scheme is None:
-            args.scheme = "k17"  # the shipped bounds were measured with the reference scheme
         if choice.integrator is not None:
             _run_as_measured(args, choice)
     dp = 0.004 if args.dp is None else args.dp
@@ -206,9 +207,13 @@ def _run(args) -> int:
                                                         scheme=scheme)) for s in specs]
         print(f"R_d: {cases.calibrated_source(dp=dp, scheme=scheme)} (--rd sets another)")
     length = 4.0 if args.length is None else args.length
-    if args.length is not None and args.boundary != "periodic":
-        raise BadInput("--length sets the periodic channel's length; the inflow-outflow channel"
-                       " has its own layout, so drop --length")
+    for opt in ("length", "columns"):
+        if getattr(args, opt) is not None and args.boundary != "periodic":
+            raise BadInput(f"--{opt} sets the periodic channel's length; the inflow-outflow"
+                           f" channel has its own layout, so drop --{opt}")
+    if args.length is not None and args.columns is not None:
+        raise BadInput("give the periodic channel's length once: --length (L / H) or --columns"
+                       " (L / d_p), not both")
     out = args.out or f"run_{name}.h5"
     dtype = jnp.float64 if args.dtype == "float64" else jnp.float32
     if args.fidelity in ("column", "lattice"):
@@ -216,7 +221,7 @@ def _run(args) -> int:
 
         try:
             res = run_columns(specs, model=args.fidelity, dp=dp, turbulence=args.turbulence,
-                              sphere_diameter=args.sphere_diameter, out=out)
+                              sphere_diameter=args.sphere_diameter, out=out, scheme=scheme)
         except ValueError as e:
             raise BadInput(str(e)) from None
         _print_table(res["summaries"], name)
@@ -227,7 +232,7 @@ def _run(args) -> int:
             specs, dp=dp, duration=duration, average_from=args.average_from,
             sphere_diameter=args.sphere_diameter, init=init, turbulence=args.turbulence,
             boundary=args.boundary, cfg_kw=cfg_kw, out=out, resume=args.resume, dtype=dtype,
-            quiet=args.quiet, length_over_h=length,
+            quiet=args.quiet, length_over_h=length, columns=args.columns,
         )
     except (ValueError, FileNotFoundError) as e:
         raise BadInput(str(e)) from None
@@ -305,11 +310,21 @@ MAX_CFL = 2.0  # above this no integrator here is stable; the message says where
 def _run_as_measured(args, choice) -> None:
     """Fills the options the user left unset with how the chosen 2D entry was measured, and
     says which set options differ from it (its error bound then holds less well)."""
-    measured = {"integrator": choice.integrator, "cfl": choice.cfl,
-                "length": choice.length_over_h, "init": "column", "time": choice.sim_time}
+    measured = {"scheme": choice.sph_scheme, "integrator": choice.integrator,
+                "cfl": choice.cfl, "init": "column", "time": choice.sim_time}
+    if args.boundary != "periodic":  # (open ends have the k17 scheme only; noted below)
+        del measured["scheme"]
+    differs = []
+    if choice.columns is None and args.columns is not None:
+        differs.append(f"--columns {args.columns} (measured: --length {choice.length_over_h:g})")
+    elif choice.columns is None:
+        measured["length"] = choice.length_over_h
+    elif args.length is None:
+        measured["columns"] = choice.columns
+    else:
+        differs.append(f"--length {args.length} (measured: --columns {choice.columns})")
     if choice.sim_time and choice.window and args.time is None and args.average_from is None:
         measured["average_from"] = choice.sim_time - choice.window
-    differs = []
     for key, value in measured.items():
         if value is None:
             continue

@@ -20,7 +20,7 @@ from importlib import resources
 # model level in the study -> the name `jaxsph run --fidelity` and `jaxsph calibrate --model` use
 RUN_NAMES = {"continuum": "column", "lattice": "lattice", "2d-periodic": "sph"}
 CALIBRATE_NAMES = {"continuum": "continuum", "lattice": "lattice", "2d-periodic": "sph"}
-BUILT_LENGTH = 4.0  # L / H of the channels that `calibrate` builds (`run` builds any: --length)
+CALIBRATE_COLUMNS = 10  # particle columns of the channels `calibrate --model sph` builds
 COMMANDS = ("run", "calibrate")
 
 
@@ -43,6 +43,8 @@ class Choice:
     length_over_h: float | None = None
     sim_time: float | None = None
     window: float | None = None
+    columns: int | None = None  # L = columns x d_p (else L = length_over_h x H)
+    sph_scheme: str | None = None  # the 2D scheme, "consistent" or "k17"
 
 
 def parse_scheme(scheme: str) -> tuple[str, float | None]:
@@ -78,18 +80,23 @@ def load(path=None) -> dict:
 
 def _buildable(entry, command: str) -> bool:
     """Whether `command` can build the entry as it was measured. `run` builds every periodic 2D
-    configuration (any --length, --integrator, --cfl); `calibrate` builds the 2D solver with
-    the spec's scheme at L = BUILT_LENGTH H only."""
+    configuration (any --length or --columns, --integrator, --cfl, --scheme) and the lattice
+    column of its scheme; `calibrate --model lattice` builds the k17 lattice column, `calibrate
+    --model sph` the consistent scheme's leapfrog at C = 1 in channels of
+    CALIBRATE_COLUMNS particle columns (calibration.ensemble.EnsembleSettings)."""
     if entry["level"] not in RUN_NAMES:
         return False
+    if entry["level"] == "lattice" and command == "calibrate":
+        # `calibrate --model lattice` builds the study's (k17) lattice column, unmirrored
+        return entry.get("sph_scheme") in ("", None, "k17")
     if not entry["level"].startswith("2d"):
         return True
-    lh = entry.get("length_over_h")
-    if lh in ("", None):
+    if entry.get("length_over_h") in ("", None) and not entry.get("columns"):
         return False
     if command == "run":
         return True
-    return not entry.get("scheme") and math.isclose(float(lh), BUILT_LENGTH)
+    return (entry.get("sph_scheme") == "consistent" and entry.get("scheme") == "leapfrog C=1"
+            and int(entry.get("columns") or 0) == CALIBRATE_COLUMNS)
 
 
 def choose(tolerance: float, *, dp: float | None = None, depth: float | None = None,
@@ -149,7 +156,8 @@ def choose(tolerance: float, *, dp: float | None = None, depth: float | None = N
     else:
         best = min(entries, key=bound)
         builds = ("columns, periodic 2D" if command == "run" else
-                  f"columns, 2D with the spec's scheme and L = {BUILT_LENGTH:g} H")
+                  "columns, 2D with the consistent scheme's leapfrog at C = 1 in"
+                  f" {CALIBRATE_COLUMNS} particle columns")
         why = (f"no measured level that this command builds ({builds}) is within the tolerance"
                f" {100 * tolerance:g} %; this is the most accurate of them"
                f" (error bound {said(best)}; {ref})")
@@ -159,8 +167,12 @@ def choose(tolerance: float, *, dp: float | None = None, depth: float | None = N
     how = {}
     if best["level"].startswith("2d"):
         integrator, cfl = parse_scheme(best.get("scheme") or "")
+        lh, cols = best.get("length_over_h"), best.get("columns")
         how = {"integrator": integrator, "cfl": cfl,
-               "length_over_h": float(best["length_over_h"]),
+               "length_over_h": None if lh in ("", None) else float(lh),
+               "columns": int(cols) if cols else None,
+               # tables before the consistent scheme were measured with the study's (k17)
+               "sph_scheme": best.get("sph_scheme") or "k17",
                "sim_time": best.get("sim_time"), "window": best.get("window")}
     return Choice(level=best["level"], dp=float(best["dp"]), error_bound=bound(best),
                   cpu_s_per_test=best["cpu_s_per_test"], tests=best["tests"], reason=why, **how)
@@ -172,8 +184,10 @@ def describe(choice: Choice) -> str:
     text = f"fidelity auto: {name} at d_p = {1e3 * choice.dp:g} mm, {choice.reason}"
     if choice.integrator is not None:
         cfl = "the default C" if choice.cfl is None else f"C = {choice.cfl:g}"
-        text += (f". Measured with the {choice.integrator} integrator at {cfl},"
-                 f" L = {choice.length_over_h:g} H")
+        length = (f"L = {choice.columns} d_p" if choice.columns else
+                  f"L = {choice.length_over_h:g} H")
+        text += (f". Measured with the {choice.sph_scheme} scheme, the {choice.integrator}"
+                 f" integrator at {cfl}, {length}")
         if choice.sim_time:
             text += (f", a steady run of {choice.sim_time:g} s from the lattice column's"
                      f" profile averaged over its last {choice.window:g} s")

@@ -16,7 +16,7 @@ from jaxsph.batch import stack
 from jaxsph.cases import SPHERE_DIAMETER, get_case
 from jaxsph.diagnostics import ProfileObserver
 from jaxsph.progress import Progress
-from jaxsph.scenes import channel, check_channel
+from jaxsph.scenes import MIN_COLUMNS, channel, check_channel
 from jaxsph.simulate import simulate
 from jaxsph.state import GRAVITY
 
@@ -71,16 +71,24 @@ BOUNDARIES = ("periodic", "inflow-outflow")
 
 
 def build_scenes(specs, *, dp, sphere_diameter, init, turbulence, cfg_kw, dtype,
-                 boundary: str = "periodic", length_over_h: float = 4.0):
-    """The scenes of `specs` (periodic channels of length `length_over_h` x H, or open
-    channels), at the chosen initial velocity."""
+                 boundary: str = "periodic", length_over_h: float = 4.0,
+                 columns: int | None = None):
+    """The scenes of `specs` (periodic channels of length `length_over_h` x H, or `columns`
+    particle columns long where given, or open channels), at the chosen initial velocity."""
     if not length_over_h > 0:
         raise ValueError(f"--length {length_over_h} must be a positive multiple of the depth"
                          " (e.g. 4: L = 4 H)")
+    if columns is not None and columns < MIN_COLUMNS:
+        raise ValueError(f"--columns {columns}: the neighbour grid needs a periodic length of at"
+                         f" least 3 cutoffs (2h + skin), {MIN_COLUMNS} columns of d_p")
+
+    def length_of(s):
+        return columns * dp if columns is not None else length_over_h * s.depth
+
     for s in specs:
         check_channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
-                      sphere_diameter=sphere_diameter, length=length_over_h * s.depth)
-    lmax = max(length_over_h * s.depth for s in specs)
+                      sphere_diameter=sphere_diameter, length=length_of(s))
+    lmax = max(length_of(s) for s in specs)
     hmax = max(s.depth for s in specs)
     if boundary not in BOUNDARIES:
         raise ValueError(f"unknown --boundary {boundary!r}; expected one of {BOUNDARIES}")
@@ -100,7 +108,7 @@ def build_scenes(specs, *, dp, sphere_diameter, init, turbulence, cfg_kw, dtype,
             continue
         scenes.append(channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
                               sphere_diameter=sphere_diameter, velocity=vel,
-                              length=length_over_h * s.depth, length_max=lmax,
+                              length=length_of(s), length_max=lmax,
                               depth_max=hmax, turbulence=turbulence, dtype=dtype, **cfg_kw))
     return scenes
 
@@ -125,6 +133,7 @@ def run_channels(
     dtype=None,
     quiet: bool = False,
     length_over_h: float = 4.0,
+    columns: int | None = None,
 ) -> dict:
     """Runs one or several channels (several: one vmapped batch) and returns the results.
 
@@ -140,6 +149,8 @@ def run_channels(
       n_bins: profile bins over 1.05 H (default: one per particle row of the shallowest channel).
       steady_window: length of the successive windows of the 2 % steady-state test [s].
       length_over_h: periodic channel length L / H.
+      columns: instead, the periodic channel length in particle columns, L = columns x d_p (a
+        uniform flow needs no longer channel than 10: docs/results.md).
 
     Returns:
       dict with the final state, profiles, time series, summary per channel and the Result.
@@ -159,9 +170,11 @@ def run_channels(
               "dtype": str(jnp.dtype(dtype or jnp.zeros(()).dtype))}
     if length_over_h != 4.0:  # (only when set: files of runs before the option still resume)
         inputs["length_over_h"] = length_over_h
+    if columns is not None:
+        inputs["columns"] = columns
     scenes = build_scenes(specs, dp=dp, sphere_diameter=sphere_diameter, init=init,
                           turbulence=turbulence, cfg_kw=cfg_kw, dtype=dtype, boundary=boundary,
-                          length_over_h=length_over_h)
+                          length_over_h=length_over_h, columns=columns)
     scene = scenes[0] if len(scenes) == 1 else stack(scenes)
     observer = ProfileObserver(n_bins=n_bins, window=duration - average_from)
 
@@ -250,10 +263,13 @@ def json_roundtrip(d):
 
 
 def run_columns(specs, *, model: str, dp: float, turbulence: str = "mixing-length",
-                sphere_diameter: float = SPHERE_DIAMETER, out: str | None = None) -> dict:
+                sphere_diameter: float = SPHERE_DIAMETER, out: str | None = None,
+                scheme: str = "k17") -> dict:
     """The steady profiles of the reduced column models (`--fidelity column|lattice`).
 
-    All channels are solved as one vmapped batch. Returns summaries shaped like run_channels'.
+    All channels are solved as one vmapped batch; the lattice column reproduces the sums of the
+    2D `scheme` (`ColumnConfig.scheme`: "consistent" mirrors its rows above the surface).
+    Returns summaries shaped like run_channels'.
     """
     from jaxsph import columns
     from jaxsph.state import make_params
@@ -263,7 +279,8 @@ def run_columns(specs, *, model: str, dp: float, turbulence: str = "mixing-lengt
                       sphere_diameter=sphere_diameter, length=4 * s.depth)
     name = {"column": "continuum", "continuum": "continuum", "lattice": "lattice"}[model]
     cfg = columns.ColumnConfig(model=name, dp=dp, turbulence=turbulence,
-                               max_depth=max(s.depth for s in specs))
+                               max_depth=max(s.depth for s in specs),
+                               **({"scheme": scheme} if name == "lattice" else {}))
     params = make_params(rd=[s.rd for s in specs], slope=[s.slope for s in specs],
                          depth=[s.depth for s in specs], length=[4 * s.depth for s in specs],
                          mass=np.ones(len(specs)), sphere_diameter=sphere_diameter,

@@ -24,6 +24,7 @@ from jaxsph.physics.pressure import hydrostatic_density
 from jaxsph.state import BED, FLUID, GRAVITY, NU0, RHO0, Config, Params, State, Tags, make_params
 
 MIN_ROWS = 10  # fewest particles over the depth that the solver accepts
+MIN_COLUMNS = 9  # fewest particle columns of a periodic channel: 3 cutoffs (2h + skin) of cells
 BED_ROWS = 3
 
 

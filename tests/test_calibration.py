@@ -146,7 +146,8 @@ def test_loss_zones_and_the_finite_difference_gradient():
 # --- twins: a profile made by the model at a known R_d, recovered from a distant start ---
 
 
-@pytest.mark.parametrize("level", ["continuum", "lattice"])
+@pytest.mark.parametrize("level", [pytest.param("continuum", marks=pytest.mark.slow),
+                                   "lattice"])  # (the fitting is the same code for both: 11 s)
 def test_column_twin_is_recovered_by_sweep_and_by_gradient_descent(level):
     model = MODELS[level]
     twin = synthesise(model, TRUE_RD, data.reconstruction("S004H40"))

@@ -289,7 +289,7 @@ def test_turbulent_channel_holds_its_column_and_the_bed_carries_no_pressure_fric
     assert np.all(np.abs(late[1:]) < 0.02), late[1:]
 
 
-@pytest.mark.parametrize("scheme", ["consistent", "k17"])
+@pytest.mark.parametrize("scheme", ["consistent", pytest.param("k17", marks=pytest.mark.slow)])
 def test_rates_in_tiles_equal_the_rates_in_one_tile(small_channel, scheme):
     # Config.tile splits each pass over tiles of targets (physics.rates.Tiles); 520 particles in
     # tiles of at most 96 (six tiles of 88, the last one padded) must give the same rates and

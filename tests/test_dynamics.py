@@ -76,8 +76,10 @@ def test_still_tank_stays_at_rest_with_hydrostatic_pressure(integrator):
     assert np.abs(p - ref)[below_top].max() < RHO0 * 9.81 * dz
 
 
-@pytest.mark.parametrize("integrator,scheme", [("predictor-corrector", "k17"), ("leapfrog", "k17"),
-                                              ("predictor-corrector", "consistent")])
+@pytest.mark.parametrize("integrator,scheme", [
+    ("predictor-corrector", "k17"), pytest.param("leapfrog", "k17", marks=pytest.mark.slow),
+    ("predictor-corrector", "consistent"), ("leapfrog", "consistent")])  # (the last: what the 2D
+# calibration runs; the k17 leapfrog's pair code is the predictor-corrector's)
 def test_laminar_poiseuille_flow_reaches_the_parabola(integrator, scheme):
     width, force, nu = 0.01, 0.8, 1e-3  # u_max = f D^2 / (8 nu) = 1 cm/s, Re = 0.1
     # the consistent scheme's shifting scale u_ref at this flow's velocity scale (1 cm/s)

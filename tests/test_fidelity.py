@@ -17,13 +17,18 @@ TABLE = {
          "error_bound": 0.08, "tests": 1},
         {"level": "lattice", "dp": 0.002, "length_over_h": "", "cpu_s_per_test": 3.0,
          "error_bound": 0.06, "tests": 1},
-        {"level": "2d-periodic", "dp": 0.004, "length_over_h": 4.0, "cpu_s_per_test": 300.0,
-         "error_bound": 0.02, "tests": 1},
+        {"level": "2d-periodic", "dp": 0.004, "length_over_h": "", "columns": 10,
+         "sph_scheme": "consistent", "scheme": "leapfrog C=1", "cpu_s_per_test": 300.0,
+         "error_bound": 0.02, "tests": 1, "sim_time": 30.0, "window": 5.0},  # as `calibrate` runs
+        {"level": "2d-periodic", "dp": 0.004, "length_over_h": 4.0, "cpu_s_per_test": 250.0,
+         "error_bound": 0.02, "tests": 1},  # the spec's scheme (k17), which `calibrate` does not
+        # build
         {"level": "2d-periodic", "dp": 0.003, "length_over_h": 2.0, "cpu_s_per_test": 200.0,
          "error_bound": 0.01, "tests": 1},  # a domain length `calibrate` does not build
         {"level": "2d-periodic", "dp": 0.005, "length_over_h": 2.0, "scheme": "leapfrog C=1",
          "cpu_s_per_test": 50.0, "error_bound": 0.04, "tests": 1, "sim_time": 40.0,
-         "window": 5.0},  # a scheme `calibrate` does not build
+         "window": 5.0},  # a scheme `calibrate` does not build (a table before the 2D scheme
+        # was recorded: k17)
     ],
 }
 
@@ -44,9 +49,12 @@ def test_a_2d_choice_says_how_it_was_measured():
     assert (c.integrator, c.cfl, c.length_over_h, c.sim_time, c.window) == (
         "leapfrog", 1.0, 2.0, 40.0, 5.0)
     text = fidelity.describe(c)
-    assert "leapfrog integrator at C = 1, L = 2 H, a steady run of 40 s" in text
-    spec = fidelity.choose(0.05, table=TABLE, command="calibrate")
-    assert (spec.integrator, spec.cfl, spec.length_over_h) == ("predictor-corrector", None, 4.0)
+    assert "k17 scheme, the leapfrog integrator at C = 1, L = 2 H, a steady run of 40 s" in text
+    cal = fidelity.choose(0.05, table=TABLE, command="calibrate")
+    assert (cal.sph_scheme, cal.integrator, cal.cfl, cal.columns, cal.length_over_h) == (
+        "consistent", "leapfrog", 1.0, 10, None)
+    assert "consistent scheme, the leapfrog integrator at C = 1, L = 10 d_p" in fidelity.describe(
+        cal)
     assert fidelity.choose(0.5, table=TABLE).integrator is None  # a column has no scheme
     with pytest.raises(fidelity.FidelityError, match="unknown scheme"):
         fidelity.parse_scheme("euler C=1")
@@ -57,24 +65,40 @@ def test_run_fills_the_unset_options_with_the_measured_ones(capsys):
 
     from jaxsph.cli import _run_as_measured
 
+    def unset(**given):
+        return argparse.Namespace(**{**dict(scheme=None, integrator=None, cfl=None, length=None,
+                                            columns=None, init=None, time=None,
+                                            average_from=None, boundary="periodic"), **given})
+
     c = fidelity.choose(0.05, table=TABLE)
-    args = argparse.Namespace(integrator=None, cfl=None, length=None, init=None, time=None,
-                              average_from=None, boundary="periodic")
+    args = unset()
     _run_as_measured(args, c)
-    assert (args.integrator, args.cfl, args.length, args.init, args.time, args.average_from) == (
-        "leapfrog", 1.0, 2.0, "column", 40.0, 35.0)
+    assert (args.scheme, args.integrator, args.cfl, args.length, args.columns, args.init,
+            args.time, args.average_from) == ("k17", "leapfrog", 1.0, 2.0, None, "column", 40.0,
+                                              35.0)
     assert capsys.readouterr().out == ""
-    args = argparse.Namespace(integrator=None, cfl=0.25, length=None, init="rest", time=10.0,
-                              average_from=None, boundary="periodic")
+    args = unset(cfl=0.25, init="rest", time=10.0)
     _run_as_measured(args, c)  # what the user set stays, and the differences are said
     assert (args.cfl, args.init, args.time, args.average_from) == (0.25, "rest", 10.0, None)
     out = capsys.readouterr().out
     assert "--cfl 0.25 (measured: 1)" in out and "--init rest (measured: column)" in out
+    # an entry measured in 10 particle columns: --columns is filled in, not --length
+    cal = fidelity.choose(0.05, table=TABLE, command="calibrate")
+    args = unset()
+    _run_as_measured(args, cal)
+    assert (args.scheme, args.columns, args.length, args.time, args.average_from) == (
+        "consistent", 10, None, 30.0, 25.0)
+    args = unset(length=4.0, scheme="k17")
+    _run_as_measured(args, cal)
+    assert args.columns is None
+    out = capsys.readouterr().out
+    assert "--length 4.0 (measured: --columns 10)" in out and "--scheme k17" in out
 
 
 def test_a_tolerance_nothing_meets_gives_the_most_accurate_level_and_says_so():
     c = fidelity.choose(0.001, table=TABLE, command="calibrate")
-    # the L = 2H entry is more accurate but `calibrate` cannot build it (L = 4H)
+    # the L = 2H entry is more accurate but `calibrate` cannot build it (only the consistent
+    # scheme's leapfrog in 10 columns)
     assert (c.level, c.dp) == ("2d-periodic", 0.004)
     assert "no measured level that this command builds" in c.reason
     assert fidelity.choose(0.001, table=TABLE).dp == 0.003  # `run` builds any L

@@ -32,9 +32,15 @@ def _loss_fn(scene, n_blocks=1):
 )
 def test_gradient_of_rollout_loss_matches_central_differences(dt):
     scene = jaxsph.channel(**SMALL, velocity=lambda z: 0.3 * np.ones_like(z), dt=dt)
-    loss = _loss_fn(scene)  # 30 predictor-corrector steps with one Shepard filter
+    # 30 predictor-corrector steps of the default (consistent) scheme; the differences take the
+    # loss from the same compiled program as the gradient (one compilation, not two)
+    value_and_grad = jax.jit(jax.value_and_grad(_loss_fn(scene), argnums=(0, 1)))
+
+    def loss(rd, slope):
+        return value_and_grad(rd, slope)[0]
+
     rd, slope = scene.params.rd, scene.params.slope
-    g_rd, g_slope = jax.grad(loss, argnums=(0, 1))(rd, slope)
+    g_rd, g_slope = value_and_grad(rd, slope)[1]
     eps = 1e-6
     fd_rd = (loss(rd + eps, slope) - loss(rd - eps, slope)) / (2 * eps)
     fd_slope = (loss(rd, slope + eps) - loss(rd, slope - eps)) / (2 * eps)

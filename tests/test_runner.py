@@ -1,9 +1,12 @@
 """End-to-end runs: the command line, bad input, checkpoint/resume, the twelve-test batch."""
 
+import json
+
 import h5py
 import numpy as np
 import pytest
 
+import jaxsph
 import jaxsph.runner as runner
 from jaxsph.cli import main
 from jaxsph.runner import ChannelSpec, run_channels
@@ -32,6 +35,10 @@ COARSE = dict(dp=0.004, init="log-law", quiet=True, blocks_per_chunk=1)
         (["run", "S004H40", "--sound-speed", "-16"], "--sound-speed -16 must be a positive"),
         (["run", "S004H40", "--dp", "0"], "--dp 0 must be a positive"),
         (["run", "S004H40", "--rd", "-0.01"], "--rd -0.01 must be a positive roughness"),
+        (["run", "S004H40", "--columns", "5"], "--columns 5: the neighbour grid needs"),
+        (["run", "S004H40", "--columns", "10", "--length", "2"], "not both"),
+        (["run", "S004H50", "--columns", "10", "--boundary", "inflow-outflow"],
+         "so drop --columns"),
         (["run", "S004H40", "--resume", "no_such_file.h5"], "no such file"),
         (["run", "S004H40", "--out", "no_such_folder/run.h5"], "does not exist; create it"),
     ],
@@ -72,11 +79,15 @@ def test_resume_from_a_file_of_the_wrong_kind_says_what_is_wrong(kind, tmp_path,
 
 def test_run_command_writes_hdf5_and_figures(tmp_path):
     out = tmp_path / "run.h5"
-    rc = main(["run", "S004H40", "--time", "0.004", "--out", str(out), "--quiet"])
+    rc = main(["run", "S004H40", "--time", "0.004", "--columns", "10", "--out", str(out),
+               "--quiet"])
     assert rc == 0
     with h5py.File(out) as f:
         assert {"state", "profiles", "series", "checkpoint"} <= set(f)
         assert f["state/vel"].shape[1] == 2
+        assert json.loads(f.attrs["inputs"])["columns"] == 10
+        fluid = (f["state/kind"][()] == jaxsph.FLUID) & f["state/active"][()]
+        assert fluid.sum() == 10 * 10  # 10 columns of the 10 rows over H = 40 mm at d_p = 4 mm
         u = f["profiles/u"][()]
         assert np.nanmax(u) > 0.1  # the log-law start is moving
         assert "jax" in f.attrs["versions"]
