@@ -86,7 +86,8 @@ def build(case, args):
                 seed=args.seed, **_overrides(args.set))
     if case in FILMS:
         f = FILMS[case]
-        sc = film(depth=FILM_DEPTH, dp=args.dp, **f, **opts)
+        length = args.columns * args.dp if args.columns else None  # (None: 2 H)
+        sc = film(depth=FILM_DEPTH, dp=args.dp, length=length, **f, **opts)
 
         def ref(z):
             return film_solution(z, depth=FILM_DEPTH, dp=args.dp, **f)
@@ -368,7 +369,7 @@ def main(argv=None):
     ap.add_argument("--tag", default="", help="a name added to the variant column, so that a"
                                               " diagnostic run does not replace a kept row")
     ap.add_argument("--columns", type=int, default=None,
-                    help="flume tests: channel length in particle columns (default L = 2 H);"
+                    help="channel length in particle columns (default L = 2 H);"
                          " give a --tag too, so that the rows are kept apart")
     ap.add_argument("--time", type=float, default=100.0)
     ap.add_argument("--window", type=float, default=5.0)

@@ -135,6 +135,22 @@ def write_csv(results, path):
     return path
 
 
+def write_outputs(out, profiles, results, study) -> list:
+    """Writes what every calibration leaves in OUT: the reference profiles, calibration.csv,
+    fit.json (the study), calibrated.json ({test_id: R_d [m]}) and the study's figures, whose
+    paths it returns."""
+    from calibration import data, plots
+
+    for p in profiles:
+        data.write_profile_csv(p, os.path.join(out, f"reference_{p.test_id}.csv"))
+    write_csv(results, os.path.join(out, "calibration.csv"))
+    with open(os.path.join(out, "fit.json"), "w") as f:
+        json.dump(_json_safe(study), f, indent=2)
+    with open(os.path.join(out, "calibrated.json"), "w") as f:
+        json.dump({r.profile.test_id: r.rd for r in results}, f, indent=2)
+    return plots.study_figures(results, study, out)
+
+
 def _json_safe(x):
     if isinstance(x, dict):
         return {k: _json_safe(v) for k, v in x.items()}
@@ -175,7 +191,7 @@ def _calibrate(args) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)  # columns in float64; 2D runs pick their dtype
-    from calibration import analysis, data, fit, plots
+    from calibration import analysis, fit
 
     profiles = build_profiles(args)
     level, notes = resolve_model(args, depth=min(p.depth for p in profiles))
@@ -217,20 +233,13 @@ def _calibrate(args) -> int:
     t0 = time.perf_counter()
     results = fit.calibrate(model, profiles, method=args.method, loss=args.loss)
     wall = time.perf_counter() - t0
-    for p in profiles:
-        data.write_profile_csv(p, os.path.join(out, f"reference_{p.test_id}.csv"))
-    write_csv(results, os.path.join(out, "calibration.csv"))
     study = analysis.fit_study(results)
     study["settings"] = {"model": level, "method": args.method, "loss": args.loss,
                          "dp": model.cfg.dp,
                          "turbulence": args.turbulence, "sphere_diameter": args.sphere_diameter,
                          "wall_seconds": wall,
                          "references": sorted({p.reference for p in profiles})}
-    with open(os.path.join(out, "fit.json"), "w") as f:
-        json.dump(_json_safe(study), f, indent=2)
-    with open(os.path.join(out, "calibrated.json"), "w") as f:  # {test_id: R_d [m]}
-        json.dump({r.profile.test_id: r.rd for r in results}, f, indent=2)
-    figs = plots.study_figures(results, study, out)
+    figs = write_outputs(out, profiles, results, study)
     _say(args, table(results))
     for r in results:
         if "fell back" in r.note or not r.ok:
@@ -269,7 +278,7 @@ def _settings_2d(args):
 def _calibrate_2d(args, profiles, notes) -> int:
     """`--model sph`: the multi-fidelity search (or the plain 2D sweep) of calibration/
     multifidelity.py, with checkpoints under OUT/2d and --resume OUT."""
-    from calibration import analysis, data, fit, multifidelity, plots
+    from calibration import analysis, fit, multifidelity, plots
 
     settings = _settings_2d(args)
     column = multifidelity.low_fidelity(settings, profiles)
@@ -323,9 +332,6 @@ def _calibrate_2d(args, profiles, notes) -> int:
               file=sys.stderr)
         return 1
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    for p in profiles:
-        data.write_profile_csv(p, os.path.join(out, f"reference_{p.test_id}.csv"))
-    write_csv(results, os.path.join(out, "calibration.csv"))
     write_profiles_2d(results, os.path.join(out, "profiles_2d.csv"))
     study = analysis.fit_study(results)
     study["column_vs_2d"] = [
@@ -345,11 +351,7 @@ def _calibrate_2d(args, profiles, notes) -> int:
                          "cpu_seconds": cpu, "stages_mean": float(np.mean(
                              [r.extra["stages"] for r in results])),
                          "references": sorted({p.reference for p in profiles})}
-    with open(os.path.join(out, "fit.json"), "w") as f:
-        json.dump(_json_safe(study), f, indent=2)
-    with open(os.path.join(out, "calibrated.json"), "w") as f:
-        json.dump({r.profile.test_id: r.rd for r in results}, f, indent=2)
-    figs = plots.study_figures(results, study, out)
+    figs = write_outputs(out, profiles, results, study)
     figs.append(plots.column_vs_2d(results, col, os.path.join(out, "column_vs_2d.png"),
                                    continuum=continuum))
     _say(args, table(results))

@@ -118,6 +118,19 @@ def parabola_vertex(x, y):
     return float(-b / (2 * a))
 
 
+def refined_minimum(x, y) -> tuple[float, bool]:
+    """The minimiser of samples y(x) (x increasing): the best sample, or, where it is interior,
+    the vertex of the parabola through it and its neighbours if that lies between them. Returns
+    (x_min, whether it is the vertex)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    j = int(np.nanargmin(y))
+    if 0 < j < len(x) - 1:
+        v = parabola_vertex(x[j - 1:j + 2], y[j - 1:j + 2])
+        if v is not None and x[j - 1] < v < x[j + 1]:
+            return v, True
+    return float(x[j]), False
+
+
 def v_vertex(x, y):
     """Apex of the symmetric V, y = c + s |x - x*|, through three points whose middle one is
     the lowest: the steeper side's slope is s, the other side fixes x*. None if not a V."""

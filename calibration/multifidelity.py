@@ -109,13 +109,7 @@ def corrected_minima(column, profile, corrections, loss: str, r_center: float) -
         m = member_metrics(t, jnp.asarray(u), jnp.asarray(ev.metrics["U_model"] + db))
         obj = np.where(ev.ok, np.asarray(losses.objective(m, jnp.asarray(weights)), float),
                        np.inf)
-        j = int(np.argmin(obj))
-        r_best = float(grid[j])
-        if 0 < j < len(grid) - 1:
-            v = fit.parabola_vertex(grid[j - 1:j + 2], obj[j - 1:j + 2])
-            if v is not None and grid[j - 1] < v < grid[j + 1]:
-                r_best = float(v)
-        out.append(r_best)
+        out.append(fit.refined_minimum(grid, obj)[0])
     return out
 
 
@@ -296,11 +290,9 @@ def sweep2d(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: st
         obj = np.array([r[0]["objective"] for r in res])
         x = rds[list(rows)]
         b = int(np.nanargmin(obj))
-        r_best, note = float(x[b]), "best point of the 2D sweep"
-        if 0 < b < len(x) - 1:
-            v = fit.parabola_vertex(x[b - 1:b + 2], obj[b - 1:b + 2])
-            if v is not None and x[b - 1] < v < x[b + 1]:
-                r_best, note = float(v), "parabola vertex of the 2D sweep (not itself run)"
+        r_best, vertex = fit.refined_minimum(x, obj)
+        note = ("parabola vertex of the 2D sweep (not itself run)" if vertex else
+                "best point of the 2D sweep")
         m, u2, summ = res[b]
         extra = {"R_d_lo": np.nan, "R_d_hi": np.nan, "U_spread": summ["U_spread"],
                  "members": summ["members_ok"], "sim_time": settings.duration
