@@ -241,8 +241,10 @@ def run(args) -> None:
 
 def cost(args) -> None:
     """CPU seconds per simulated second of each scheme on the same case, side by side in one
-    process: a warm-up run compiles (and grows the capacities), then the timed run restarts
-    from the initial state with the grown configuration, so compilation is left out."""
+    process: a warm-up run of each compiles (and grows the capacities), then timed runs restart
+    from the initial state with the grown configuration, so compilation is left out. The timed
+    runs alternate between the schemes (--repeats rounds) and the median of each is kept, so
+    that a change of the machine's load hits both alike."""
     import dataclasses
 
     from jaxsph.cases import flume_cases
@@ -250,24 +252,34 @@ def cost(args) -> None:
 
     args.hmax = max([FILM_DEPTH] + [c.depth for c in flume_cases() if c.test_id in args.cases])
     dt_est = args.cfl * 1.2 * args.dp / 16.5
-    out = []
-    for scheme in ("k17", "consistent"):
+    schemes = ("k17", "consistent")
+    scenes, blocks, warm = {}, {}, {}
+    for scheme in schemes:
         args.scheme = scheme
         sc = build(args.cases[0], args)[0]
-        blocks = max(1, int(round(args.chunk / dt_est / sc.cfg.shepard_every)))
-        warm = simulate(sc, duration=args.chunk, blocks_per_chunk=blocks)
-        sc = dataclasses.replace(sc, cfg=warm.cfg)
-        cpu0, wall0 = time.process_time(), time.perf_counter()
-        res = simulate(sc, duration=args.time, blocks_per_chunk=blocks)
-        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+        blocks[scheme] = max(1, int(round(args.chunk / dt_est / sc.cfg.shepard_every)))
+        warm[scheme] = simulate(sc, duration=args.chunk, blocks_per_chunk=blocks[scheme])
+        scenes[scheme] = dataclasses.replace(sc, cfg=warm[scheme].cfg)
+    timed = {s: [] for s in schemes}
+    for _ in range(args.repeats):
+        for scheme in schemes:
+            cpu0, wall0 = time.process_time(), time.perf_counter()
+            res = simulate(scenes[scheme], duration=args.time, blocks_per_chunk=blocks[scheme])
+            timed[scheme].append((time.process_time() - cpu0, time.perf_counter() - wall0, res))
+    out = []
+    for scheme in schemes:
+        sc, runs = scenes[scheme], timed[scheme]
+        res = runs[0][2]
         out.append({"case": args.cases[0], "scheme": scheme, "integrator": args.integrator,
                     "cfl": args.cfl, "dp": args.dp, "particles": sc.n_particles,
-                    "ghost_slots": warm.cfg.ghost_capacity, "sim_s": args.time,
-                    "steps": int(res.steps), "cpu_s_per_sim_s": cpu / args.time,
-                    "wall_s_per_sim_s": wall / args.time, "rebuild_every": res.cfg.rebuild_every})
+                    "ghost_slots": warm[scheme].cfg.ghost_capacity, "sim_s": args.time,
+                    "steps": int(res.steps), "repeats": len(runs),
+                    "cpu_s_per_sim_s": float(np.median([r[0] for r in runs])) / args.time,
+                    "wall_s_per_sim_s": float(np.median([r[1] for r in runs])) / args.time,
+                    "rebuild_every": res.cfg.rebuild_every})
         print(out[-1], flush=True)
     print(f"consistent / k17: {out[1]['cpu_s_per_sim_s'] / out[0]['cpu_s_per_sim_s']:.2f} CPU"
-          f" time per simulated second")
+          f" time per simulated second (median of {args.repeats} alternating rounds)")
     path = os.path.join(OUT, "consistency_cost.csv")
     old = [r for r in _read(path) if not (r["case"] == args.cases[0] and r["dp"] == str(args.dp)
                                          and r["integrator"] == args.integrator)]
@@ -375,6 +387,7 @@ def main(argv=None):
     ap.add_argument("--window", type=float, default=5.0)
     ap.add_argument("--chunk", type=float, default=0.5, help="simulated seconds per host check")
     ap.add_argument("--report", action="store_true")
+    ap.add_argument("--repeats", type=int, default=3, help="--cost: alternating timed rounds")
     ap.add_argument("--cost", action="store_true",
                     help="time both schemes side by side on the first case (compile excluded)")
     args = ap.parse_args(argv)
