@@ -413,17 +413,22 @@ def summarise(rows):
     return out, finest
 
 
-def stress_shares(test_id, prof, lo=0.2, hi=0.8):
+def stress_shares(test_id, prof, lo=0.2, hi=0.8, dp=None, sph_scheme="k17"):
     """Mid-depth (lo < z/H < hi) means of the SPS stress and of the resolved Reynolds stress as
-    fractions of the linear total stress g H S0 (1 - z/H) that a steady uniform flow must carry,
-    and the mid-depth eddy viscosity [m^2/s]. NaN where the profile lacks a quantity."""
+    fractions of the linear total stress g S0 (z_s - z) that a steady uniform flow must carry
+    (z_s = H for k17; for the consistent scheme its mirror plane H + dz/2,
+    `ghosts.surface_elevation`, so that the water the particles hold is weighed), and the
+    mid-depth eddy viscosity [m^2/s]. NaN where the profile lacks a quantity."""
     from jaxsph.cases import get_case
     from jaxsph.diagnostics import linear_stress
+    from jaxsph.ghosts import surface_elevation
 
     case = get_case(test_id)
+    z_s = (float(surface_elevation(case.depth, dp)) if sph_scheme == "consistent"
+           else case.depth)
     z = np.asarray(prof["z"], float)
     sel = (z > lo * case.depth) & (z < hi * case.depth)
-    total = linear_stress(z[sel], depth=case.depth, slope=case.slope)
+    total = linear_stress(z[sel], depth=z_s, slope=case.slope)
 
     def share(key):
         if key not in prof:
@@ -448,7 +453,8 @@ def resolution_table(rows, series):
                "U_rel_error": _num(r, "U_rel_error"), "rd": _num(r, "rd"),
                "rd_cal": _num(r, "rd_cal")}
         prof = series.get(key + "|profile") if key else None
-        row.update(stress_shares(r["test_id"], prof) if prof else
+        row.update(stress_shares(r["test_id"], prof, dp=_num(r, "dp"),
+                                 sph_scheme=r.get("sph_scheme") or "k17") if prof else
                    {"sps_share": float("nan"), "reynolds_share": float("nan"),
                     "nu_t_mid": float("nan")})
         out.append(row)
