@@ -5,6 +5,7 @@ Run by hand (not part of the test suite):
 
     python benchmarks/batch_throughput.py                      # 12 tests x 4 R_d x 3 members, 4 mm
     python benchmarks/batch_throughput.py --rd-count 1 --members 1 --modes vmap map
+    python benchmarks/batch_throughput.py --rd-count 1 --members 3 --columns 10 --modes map --flat
 
 Each member is one periodic channel built by the 2D calibration's own ensemble code
 (`calibration.ensemble`: the consistent scheme, leapfrog C = 1, mixing length + drag, from the
@@ -19,7 +20,8 @@ uses "map" on the CPU and "vmap" elsewhere). Measured once with vectorised group
 members inside a `lax.map` (`lax.map(batch_size=15)`): 37.5 ms a step of the first bucket
 against 18.5 one member at a time and 59 all vectorised; not kept. Compilation is excluded:
 each bucket is compiled and run once, then timed over `--chunks` chunks of 30 steps, median of
-`--repeats`.
+`--repeats`. With `--flat`, one channel holding as many particles as all members together is
+timed beside them: the bound on what running the members as one system could gain.
 """
 
 from __future__ import annotations
@@ -70,6 +72,10 @@ def main(argv=None):
     ap.add_argument("--modes", nargs="+", default=["vmap", "map"], choices=("vmap", "map"))
     ap.add_argument("--columns", type=int, default=None,
                     help="channel length in particle columns (default: L = 2 H)")
+    ap.add_argument("--flat", action="store_true",
+                    help="also time one channel holding as many particles as all members"
+                         " together (the deepest test, lengthened): what running the members"
+                         " as one system would approach")
     ap.add_argument("--chunks", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args(argv)
@@ -103,9 +109,25 @@ def main(argv=None):
                      f" {compile_s:.0f} s, rebuild every {cfg.rebuild_every})")
         print(line, flush=True)
     print(f"padding waste over all buckets: {1 - active_all / slots_all:.1%}")
+    flat = None
+    if args.flat:  # one channel of the same particle count, one member
+        deep = max(specs, key=lambda sp: sp.depth)
+        per_column = channel_particles(deep, dataclasses.replace(settings, columns=1))
+        one = dataclasses.replace(settings, members=1, columns=max(10, round(active_all
+                                                                             / per_column)))
+        batch = bucket_batch([0], [deep], one, SPHERE_DIAMETER)
+        n_flat = int(np.sum(np.asarray(batch.tags.active)))
+        per_step, compile_s, cfg = time_bucket(batch, "map", args.chunks, args.repeats)
+        flat = (n_flat, per_step)
+        print(f"one channel ({deep.test_id}, {one.columns} columns, {n_flat} particles):"
+              f" {per_step * 1e3:.1f} ms/step, {n_flat / per_step:.3e} particle-steps/s"
+              f" (compile {compile_s:.0f} s, rebuild every {cfg.rebuild_every})", flush=True)
     for mode, sec in total.items():
         print(f"{mode}: one step of all {n_members} members {sec * 1e3:.1f} ms ->"
               f" {n_members / sec:.1f} member-steps/s, {active_all / sec:.3e} particle-steps/s")
+        if flat is not None:
+            print(f"  against one channel of {flat[0]} particles: {sec / flat[1]:.2f} x its"
+                  f" time per step for {active_all / flat[0]:.2f} x its particles")
 
 
 if __name__ == "__main__":
