@@ -12,7 +12,7 @@ lattice column's profile at the column-calibrated R_d and, every --every seconds
 --bins bins along x: the free-surface elevation (the mean height of each bin's highest fluid
 particles, one per column), the fluid's mean u, and the depth-mean velocity U of all fluid; at
 the end the volume fluxes in and out. Prints the surface slope from a straight-line fit
-(positive: falling towards the outlet) against S0, and writes open_channel_budget_<test>.json
+(positive: falling towards the outlet) against S0, and writes open_channel_budget_<test>_L<L/H>H.json
 under --out.
 """
 
@@ -95,7 +95,7 @@ def main(argv=None):
            "surface_slope": slopes, "q_in": float(fb["q_in"]), "q_out": float(fb["q_out"]),
            "flux_imbalance": float(fb["imbalance"])}
     os.makedirs(args.out, exist_ok=True)
-    path = os.path.join(args.out, f"open_channel_budget_{args.test}.json")
+    path = os.path.join(args.out, f"open_channel_budget_{args.test}_L{args.length:g}H.json")
     with open(path, "w") as f:
         json.dump(out, f)
     late = t > t[-1] / 2
