@@ -12,8 +12,8 @@ lattice column's profile at the column-calibrated R_d and, every --every seconds
 --bins bins along x: the free-surface elevation (the mean height of each bin's highest fluid
 particles, one per column), the fluid's mean u, and the depth-mean velocity U of all fluid; at
 the end the volume fluxes in and out. Prints the surface slope from a straight-line fit
-(positive: falling towards the outlet) against S0, and writes open_channel_budget_<test>_L<L/H>H.json
-under --out.
+(positive: falling towards the outlet) against S0, and writes
+open_channel_budget_<test>_L<L/H>H.json under --out.
 """
 
 from __future__ import annotations
