@@ -66,7 +66,7 @@ def main(argv=None):
     length = args.length * spec.depth
     sc = open_channel(depth=spec.depth, slope=spec.slope, rd=spec.rd, dp=args.dp,
                       length=length, sphere_diameter=0.024, velocity=vel, cfl=0.25)
-    rec = {"t": [], "U": [], "surface": [], "u_bins": []}
+    rec = {"t": [], "U": [], "surface": [], "u_bins": [], "surface_slope": []}
     xc = None
 
     def on_chunk(info):
@@ -76,7 +76,8 @@ def main(argv=None):
         rec["U"].append(U)
         rec["surface"].append(s.tolist())
         rec["u_bins"].append(ub.tolist())
-        slope = -np.polyfit(xc, s, 1)[0]
+        slope = float(-np.polyfit(xc, s, 1)[0])  # (positive: falling towards the outlet)
+        rec["surface_slope"].append(slope)
         print(f"t = {rec['t'][-1]:6.2f} s  U = {U:.4f}  surface slope {slope:+.5f}"
               f" (S0 {spec.slope})  inlet/outlet surface {1e3 * s[0]:.2f} / {1e3 * s[-1]:.2f} mm",
               flush=True)
@@ -87,12 +88,10 @@ def main(argv=None):
     res = simulate(sc, duration=args.time, observer=FluxObserver(), callback=on_chunk,
                    blocks_per_chunk=blocks)
     fb = flux_balance(res)
-    surf = np.asarray(rec["surface"])
-    t = np.asarray(rec["t"])
-    slopes = [-np.polyfit(xc, s, 1)[0] for s in surf]
+    t, slopes = np.asarray(rec["t"]), np.asarray(rec["surface_slope"])
     out = {"test": args.test, "dp": args.dp, "length": length, "S0": spec.slope,
            "wall_s": time.perf_counter() - t0, "x": xc.tolist(), **rec,
-           "surface_slope": slopes, "q_in": float(fb["q_in"]), "q_out": float(fb["q_out"]),
+           "q_in": float(fb["q_in"]), "q_out": float(fb["q_out"]),
            "flux_imbalance": float(fb["imbalance"])}
     os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, f"open_channel_budget_{args.test}_L{args.length:g}H.json")
@@ -100,7 +99,7 @@ def main(argv=None):
         json.dump(out, f)
     late = t > t[-1] / 2
     print(f"U {rec['U'][0]:.4f} -> {rec['U'][-1]:.4f} m/s; mean surface slope over the second"
-          f" half {np.mean(np.asarray(slopes)[late]):+.5f} against S0 {spec.slope}; volume"
+          f" half {np.mean(slopes[late]):+.5f} against S0 {spec.slope}; volume"
           f" flux in/out {fb['q_in']:.5f} / {fb['q_out']:.5f} m^2/s"
           f" ({100 * fb['imbalance']:+.2f} %); wrote {path}")
 

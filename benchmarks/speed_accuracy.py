@@ -129,7 +129,7 @@ def _run_2d(level, specs, dp, duration, window, length_factor, integrator="predi
     from jaxsph.batch import stack
     from jaxsph.diagnostics import ProfileObserver
     from jaxsph.runner import initial_velocity
-    from jaxsph.scenes import channel
+    from jaxsph.scenes import channel, periodic_length
     from jaxsph.simulate import simulate
 
     hmax = max(s.depth for s in specs)
@@ -146,10 +146,12 @@ def _run_2d(level, specs, dp, duration, window, length_factor, integrator="predi
                                        sphere_diameter=0.024, velocity=vel, cfl=cfl,
                                        integrator=integrator))
         else:
-            length = columns * dp if columns else length_factor * s.depth
-            lmax = columns * dp if columns else length_factor * hmax
-            scenes.append(channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp, length=length,
-                                  length_max=lmax, depth_max=hmax, velocity=vel, cfl=cfl,
+            scenes.append(channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
+                                  length=periodic_length(s.depth, dp, columns=columns,
+                                                         length_over_h=length_factor),
+                                  length_max=periodic_length(hmax, dp, columns=columns,
+                                                             length_over_h=length_factor),
+                                  depth_max=hmax, velocity=vel, cfl=cfl,
                                   integrator=integrator, scheme=sph_scheme))
     if perturb > 0:
         import dataclasses

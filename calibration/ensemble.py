@@ -58,7 +58,7 @@ from jaxsph import FLUID, io, status
 from jaxsph.batch import stack
 from jaxsph.diagnostics import depth_mean_velocity
 from jaxsph.runner import ChannelSpec, initial_velocity, json_roundtrip
-from jaxsph.scenes import MIN_COLUMNS, channel
+from jaxsph.scenes import channel, check_columns, periodic_length
 from jaxsph.simulate import simulate
 
 STEADY_TOL = 0.02  # the spec's steady test: successive window means within 2 %
@@ -190,10 +190,7 @@ class EnsembleSettings:
             raise ValueError(f"members = {self.members}: need at least one realisation")
         if not 0 <= self.noise < 0.5:
             raise ValueError(f"noise = {self.noise} d_p must lie in [0, 0.5)")
-        if self.columns is not None and self.columns < MIN_COLUMNS:
-            raise ValueError(f"columns = {self.columns}: the neighbour grid needs a periodic"
-                             f" length of at least 3 cutoffs (2h + skin), {MIN_COLUMNS} columns"
-                             " of d_p")
+        check_columns(self.columns, "columns =")
         if not self.length_over_h > 0:
             raise ValueError(f"length_over_h = {self.length_over_h}: the channel length must be a"
                              " positive multiple of the depth")
@@ -204,7 +201,8 @@ class EnsembleSettings:
 
     def length(self, depth: float) -> float:
         """The periodic length L of a channel of depth H [m]."""
-        return self.columns * self.dp if self.columns is not None else self.length_over_h * depth
+        return periodic_length(depth, self.dp, columns=self.columns,
+                               length_over_h=self.length_over_h)
 
     @property
     def jnp_dtype(self):

@@ -16,7 +16,7 @@ from jaxsph.batch import stack
 from jaxsph.cases import SPHERE_DIAMETER, get_case
 from jaxsph.diagnostics import ProfileObserver
 from jaxsph.progress import Progress
-from jaxsph.scenes import MIN_COLUMNS, channel, check_channel
+from jaxsph.scenes import channel, check_channel, check_columns, periodic_length
 from jaxsph.simulate import simulate
 from jaxsph.state import GRAVITY
 
@@ -78,12 +78,10 @@ def build_scenes(specs, *, dp, sphere_diameter, init, turbulence, cfg_kw, dtype,
     if not length_over_h > 0:
         raise ValueError(f"--length {length_over_h} must be a positive multiple of the depth"
                          " (e.g. 4: L = 4 H)")
-    if columns is not None and columns < MIN_COLUMNS:
-        raise ValueError(f"--columns {columns}: the neighbour grid needs a periodic length of at"
-                         f" least 3 cutoffs (2h + skin), {MIN_COLUMNS} columns of d_p")
+    check_columns(columns)
 
     def length_of(s):
-        return columns * dp if columns is not None else length_over_h * s.depth
+        return periodic_length(s.depth, dp, columns=columns, length_over_h=length_over_h)
 
     for s in specs:
         check_channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,

@@ -57,6 +57,19 @@ def _grid_box(length, z_lo, z_hi, cfg_kw, dp):
     return nx, nz, z_min
 
 
+def check_columns(columns, name: str = "--columns") -> None:
+    """Raises ValueError if a periodic channel of `columns` particle columns (None: not given)
+    is too short for the neighbour grid; `name` is how the message calls the option."""
+    if columns is not None and columns < MIN_COLUMNS:
+        raise ValueError(f"{name} {columns}: the neighbour grid needs a periodic length of at"
+                         f" least 3 cutoffs (2h + skin), {MIN_COLUMNS} columns of d_p")
+
+
+def periodic_length(depth, dp, *, columns=None, length_over_h=4.0):
+    """The periodic length L [m]: columns x d_p where `columns` is given, else length_over_h x H."""
+    return columns * dp if columns is not None else length_over_h * depth
+
+
 def check_channel(*, depth, slope, rd, dp, sphere_diameter, length):
     """Eager checks of a channel's inputs, before anything is compiled; raises ValueError."""
     if not np.isfinite(depth) or depth <= 0:
