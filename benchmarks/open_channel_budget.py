@@ -57,6 +57,17 @@ def main(argv=None):
     ap.add_argument("--time", type=float, default=6.0)
     ap.add_argument("--every", type=float, default=0.25, help="seconds between samples")
     ap.add_argument("--bins", type=int, default=8)
+    ap.add_argument("--scheme", default="k17", choices=["k17", "consistent"])
+    ap.add_argument("--integrator", default="predictor-corrector",
+                    choices=["predictor-corrector", "leapfrog"])
+    ap.add_argument("--cfl", type=float, default=None,
+                    help="Courant number (default 0.25, 1.0 for the leapfrog)")
+    ap.add_argument("--interpolation", default="shepard", choices=["shepard", "linear", "row"],
+                    help="the inflow probe's kernel average (InflowOutflow.interpolation)")
+    ap.add_argument("--outlet", default="frozen", choices=["frozen", "probe"])
+    ap.add_argument("--source", default="inlet", choices=["inlet", "outlet"],
+                    help="where the inflow probe reads the fluid (InflowOutflow.source)")
+    ap.add_argument("--tag", default="", help="suffix of the output file name")
     ap.add_argument("--out", default="benchmarks/results")
     args = ap.parse_args(argv)
 
@@ -64,8 +75,12 @@ def main(argv=None):
     vel = initial_velocity(spec, "column", dp=args.dp, sphere_diameter=0.024,
                            turbulence="mixing-length")
     length = args.length * spec.depth
+    cfl = args.cfl or (1.0 if args.integrator == "leapfrog" else 0.25)
     sc = open_channel(depth=spec.depth, slope=spec.slope, rd=spec.rd, dp=args.dp,
-                      length=length, sphere_diameter=0.024, velocity=vel, cfl=0.25)
+                      length=length, sphere_diameter=0.024, velocity=vel, cfl=cfl,
+                      scheme=args.scheme, integrator=args.integrator,
+                      interpolation=args.interpolation, outlet=args.outlet,
+                      source=args.source)
     rec = {"t": [], "U": [], "surface": [], "u_bins": [], "surface_slope": []}
     xc = None
 
@@ -83,7 +98,7 @@ def main(argv=None):
               flush=True)
 
     t0 = time.perf_counter()
-    dt_est = 0.25 * 1.2 * args.dp / 16.5
+    dt_est = cfl * 1.2 * args.dp / 16.5
     blocks = max(1, int(round(args.every / dt_est / sc.cfg.shepard_every)))
     res = simulate(sc, duration=args.time, observer=FluxObserver(), callback=on_chunk,
                    blocks_per_chunk=blocks)
@@ -94,7 +109,8 @@ def main(argv=None):
            "q_in": float(fb["q_in"]), "q_out": float(fb["q_out"]),
            "flux_imbalance": float(fb["imbalance"])}
     os.makedirs(args.out, exist_ok=True)
-    path = os.path.join(args.out, f"open_channel_budget_{args.test}_L{args.length:g}H.json")
+    name = f"open_channel_budget_{args.test}_L{args.length:g}H{args.tag}.json"
+    path = os.path.join(args.out, name)
     with open(path, "w") as f:
         json.dump(out, f)
     late = t > t[-1] / 2

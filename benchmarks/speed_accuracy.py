@@ -144,7 +144,7 @@ def _run_2d(level, specs, dp, duration, window, length_factor, integrator="predi
                 raise ValueError("2d-inflow-outflow runs one test per process")
             scenes.append(open_channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
                                        sphere_diameter=0.024, velocity=vel, cfl=cfl,
-                                       integrator=integrator))
+                                       integrator=integrator, scheme=sph_scheme))
         else:
             scenes.append(channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
                                   length=periodic_length(s.depth, dp, columns=columns,

@@ -60,12 +60,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--integrator", default=None, choices=["predictor-corrector", "leapfrog"],
                    help="time stepping: the spec's predictor-corrector (default; stable to C ="
                         " 0.5) or kick-drift-kick leapfrog (one rate evaluation per step, stable"
-                        " to C = 1; periodic ends only); both measured in benchmarks/")
+                        " to C = 1); both measured in benchmarks/")
     r.add_argument("--scheme", default=None, choices=["consistent", "k17"],
-                   help="2D scheme: consistent (default with periodic ends: corrected pressure"
-                        " and velocity gradients, surface ghosts, density diffusion, shifting,"
-                        " an extrapolated bed; spec section 10) or k17, the reference study's"
-                        " (default with inflow/outflow ends, the only one they support yet)")
+                   help="2D scheme: consistent (default: corrected pressure and velocity"
+                        " gradients, surface ghosts, density diffusion, shifting, an"
+                        " extrapolated bed, and with inflow/outflow ends an inflow read just"
+                        " inside the outlet; spec section 10, docs/results.md) or k17, the"
+                        " reference study's scheme and inflow/outflow method")
     r.add_argument("--length", type=float, default=None,
                    help="periodic channel length L in units of the depth H (default 4)")
     r.add_argument("--columns", type=int, default=None,
@@ -191,12 +192,10 @@ def _run(args) -> int:
     cfg_kw = {"cfl": 0.25 if args.cfl is None else args.cfl, "sound_speed": args.sound_speed}
     if args.integrator not in (None, "predictor-corrector"):  # (the default is left out of the
         cfg_kw["integrator"] = args.integrator  # inputs, so that older run files still resume)
-    scheme = args.scheme or ("consistent" if args.boundary == "periodic" else "k17")
-    if scheme == "consistent" and args.boundary != "periodic":
-        raise BadInput("--scheme consistent mirrors the flat free surface of a periodic channel;"
-                       " with --boundary inflow-outflow use --scheme k17")
-    if args.boundary == "periodic":  # (open channels have one scheme: left out of their inputs,
-        cfg_kw["scheme"] = scheme  # so that their older run files still resume)
+    scheme = args.scheme or "consistent"
+    if args.boundary == "periodic" or scheme != "k17":  # (open channels had only k17 before
+        cfg_kw["scheme"] = scheme  # issue 15: left out of their inputs, so that their older run
+        # files still resume with --scheme k17)
     if (rd is None and args.fidelity == "sph" and args.boundary == "periodic"
             and (args.all or args.test_id is not None)):
         # the default R_d of a 2D run: the 2D solver's own calibration where one was made at this
@@ -312,8 +311,6 @@ def _run_as_measured(args, choice) -> None:
     says which set options differ from it (its error bound then holds less well)."""
     measured = {"scheme": choice.sph_scheme, "integrator": choice.integrator,
                 "cfl": choice.cfl, "init": "column", "time": choice.sim_time}
-    if args.boundary != "periodic":  # (open ends have the k17 scheme only; noted below)
-        del measured["scheme"]
     differs = []
     if choice.columns is None and args.columns is not None:
         differs.append(f"--columns {args.columns} (measured: --length {choice.length_over_h:g})")

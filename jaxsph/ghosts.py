@@ -1,4 +1,4 @@
-"""Mirror ghost particles above the flat free surface of a periodic uniform channel.
+"""Mirror ghost particles above the flat free surface of a uniform channel.
 
 A fluid particle near the free surface has no neighbours above it, so its kernel sums are
 incomplete: the corrected gradients of the consistent scheme become ill-conditioned there and
@@ -20,6 +20,13 @@ each neighbour rebuild as the fluid particles within the cutoff below the surfac
 positions, velocities and densities follow the sources at every evaluation. If a fluid particle
 within the cutoff below the surface found no slot, the list sets status.GHOST_OVERFLOW and the
 host grows the slots.
+
+With inflow/outflow ends (`boundaries.open_channel`, issue 15) the buffer particles near the
+surface are mirrored too, so that the fluid next to either end has a complete support. The mirror
+stays the flat plane z_s: it holds the surface at the uniform flow's level everywhere, the open
+channel's depth included, which suits the uniform flows this project calibrates on (measured in
+benchmarks/open_channel.py: the top particles stay within 0.3 mm of H); a gradually varied flow,
+whose surface is not level, would need the mirror about a local surface instead.
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ import jax.numpy as jnp
 
 from jaxsph import neighbors, status
 from jaxsph.neighbors import NeighborList
-from jaxsph.state import FLUID, GHOST, Config, Params, State, Tags
+from jaxsph.state import FLUID, GHOST, INFLOW, OUTFLOW, Config, Params, State, Tags
 
 # sign of each SPS component (tau_xx, tau_xz, tau_zz) on a ghost
 TAU_PARITY = (1.0, -1.0, 1.0)
@@ -52,16 +59,18 @@ def ghost_slots(nx: int, cfg: Config) -> int:
 
 
 def select(pos, tags: Tags, params: Params, cfg: Config):
-    """The ghost sources: indices [G] of the fluid particles within the list cutoff below the
-    surface (in slot order, padded with other slots), which of them are in use (bool [G]), and
-    the overflow flag if more than G particles are within the band."""
+    """The ghost sources: indices [G] of the fluid (and buffer) particles within the list
+    cutoff below the surface (in slot order, padded with other slots), which of them are in use
+    (bool [G]), and the overflow flag if more than G particles are within the band."""
     g = cfg.ghost_capacity
     n = pos.shape[0]
     if g >= n:
         raise ValueError(f"ghost_capacity = {g} must be smaller than the {n} particle slots")
     z_s = surface_elevation(params.depth, cfg.dp)
-    fluid = (tags.kind == FLUID) & tags.active
-    band = fluid & (pos[:, 1] > z_s - cfg.cutoff)
+    # with inflow/outflow ends the buffer particles are mirrored too, so that the fluid next to
+    # the ends has a complete support above the surface there as well
+    water = ((tags.kind == FLUID) | (tags.kind == INFLOW) | (tags.kind == OUTFLOW)) & tags.active
+    band = water & (pos[:, 1] > z_s - cfg.cutoff)
     # the band's slots first: a stable partition by one packed sort (lax.top_k of the heights
     # cost 1.1 ms at 10^4 particles and 5 ms at 4 x 10^4, this 0.4 and 2)
     src = neighbors.stable_argsort(jnp.where(band, 0, 1), 2)[:g]

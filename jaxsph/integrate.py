@@ -25,11 +25,6 @@ from jaxsph import ghosts, neighbors, status
 from jaxsph.physics.rates import Rates, compute_rates, drift_rates, shepard_density
 from jaxsph.state import BED, FLUID, Config, Params, State, Tags
 
-LEAPFROG_OPEN_ENDS = (
-    "the leapfrog integrator carries each particle's last rates from step to step, which open"
-    " boundaries invalidate when they move particles; use integrator='predictor-corrector'"
-    " (--integrator predictor-corrector) with inflow/outflow ends")
-
 
 class Carry(NamedTuple):
     """What a chunk carries from step to step (per scene)."""
@@ -193,7 +188,9 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
         apply(state, tags, params, dt) -> (state, tags, flags, moved), called after every step to
         move buffer particles and change particles' roles; `moved` marks slots that were placed
         anew (spawned), which the skin check ignores (they are placed where no fluid particle can
-        need them before the next rebuild).
+        need them before the next rebuild). With the leapfrog, a buffer particle that becomes
+        fluid carries a^n = 0 into its first step (buffer particles have no rates): a first half
+        kick of zero, once per particle, where the predictor-corrector starts it afresh.
       remat: wrap each sub-block (one list rebuild and its steps) in `jax.checkpoint`, so that a
         reverse-mode gradient through the chunk stores one carry per sub-block instead of every
         intermediate of every step (memory O(sub-blocks), one extra forward pass).
@@ -204,8 +201,6 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
     subs = cfg.shepard_every // m
 
     leapfrog = cfg.integrator == "leapfrog"
-    if leapfrog and boundary is not None:
-        raise ValueError(LEAPFROG_OPEN_ENDS)
     reorder = cfg.reorder and boundary is None
     bed_first = reorder and cfg.bed_slots > 0 and cfg.bed_extrapolated
     step = make_step(cfg, bed_slots=cfg.bed_slots if bed_first else 0)

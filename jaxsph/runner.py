@@ -100,9 +100,11 @@ def build_scenes(specs, *, dp, sphere_diameter, init, turbulence, cfg_kw, dtype,
             if len(specs) > 1:
                 raise ValueError("--boundary inflow-outflow runs one channel at a time; give a "
                                  "TEST_ID or --depth/--slope instead of --all")
+            # (inputs without a scheme are open runs from before issue 15, all k17)
             scenes.append(open_channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
                                        sphere_diameter=sphere_diameter, velocity=vel,
-                                       turbulence=turbulence, dtype=dtype, **cfg_kw))
+                                       turbulence=turbulence, dtype=dtype,
+                                       **{"scheme": "k17", **cfg_kw}))
             continue
         scenes.append(channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
                               sphere_diameter=sphere_diameter, velocity=vel,

@@ -176,8 +176,9 @@ class Config:
         Fourtakas et al. 2019) instead of the Shepard filter, particle shifting (Lind et al.
         2012) and, by default, the extrapolated bed (bed_density). See `physics.rates` and
         benchmarks/consistency.py for what each part does.
-      ghost_capacity: slots for mirror ghosts above the flat free surface of a periodic channel
-        (0: none). With ghosts every fluid kernel sum is complete; see `ghosts.py`.
+      ghost_capacity: slots for mirror ghosts above the flat free surface of a uniform channel
+        (0: none; periodic or with inflow/outflow ends). With ghosts every fluid kernel sum
+        is complete; see `ghosts.py`.
       delta: delta-SPH coefficient (scheme "consistent").
       shift_a: shifting coefficient A of dr = -A h u_ref dt grad C (scheme "consistent").
       shift_cap: largest shift per step in units of d_p (a smooth cap).
@@ -249,9 +250,6 @@ class Config:
         if self.scheme not in SCHEMES:
             raise ValueError(f"unknown scheme {self.scheme!r}; expected one of"
                              f" {', '.join(SCHEMES)}")
-        if self.ghost_capacity and not self.periodic:
-            raise ValueError("surface ghosts mirror a flat free surface, which only a periodic"
-                             " channel has; use ghost_capacity = 0 with inflow/outflow ends")
         if self.bed_density not in BED_DENSITIES:
             raise ValueError(f"unknown bed_density {self.bed_density!r}; expected one of"
                              f" {', '.join(BED_DENSITIES)}")

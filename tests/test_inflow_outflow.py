@@ -176,16 +176,35 @@ def test_a_probe_outlet_copies_the_fluid_just_inside():
 # ---- open-channel runs from the log law (float32, c0 = 10 m/s to take fewer steps) -----------
 
 
-def _run(duration, window):
-    """The shared 4 mm channel with open ends, from the log law of test 1's bulk velocity.
+@functools.cache
+def _column_start():
+    from jaxsph.runner import ChannelSpec, initial_velocity
 
-    The observers: whole-run flux counts, and (nested) windowed flux counts and profiles over
-    the last `window` seconds."""
+    spec = ChannelSpec(depth=SMALL["depth"], slope=SMALL["slope"], rd=SMALL["rd"])
+    return initial_velocity(spec, "column", dp=SMALL["dp"], sphere_diameter=0.024,
+                            turbulence="mixing-length")
+
+
+def _log_law_start():
     h, s0 = SMALL["depth"], SMALL["slope"]
     u_star = np.sqrt(9.81 * h * s0)
     ks = dg.log_law_reconstruction(depth=h, u_star=u_star, bulk_velocity=0.2712)
-    scene = open_channel(**SMALL, velocity=lambda z: np.maximum(dg.log_law(z, u_star, ks), 0.0),
-                         dtype=jnp.float32, sound_speed=10.0)
+    return lambda z: np.maximum(dg.log_law(z, u_star, ks), 0.0)
+
+
+def _scene(start="column", **kw):
+    """The shared 4 mm channel with open ends (L = 4 H), from the lattice column's profile or
+    the log law of test 1's bulk velocity; kw: open_channel options (default: the consistent
+    scheme and its buffers, leapfrog at C = 1)."""
+    kw = {"integrator": "leapfrog", "cfl": 1.0, **kw}
+    vel = _column_start() if start == "column" else _log_law_start()
+    return open_channel(**SMALL, velocity=vel, dtype=jnp.float32, sound_speed=10.0, **kw)
+
+
+def _run(duration, window, **kw):
+    """A run of `_scene(**kw)`. The observers: whole-run flux counts, and (nested) windowed flux
+    counts and profiles over the last `window` seconds."""
+    scene = _scene(**kw)
     obs = FluxObserver(inner=FluxObserver(inner=dg.ProfileObserver(n_bins=10, window=window),
                                           window=window))
     res = jaxsph.simulate(scene, duration=duration, observer=obs, blocks_per_chunk=16)
@@ -197,22 +216,57 @@ def run():
     return _run(DURATION, WINDOW)
 
 
-DURATION = 0.4  # s of flow, about 3500 steps: what the CPU budget of this file allows
-WINDOW = 0.25  # s
+DURATION = 2.0  # s of flow, about 4300 leapfrog steps (most of this test's time is compiling)
+WINDOW = 1.5  # s
 
 
-def test_inflow_and_outflow_counts_add_up_and_roughly_balance(run):
-    """Over 0.4 s the fluxes cannot be compared to 0.5 %: that is 2 particles of the ~280 that
-    pass, and the start-up transient alone moves the fluid count by a few particles. The paper's
-    0.5 % check is the slow test below (4 s: measured 0.03 %)."""
+def test_the_open_channel_mirrors_its_buffers_and_its_bed_follows_them():
+    """Scheme "consistent" with open ends: the surface ghosts include the inflow and outflow
+    particles near the surface (so the fluid next to either end has a complete support), and
+    the extrapolated bed under a buffer takes its density from the buffer particles above it
+    (the fluid is out of its reach there)."""
+    from jaxsph import ghosts
+    from jaxsph.physics.rates import drift_rates
+
+    scene = _scene()
+    cfg, params = scene.cfg, scene.params
+    assert cfg.ghost_capacity > 0 and cfg.bed_extrapolated and not scene.boundary.bed_ends
+    nbrs = ghosts.build(scene.state.pos, scene.tags, params, cfg)
+    src = np.asarray(nbrs.ghost_src)[np.asarray(nbrs.ghost_active)]
+    kind, pos = np.asarray(scene.tags.kind), np.asarray(scene.state.pos)
+    top = pos[:, 1] > float(ghosts.surface_elevation(params.depth, cfg.dp)) - cfg.cutoff
+    for k in (FLUID, INFLOW, OUTFLOW):  # every such particle near the surface, and no other
+        assert set(np.flatnonzero(top & (kind == k))) <= set(src.tolist()), k
+    assert set(kind[src].tolist()) == {FLUID, INFLOW, OUTFLOW}
+    # raise the buffers' density by 1 kg/m^3: the bed under them, beyond the fluid's reach,
+    # follows; the bed under the middle of the channel does not
+    buffer = jnp.asarray(np.isin(kind, (INFLOW, OUTFLOW)))
+    raised = scene.state._replace(rho=jnp.where(buffer, scene.state.rho + 1.0, scene.state.rho))
+    length = float(params.length)
+    x = pos[:, 0]
+    reached = (kind == BED) & (pos[:, 1] > DP - 2 * cfg.h)  # the bed rows with water in reach
+    far = reached & (((x < -2 * cfg.h) & (x > -3 * DP))
+                     | ((x > length + 2 * cfg.h) & (x < length + 3 * DP)))
+    mid = reached & (np.abs(x - 0.5 * length) < DP)
+    assert far.sum() >= 4 and mid.sum() >= 2
+    # the density after a zero time step: the extrapolated bed's, everyone else's unchanged
+    bed_rho = jax.jit(lambda st: drift_rates(st, scene.tags, nbrs, params, cfg, 0.0)[0])
+    change = np.asarray(bed_rho(raised)) - np.asarray(bed_rho(scene.state))
+    np.testing.assert_allclose(change[far], 1.0, rtol=0, atol=1e-3)
+    np.testing.assert_allclose(change[mid], 0.0, rtol=0, atol=1e-4)
+
+
+def test_inflow_and_outflow_counts_add_up_and_balance(run):
+    """The paper's check, 0.5 %, over 2 s from the lattice column; measured +0.32 % over the run
+    (944 in, 941 out: the fluid count rose from 400 to 403) and +0.28 % over the last 1.5 s. The
+    bookkeeping itself is exact."""
     scene, res = run
-    whole = flux_balance(res)
-    assert int(whole["n_in"]) > 250
-    # the bookkeeping is exact: what came in minus what went out is the fluid gained
+    whole, window = flux_balance(res), flux_balance(res.accum["inner"])
+    assert int(whole["n_in"]) > 850
     n_fluid_end = int(np.sum(np.asarray(res.tags.active) & (np.asarray(res.tags.kind) == FLUID)))
     assert int(whole["n_in"]) - int(whole["n_out"]) == n_fluid_end - scene.n_fluid
-    # measured -2.5 % (276 in, 283 out: the fluid count fell from 400 to 393 in the transient)
-    assert abs(float(whole["imbalance"])) < 0.03, whole
+    assert abs(float(whole["imbalance"])) < 0.005, whole
+    assert abs(float(window["imbalance"])) < 0.005, window
 
 
 def test_particle_count_stays_bounded_and_slots_never_run_out(run):
@@ -220,23 +274,23 @@ def test_particle_count_stays_bounded_and_slots_never_run_out(run):
     assert int(res.flags) == 0, status.describe(int(res.flags))  # BUFFER_EXHAUSTED included
     lo, hi = (int(v) for v in flux_balance(res)["n_active"])
     n0 = scene.n_particles
-    # within 3 % of the start (measured 607 to 617 of 616; 605 to 625 over 4 s)
+    # within 3 % of the start (measured 616 to 623 of 616)
     assert 0.97 * n0 <= lo <= hi <= 1.03 * n0, (lo, hi, n0)
     assert hi - n0 < scene.spare
 
 
-def test_flow_is_roughly_uniform_along_the_channel_after_a_short_run(run):
+def test_flow_is_uniform_along_the_channel_after_a_short_run(run):
     scene, res = run
     prof = dg.profiles(res.accum["inner"]["inner"], scene.params)
-    # measured 2.2 % (0.2746, 0.2772, 0.2807 m/s over the last 0.25 s), rising downstream: the
-    # free surface draws down by about 0.5 mm towards the outlet in the start-up transient. The
-    # paper's 0.5 % is the slow test's.
-    assert dg.uniformity(prof["station_u"]) < 0.03, prof["station_u"]
+    # the paper's 0.5 %; measured 0.02 % (0.18854, 0.18855, 0.18858 m/s over the last 1.5 s)
+    assert dg.uniformity(prof["station_u"]) < 0.005, prof["station_u"]
 
 
 @pytest.fixture(scope="module")
 def long_run():
-    return _run(4.0, 3.0)  # about 35 000 steps, 2.5 min on two busy CPU cores
+    # the reference study's scheme and method (k17, inlet probe, predictor-corrector C = 0.25)
+    return _run(4.0, 3.0, start="log-law", scheme="k17", integrator="predictor-corrector",
+                cfl=0.25)
 
 
 @pytest.mark.slow
@@ -260,6 +314,21 @@ def test_flow_is_uniform_to_half_a_percent_over_four_seconds(long_run):
     scene, res = long_run
     prof = dg.profiles(res.accum["inner"]["inner"], scene.params)
     assert dg.uniformity(prof["station_u"]) < 0.005, prof["station_u"]
+
+
+@pytest.mark.slow  # (about 6 min)
+def test_the_default_open_channel_is_uniform_to_half_a_percent_over_twenty_seconds():
+    """The paper's uniformity check on the default open channel (consistent scheme, row probes,
+    probed outlet, leapfrog C = 1): the three stations' mean velocities over the last 10 s of
+    20 s from the lattice column differ by less than 0.5 %, and the fluxes in and out by less
+    than 0.5 %. (It checks uniformity along the channel, not the level of U: see
+    benchmarks/open_channel.py for that.)"""
+    scene, res = _run(20.0, 10.0)
+    assert int(res.flags) == 0, status.describe(int(res.flags))
+    prof = dg.profiles(res.accum["inner"]["inner"], scene.params)
+    assert dg.uniformity(prof["station_u"]) < 0.005, prof["station_u"]
+    assert abs(float(flux_balance(res)["imbalance"])) < 0.005
+    assert abs(float(flux_balance(res.accum["inner"])["imbalance"])) < 0.005
 
 
 @pytest.mark.slow  # (22 to 35 s; the default run must stay under 10 minutes)

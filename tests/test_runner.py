@@ -25,8 +25,6 @@ COARSE = dict(dp=0.004, init="log-law", quiet=True, blocks_per_chunk=1)
         (["run", "S004H50", "--all"], "exactly one of"),
         (["run", "S004H50", "--length", "2", "--boundary", "inflow-outflow"], "drop --length"),
         (["run", "S004H50", "--length", "-1"], "positive multiple of the depth"),
-        (["run", "S004H50", "--integrator", "leapfrog", "--boundary", "inflow-outflow"],
-         "leapfrog"),
         (["run", "S004H40", "--time", "-1"],
          "--time -1: the simulated time must be a positive duration"),
         (["run", "S004H40", "--time", "nan"], "the simulated time must be a positive"),
@@ -168,3 +166,17 @@ def test_run_command_with_inflow_outflow_buffers(tmp_path):
         kinds = set(np.unique(f["state/kind"][()][f["state/active"][()]]).tolist())
     assert kinds == {0, 1, 2, 3}  # fluid, bed, inflow and outflow particles are all there
     assert (tmp_path / "io_profiles.png").exists()
+
+
+def test_open_channel_inputs_without_a_scheme_are_the_k17_runs_of_before_issue_15():
+    """Open runs before issue 15 stored no scheme (k17 was the only one): their inputs must build
+    the k17 channel with the reference study's buffers, and the default the consistent one."""
+    spec = [ChannelSpec.from_case("S004H50", rd=0.012)]
+    kw = dict(dp=0.004, sphere_diameter=0.024, init="rest", turbulence="mixing-length",
+              dtype=None, boundary="inflow-outflow")
+    old = runner.build_scenes(spec, cfg_kw={"cfl": 0.25}, **kw)[0]
+    new = runner.build_scenes(spec, cfg_kw={"cfl": 0.25, "scheme": "consistent"}, **kw)[0]
+    assert old.cfg.scheme == "k17" and old.boundary.outlet == "frozen"
+    assert old.boundary.interpolation == "shepard" and old.cfg.ghost_capacity == 0
+    assert new.cfg.scheme == "consistent" and new.boundary.outlet == "probe"
+    assert new.boundary.interpolation == "row" and new.cfg.ghost_capacity > 0

@@ -49,7 +49,7 @@ from collections.abc import Callable
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import kernels, status
+from jaxsph import ghosts, kernels, status
 from jaxsph.physics.pressure import hydrostatic_density
 from jaxsph.scenes import BED_ROWS, Scene, check_channel
 from jaxsph.state import (
@@ -67,6 +67,8 @@ from jaxsph.state import (
 )
 
 LAYERS = 3  # buffer layers at each end (spec section 5)
+INTERPOLATIONS = ("shepard", "linear", "row")
+OUTLETS = ("frozen", "probe", "cross")
 # Shepard denominators below this (a probe above the free surface, with almost no fluid in its
 # support) leave an inflow particle's velocity and density as they were.
 MIN_COVERAGE = 0.05
@@ -90,11 +92,19 @@ class InflowOutflow:
       bed_rows: elevations of the bed rows [m] (static), for `bed_ends`.
       bed_ends: copy the bed density into the bed under and beyond the buffers (see below).
       outlet: "frozen" (the spec: an outflow particle keeps the velocity and density it had
-        when it crossed the outlet line) or "probe" (each step it takes the kernel average of
-        the fluid at its elevation, d_p/2 inside the outlet line, as the inlet does; see below).
+        when it crossed the outlet line), "probe" (each step it takes the kernel average of
+        the fluid at its elevation, d_p/2 inside the outlet line, as the inlet does; see below)
+        or "cross" (the same average d_p/2 inside the inlet line: with source="outlet" the two
+        buffers then couple the ends as a periodic channel does).
       n_outflow: static bound on the outflow count, for outlet="probe".
-      interpolation: "shepard" (the spec) or "linear" (first-order moving least squares, exact
-        for a linear field; see `kernel_average`).
+      interpolation: "shepard" (the spec), "linear" (first-order moving least squares, exact
+        for a linear field) or "row" (the probe's own particle row only, |z_b - z| < dz / 2,
+        weighted by the kernel along x: exact for a layered flow on the lattice); see
+        `kernel_average`.
+      dz: the lattice's row spacing [m] (for interpolation="row").
+      source: "inlet" (the spec: the probes sit d_p/2 inside the inlet line) or "outlet" (they
+        sit d_p/2 inside the outlet line, at the inflow particles' elevations: the inlet is fed
+        what leaves the channel, a recycling inlet; see below).
 
     **Choice (inflow motion):** by default the inflow particles take the full probed velocity
     (u, w), which the fluid sees through the pair terms, but move only along x, so each inflow
@@ -134,21 +144,28 @@ class InflowOutflow:
     outlet: str = "frozen"
     n_outflow: int = 0
     interpolation: str = "shepard"
+    source: str = "inlet"
+    dz: float = 0.0
 
     def __post_init__(self):
-        if self.outlet not in ("frozen", "probe"):
-            raise ValueError(f"unknown outlet {self.outlet!r}; expected one of 'frozen', 'probe'")
-        if self.interpolation not in ("shepard", "linear"):
+        if self.source not in ("inlet", "outlet"):
+            raise ValueError(f"unknown source {self.source!r}; expected one of 'inlet', 'outlet'")
+        if self.outlet not in OUTLETS:
+            raise ValueError(f"unknown outlet {self.outlet!r}; expected one of"
+                             f" {', '.join(map(repr, OUTLETS))}")
+        if self.interpolation not in INTERPOLATIONS:
             raise ValueError(f"unknown interpolation {self.interpolation!r}; expected one of"
-                             " 'shepard', 'linear'")
-        if self.outlet == "probe" and self.n_outflow < 1:
+                             f" {', '.join(map(repr, INTERPOLATIONS))}")
+        if self.interpolation == "row" and self.dz <= 0:
+            raise ValueError("interpolation='row' needs dz, the row spacing of the lattice")
+        if self.outlet != "frozen" and self.n_outflow < 1:
             raise ValueError("outlet='probe' needs n_outflow, a bound on the outflow count")
 
     def probe(self, state: State, tags: Tags, params, probe_z):
         """Kernel average of the FLUID at the inflow probes (see `kernel_average`)."""
         fluid = tags.active & (tags.kind == FLUID)
-        return self.kernel_average(state, params, fluid, self.probe_offset, probe_z,
-                                   self.n_candidates)
+        x0 = self.probe_offset if self.source == "inlet" else params.length - self.probe_offset
+        return self.kernel_average(state, params, fluid, x0, probe_z, self.n_candidates)
 
     def kernel_average(self, state: State, params, select, x0, probe_z, size):
         """Kernel average of the velocity and density of `select` at the probes.
@@ -159,7 +176,11 @@ class InflowOutflow:
         support is one-sided and the Shepard average is biased by the field's gradient: on the
         initial log-law lattice of the 4 mm channel the lowest row's probe reads u 13 % high.
         "linear" fits f ~ a + b (x_b - x0) + c (z_b - z) with the same weights and takes a
-        (0.1 % there); where the fit is ill-conditioned it falls back to Shepard.
+        (0.1 % there); where the fit is ill-conditioned it falls back to Shepard. "row" averages
+        only the particles within dz / 2 of the probe's elevation, weighted by W(|x_b - x0|):
+        on the lattice it returns each row's own value, where both kernel averages smooth a
+        curved profile across rows (on the lattice column of S004H50 at 4 mm the Shepard probe
+        reads the rows 1.5 % high and low in turn, the bed row 14.6 % high).
 
         Only the selected particles within 2h of the probe line are gathered, into `size` slots,
         so the sum is [n_probe, size] instead of [n_probe, N].
@@ -184,8 +205,13 @@ class InflowOutflow:
         c = jnp.minimum(cand, n - 1)
         rx = x0 - pos[c, 0]  # [M]
         rz = probe_z[:, None] - pos[c, 1][None, :]  # [P, M]
-        r = jnp.sqrt(rx[None, :] ** 2 + rz**2)
-        wgt = jnp.where(ok[None, :], kernels.w(r, self.h), 0.0)
+        if self.interpolation == "row":  # the probe's own row only, weighted along x
+            r = jnp.broadcast_to(jnp.abs(rx)[None, :], rz.shape)
+            ok = ok[None, :] & (jnp.abs(rz) < 0.5 * self.dz)
+        else:
+            r = jnp.sqrt(rx[None, :] ** 2 + rz**2)
+            ok = ok[None, :]
+        wgt = jnp.where(ok, kernels.w(r, self.h), 0.0)
         vol = params.mass / rho[c]
         den = wgt @ vol
         safe = jnp.where(den > 0, den, 1.0)
@@ -251,12 +277,14 @@ class InflowOutflow:
         x = pos[:, 0]
         outflow = active & (kind == OUTFLOW)
         leaving = active & (kind == FLUID) & (x >= length)
-        if self.outlet == "probe":
+        if self.outlet != "frozen":
             oi = jnp.nonzero(outflow, size=self.n_outflow, fill_value=n)[0]
             o = jnp.minimum(oi, n - 1)
             fluid_now = active & (kind == FLUID)
             u_o, rho_o, cov_o, ovf_o = self.kernel_average(
-                state, params, fluid_now, length - self.probe_offset, pos[o, 1], self.n_candidates)
+                state, params, fluid_now,
+                length - self.probe_offset if self.outlet == "probe" else self.probe_offset,
+                pos[o, 1], self.n_candidates)
             good_o = cov_o > MIN_COVERAGE
             vel = vel.at[oi].set(jnp.where(good_o[:, None], u_o, vel[o]), mode="drop")
             rho = rho.at[oi].set(jnp.where(good_o, rho_o, rho[o]), mode="drop")
@@ -346,8 +374,10 @@ def open_channel(
     spare: int | None = None,
     vertical: bool = False,
     bed_ends: bool = True,
-    outlet: str = "frozen",
-    interpolation: str = "shepard",
+    outlet: str | None = None,
+    interpolation: str | None = None,
+    scheme: str = "consistent",
+    source: str = "inlet",
     dtype=None,
     **cfg_kw,
 ) -> OpenChannel:
@@ -368,8 +398,17 @@ def open_channel(
       vertical: inflow particles also move along z (see `InflowOutflow`).
       bed_ends: the bed under the buffers copies the bed density just inside (see
         `InflowOutflow`; False leaves it to Eq. 16, which drifts).
+      outlet: what the outflow particles take (`InflowOutflow.outlet`); default "probe" with
+        the consistent scheme, the spec's "frozen" with k17 (see the module docstring).
+      interpolation: the probes' kernel average (`InflowOutflow.interpolation`); default "row"
+        with the consistent scheme, the spec's "shepard" with k17.
+      scheme: "consistent" (default; `Config.scheme`): the periodic channel's scheme, with
+        surface ghosts over the fluid and both buffers and the extrapolated bed; or "k17",
+        the reference study's scheme with dynamic dummy particles and `bed_ends`.
+      source: where the inflow probes read the fluid (`InflowOutflow.source`; default the
+        spec's "inlet").
       dtype: float dtype of the arrays (default: JAX's default float).
-      **cfg_kw: further `Config` fields (turbulence, sound_speed, cfl, dt, ...).
+      **cfg_kw: further `Config` fields (turbulence, sound_speed, cfl, dt, integrator, ...).
     """
     length = 4.0 * depth if length is None else length
     check_channel(depth=depth, slope=slope, rd=rd, dp=dp, sphere_diameter=sphere_diameter,
@@ -379,12 +418,17 @@ def open_channel(
     nx, nzf = int(round(length / dp)), int(round(depth / dp))
     dx, dz = length / nx, depth / nzf
     rows = dz * np.arange(1, nzf + 1)
+    cfg_kw = {**cfg_kw, "scheme": scheme}
+    spec_method = scheme != "consistent"  # (k17: the reference study's buffers throughout)
+    outlet = outlet or ("frozen" if spec_method else "probe")
+    interpolation = interpolation or ("shepard" if spec_method else "row")
     probe_cfg = Config(dp=dp, capacity=1, nx_cells=3, nz_cells=1, z_min=0.0, periodic=False,
                        **cfg_kw)
-    if probe_cfg.integrator == "leapfrog":
-        from jaxsph.integrate import LEAPFROG_OPEN_ENDS
-
-        raise ValueError(LEAPFROG_OPEN_ENDS)
+    if probe_cfg.consistent:
+        # surface ghosts over the fluid and both buffers (ghosts.py); the extrapolated bed sets
+        # the density under the buffers from the buffer particles, so bed_ends is not needed
+        cfg_kw.setdefault("ghost_capacity", ghosts.ghost_slots(nx + 2 * LAYERS, probe_cfg))
+        bed_ends = bed_ends and not probe_cfg.bed_extrapolated
     h, cut = probe_cfg.h, probe_cfg.cutoff
     ext = LAYERS + int(np.ceil(kernels.SUPPORT * h / dx))
 
@@ -424,7 +468,9 @@ def open_channel(
         vel[: len(moving), 0] = np.asarray(velocity(moving[:, 1]), float)
     g_normal = GRAVITY * np.cos(np.arctan(slope))
     rho = np.full(capacity, cfg.rho0)
-    rho[:n] = hydrostatic_density(pos[:n, 1], depth=depth, g_normal=g_normal, rho0=cfg.rho0,
+    # P = 0 on the surface ghosts' mirror plane z_s (as scenes.channel), else at z = H
+    surface = float(ghosts.surface_elevation(depth, dp)) if cfg.ghost_capacity else depth
+    rho[:n] = hydrostatic_density(pos[:n, 1], depth=surface, g_normal=g_normal, rho0=cfg.rho0,
                                   c0=cfg.sound_speed)
     kind = np.full(capacity, OUTFLOW, np.int32)  # inactive slots: the kind is irrelevant
     kind[:n_fluid] = FLUID
@@ -446,7 +492,7 @@ def open_channel(
                              n_candidates=n_cand, vertical=vertical,
                              bed_rows=tuple(float(-dz * k) for k in range(BED_ROWS)),
                              bed_ends=bed_ends, outlet=outlet, n_outflow=2 * len(outflow),
-                             interpolation=interpolation)
+                             interpolation=interpolation, source=source, dz=dz)
     return OpenChannel(state=state, tags=tags, params=params, cfg=cfg, n_particles=n,
                        boundary=boundary, n_fluid=n_fluid, spare=spare)
 

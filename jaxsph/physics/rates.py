@@ -278,8 +278,10 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
         return pair_geometry_of(t["pos"], t["idx"], params.length, cfg, ext.pos)
 
     if cfg.bed_extrapolated:  # the bed's density, set from the fluid above it
-        fluid_nb = fluid if not ghosts_on else jnp.concatenate(
-            [fluid, jnp.zeros(src.shape, bool)])
+        # (and from the buffer particles, which carry the fluid's density beyond open ends)
+        water = fluid | (((tags.kind == INFLOW) | (tags.kind == OUTFLOW)) & tags.active)
+        fluid_nb = water if not ghosts_on else jnp.concatenate(
+            [water, jnp.zeros(src.shape, bool)])
         def bed_density(t):
             return extrapolated_bed_density(t["rho"], ext.rho, fluid_nb, geometry(t), params, cfg)
 
