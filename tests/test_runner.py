@@ -178,5 +178,6 @@ def test_open_channel_inputs_without_a_scheme_are_the_k17_runs_of_before_issue_1
     new = runner.build_scenes(spec, cfg_kw={"cfl": 0.25, "scheme": "consistent"}, **kw)[0]
     assert old.cfg.scheme == "k17" and old.boundary.outlet == "frozen"
     assert old.boundary.interpolation == "shepard" and old.cfg.ghost_capacity == 0
-    assert new.cfg.scheme == "consistent" and new.boundary.outlet == "probe"
+    assert new.cfg.scheme == "consistent" and new.boundary.outlet == "cross"
+    assert old.boundary.source == "inlet" and new.boundary.source == "outlet"
     assert new.boundary.interpolation == "row" and new.cfg.ghost_capacity > 0

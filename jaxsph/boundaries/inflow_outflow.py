@@ -39,6 +39,26 @@ started from the log law of the bulk velocity 0.2712 m/s (lattice mean 0.285 m/s
   drop of 0.4 mm over L is a surface slope of 60 % of S0, about what the velocity excess needs
   against a friction growing as u^2 (an estimate, not a measurement). So over such runs the
   open channel is a gradually varied flow, not the uniform flow of the periodic channel.
+
+Scheme "consistent" (the default, issue 15): the surface ghosts mirror the buffer particles too,
+the extrapolated bed under the buffers is fed by them (`bed_ends` is then not needed), and the
+hydrostatic start puts P = 0 on the mirror plane. Its buffers depart from the spec's, on the
+evidence in docs/results.md ("Open ends with the consistent scheme"):
+- the probes read the probe's own particle row (interpolation="row"), not the Shepard average,
+  whose one-sided sums at the bed and the surface bias the inflow density of the hydrostatic
+  column: a frictionless plug gained 8.5 % in 1 s with Shepard probes and kept its speed within
+  1 % with row probes;
+- the inflow reads the fluid just inside the outlet (source="outlet") and the outflow the fluid
+  just inside the inlet (outlet="cross"), every step, so the two ends are coupled as a periodic
+  channel's are; nothing is prescribed. Over 90 s of S004H50 this was the only closure measured
+  that met the study's three checks and held U within 5 % of the periodic channel (4 % above
+  it). The local closures settle 4 to 11 % below it: an inlet that copies the fluid it has just
+  fed has no knowledge of the uniform flow (at L = 8 H it did no better), and a probed outlet
+  (outlet="probe") fed by its own fluid blew up within 1 s of a start from rest at the outlet's
+  surface corner. Like the flat mirror surface, the cross closure assumes a uniform flow.
+- a probed buffer particle never moves upstream (its velocity, which the fluid sees, may point
+  upstream; the motion is clipped at zero), so that backflow at an end cannot carry the buffer
+  into the fluid.
 """
 
 from __future__ import annotations
@@ -263,6 +283,8 @@ class InflowOutflow:
         v_in = jnp.where(good[:, None], u_p, vel[i])
         r_in = jnp.where(good, rho_p, rho[i])
         step = v_in if self.vertical else v_in * jnp.array([1.0, 0.0], v_in.dtype)
+        if self.outlet != "frozen":  # (the consistent scheme's buffers: never upstream, as above)
+            step = step.at[:, 0].set(jnp.maximum(step[:, 0], 0.0))
         p_in = p_in + dt * step
         crossed = has & (p_in[:, 0] >= 0.0)
 
@@ -290,6 +312,10 @@ class InflowOutflow:
             rho = rho.at[oi].set(jnp.where(good_o, rho_o, rho[o]), mode="drop")
             overflow = overflow | ovf_o | (jnp.sum(outflow) > self.n_outflow)
             mv = vel if self.vertical else vel * jnp.array([1.0, 0.0], vel.dtype)
+            # a probed outflow particle never moves upstream: where the fluid at the outlet
+            # flows back, moving with it would carry the buffer into the fluid (a channel started
+            # from rest blew up within 0.8 s); its velocity is still what the fluid sees
+            mv = mv.at[:, 0].set(jnp.maximum(mv[:, 0], 0.0))
         else:
             mv = vel
         pos = jnp.where(outflow[:, None], pos + dt * mv, pos)
@@ -377,7 +403,7 @@ def open_channel(
     outlet: str | None = None,
     interpolation: str | None = None,
     scheme: str = "consistent",
-    source: str = "inlet",
+    source: str | None = None,
     dtype=None,
     **cfg_kw,
 ) -> OpenChannel:
@@ -398,15 +424,15 @@ def open_channel(
       vertical: inflow particles also move along z (see `InflowOutflow`).
       bed_ends: the bed under the buffers copies the bed density just inside (see
         `InflowOutflow`; False leaves it to Eq. 16, which drifts).
-      outlet: what the outflow particles take (`InflowOutflow.outlet`); default "probe" with
+      outlet: what the outflow particles take (`InflowOutflow.outlet`); default "cross" with
         the consistent scheme, the spec's "frozen" with k17 (see the module docstring).
       interpolation: the probes' kernel average (`InflowOutflow.interpolation`); default "row"
         with the consistent scheme, the spec's "shepard" with k17.
       scheme: "consistent" (default; `Config.scheme`): the periodic channel's scheme, with
         surface ghosts over the fluid and both buffers and the extrapolated bed; or "k17",
         the reference study's scheme with dynamic dummy particles and `bed_ends`.
-      source: where the inflow probes read the fluid (`InflowOutflow.source`; default the
-        spec's "inlet").
+      source: where the inflow probes read the fluid (`InflowOutflow.source`); default
+        "outlet" with the consistent scheme, the spec's "inlet" with k17.
       dtype: float dtype of the arrays (default: JAX's default float).
       **cfg_kw: further `Config` fields (turbulence, sound_speed, cfl, dt, integrator, ...).
     """
@@ -420,7 +446,8 @@ def open_channel(
     rows = dz * np.arange(1, nzf + 1)
     cfg_kw = {**cfg_kw, "scheme": scheme}
     spec_method = scheme != "consistent"  # (k17: the reference study's buffers throughout)
-    outlet = outlet or ("frozen" if spec_method else "probe")
+    source = source or ("inlet" if spec_method else "outlet")
+    outlet = outlet or ("frozen" if spec_method else "cross")
     interpolation = interpolation or ("shepard" if spec_method else "row")
     probe_cfg = Config(dp=dp, capacity=1, nx_cells=3, nz_cells=1, z_min=0.0, periodic=False,
                        **cfg_kw)
