@@ -1,10 +1,15 @@
 """Does the open (inflow/outflow) channel hold a uniform flow for 90 s? (issue 15)
 
-    python benchmarks/open_channel.py --test S004H50 --start column
-    python benchmarks/open_channel.py --test S004H50 --start rest
     python benchmarks/open_channel.py --test S004H50 --periodic
-    python benchmarks/open_channel.py --test S004H50 --start column --source inlet --tag inlet
+    python benchmarks/open_channel.py --test S004H50 --start column --tag _cross
+    python benchmarks/open_channel.py --test S004H50 --start rest --tag _cross
+    python benchmarks/open_channel.py --test S002H60 --source inlet --outlet probe \
+        --tag _inlet_probe
+    python benchmarks/open_channel.py --test S004H50 --length 8 --time 20 --tag _cross_L8H_20s
     python benchmarks/open_channel.py --report
+
+(The buffer options default to the consistent open channel's: the inflow read inside the
+outlet, the outflow inside the inlet, row probes; `jaxsph.boundaries.open_channel`.)
 
 The reference study's setting: S004H50 at d_p = 4 mm, fluid length L = 4 H, 90 s. Each run is
 the consistent scheme (leapfrog, C = 1) at the test's column-calibrated R_d, from rest or from the
@@ -218,24 +223,36 @@ def report():
         else:
             cells += ["-", "-", "-"]
         print("| " + " | ".join(cells) + " |")
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.5))
+    colours = {"S004H50": "tab:blue", "S002H60": "tab:green", "S003H60": "tab:red"}
+    failed = {f"{r['test']}_{'periodic' if r['run'] == 'periodic' else r['start']}{r['tag']}"
+              for r in rows if int(r["flags"])}
     for fn in sorted(os.listdir(SERIES)):
         with open(os.path.join(SERIES, fn)) as f:
             rec = json.load(f)
-        label = fn[:-5]
-        a1.plot(rec["t"], rec["U"], label=label, lw=1)
-        if not rec["periodic"] and rec["t"]:
+        label = fn[:-5] + (" (failed)" if fn[:-5] in failed else "")
+        style = {"lw": 2.5, "alpha": 0.4} if rec["periodic"] else {"lw": 1}
+        if "probe" in fn:
+            style["ls"] = "--" if "outlet_probe" in fn else ":"
+        if "L8H" in fn or rec["start"] == "rest" and not rec["periodic"]:
+            style["marker"], style["markevery"], style["ms"] = ".", 5, 4
+        a1.plot(rec["t"], rec["U"], label=label, color=colours.get(rec["test"]), **style)
+        if not rec["periodic"] and rec["t"] and fn[:-5] not in failed:
             t = np.asarray(rec["t"])
             late = t >= CHECK_TIMES[0] / 90.0 * rec["duration"]
             if late.any():
                 ub = np.asarray(rec["u_bins"])[late].mean(axis=0)
-                a2.plot(np.asarray(rec["x_bins"]) / rec["length"], ub, "o-", label=label)
+                a2.plot(np.asarray(rec["x_bins"]) / rec["length"], ub, label=label,
+                        color=colours.get(rec["test"]),
+                        **{k: v for k, v in style.items() if k != "markevery"})
     a1.set_xlabel("t [s]")
     a1.set_ylabel("U, all fluid [m/s]")
-    a1.legend(fontsize=7)
+    a1.set_title("U(t); thick pale: periodic, solid: cross, dashed/dotted: probed outlet",
+                 fontsize=8)
+    a1.legend(fontsize=6, ncol=2)
     a2.set_xlabel("x / L")
     a2.set_ylabel("time-mean u over t >= 35/90 T [m/s]")
-    a2.legend(fontsize=7)
+    a2.legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(os.path.join(OUT, "open_channel.png"), dpi=120)
     print("wrote", os.path.join(OUT, "open_channel.png"))
@@ -250,10 +267,10 @@ def main(argv=None):
     ap.add_argument("--start", default="column", choices=["rest", "column"])
     ap.add_argument("--periodic", action="store_true",
                     help="the periodic channel of the same length and start instead")
-    ap.add_argument("--source", default="inlet", choices=["inlet", "outlet"],
+    ap.add_argument("--source", default="outlet", choices=["inlet", "outlet"],
                     help="where the inflow probes read the fluid (InflowOutflow.source)")
     ap.add_argument("--interpolation", default="row", choices=["shepard", "linear", "row"])
-    ap.add_argument("--outlet", default="probe", choices=["frozen", "probe", "cross"],
+    ap.add_argument("--outlet", default="cross", choices=["frozen", "probe", "cross"],
                     help="what the outflow particles take (InflowOutflow.outlet)")
     ap.add_argument("--cfl", type=float, default=1.0)
     ap.add_argument("--every", type=float, default=1.0, help="seconds between samples")

@@ -51,7 +51,7 @@ def test_ghosts_mirror_every_fluid_particle_within_the_cutoff_of_the_surface():
 def test_too_few_ghost_slots_are_flagged_and_grown():
     scene = jaxsph.channel(**STILL, scheme="consistent")
     small = scene.cfg.replace(ghost_capacity=40)  # 40 columns need about 3 rows of ghosts
-    nbrs = ghosts.build(scene.state.pos, scene.tags, scene.params, small)
+    nbrs = _build(scene.state.pos, scene.tags, scene.params, small)
     assert int(nbrs.flags) & status.GHOST_OVERFLOW
     assert not int(_build(scene.state.pos, scene.tags, scene.params, scene.cfg).flags)
     grown = jaxsph.grow(small, None, status.GHOST_OVERFLOW)  # what the host does on the flag
@@ -124,16 +124,17 @@ def test_layer_stress_equals_the_plane_crossing_stress_for_pairwise_forces():
     scene = jaxsph.channel(**SMALL_CHANNEL, velocity=lambda z: 5.0 * z, jitter=0.2,
                            max_neighbors=32, scheme="k17")
     s, t, p, cfg = scene.state, scene.tags, scene.params, scene.cfg
-    nbrs = neighbors.build(s.pos, t.active, p.length, cfg)
+    nbrs = jax.jit(neighbors.build, static_argnums=3)(s.pos, t.active, p.length, cfg)
     planes = np.array([0.011, 0.021, 0.031])
-    a = plane_shear_stress(s, t, nbrs, p, cfg, planes)
-    b = layer_shear_stress(s, t, nbrs, p, cfg, planes)
+    # (each compiled: op by op these evaluations took several seconds each)
+    a = jax.jit(plane_shear_stress, static_argnums=4)(s, t, nbrs, p, cfg, planes)
+    b = jax.jit(layer_shear_stress, static_argnums=4)(s, t, nbrs, p, cfg, planes)
     for k in ("pressure", "sps", "laminar", "weight_above"):
         scale = np.max(np.abs(np.asarray(a[k]))) + 1e-30
         np.testing.assert_allclose(np.asarray(b[k]), np.asarray(a[k]), atol=1e-9 * scale)
     assert np.max(np.abs(np.asarray(a["pressure"]))) > 0  # a disordered arrangement: not vacuous
-    terms = acceleration_terms(s, t, nbrs, p, cfg)
-    rates = compute_rates(s, t, nbrs, p, cfg)
+    terms = jax.jit(acceleration_terms, static_argnums=4)(s, t, nbrs, p, cfg)
+    rates = jax.jit(compute_rates, static_argnums=4)(s, t, nbrs, p, cfg)
     total = sum(np.asarray(v) for v in terms.values()) + np.asarray(p.gravity)
     fl = _fluid(scene)
     np.testing.assert_allclose(total[fl], np.asarray(rates.acc)[fl], atol=1e-9)

@@ -68,7 +68,7 @@ def test_plane_shear_stress_of_a_lattice_in_simple_shear(turbulence):
     scene = jaxsph.channel(**SMALL_CHANNEL, velocity=lambda z: gamma * z, turbulence=turbulence,
                            scheme="k17")  # pairwise forces (layer_shear_stress: any scheme)
     s, t, p, cfg = scene.state, scene.tags, scene.params, scene.cfg
-    nbrs = neighbors.build(s.pos, t.active, p.length, cfg)
+    nbrs = jax.jit(neighbors.build, static_argnums=3)(s.pos, t.active, p.length, cfg)
     planes = np.array([0.017, 0.021, 0.025])  # between rows, away from bed and surface
     out = jax.jit(plane_shear_stress, static_argnums=4)(s, t, nbrs, p, cfg, planes)
     lam = np.asarray(out["laminar"])

@@ -228,10 +228,11 @@ def test_the_open_channel_mirrors_its_buffers_and_its_bed_follows_them():
     from jaxsph import ghosts
     from jaxsph.physics.rates import drift_rates
 
-    scene = _scene()
+    scene = _scene(start="log-law")
     cfg, params = scene.cfg, scene.params
     assert cfg.ghost_capacity > 0 and cfg.bed_extrapolated and not scene.boundary.bed_ends
-    nbrs = ghosts.build(scene.state.pos, scene.tags, params, cfg)
+    # (compiled: the list built op by op takes 15 s, compiled 2)
+    nbrs = jax.jit(ghosts.build, static_argnums=3)(scene.state.pos, scene.tags, params, cfg)
     src = np.asarray(nbrs.ghost_src)[np.asarray(nbrs.ghost_active)]
     kind, pos = np.asarray(scene.tags.kind), np.asarray(scene.state.pos)
     top = pos[:, 1] > float(ghosts.surface_elevation(params.depth, cfg.dp)) - cfg.cutoff
