@@ -73,7 +73,7 @@ def test_plane_shear_stress_of_a_lattice_in_simple_shear(turbulence):
     out = jax.jit(plane_shear_stress, static_argnums=4)(s, t, nbrs, p, cfg, planes)
     lam = np.asarray(out["laminar"])
     np.testing.assert_allclose(lam, 1e-6 * gamma, rtol=0.05)
-    rates = compute_rates(s, t, nbrs, p, cfg)
+    rates = jax.jit(compute_rates, static_argnums=4)(s, t, nbrs, p, cfg)
     z = np.asarray(s.pos[:, 1])
     fluid = np.asarray(t.kind) == 0
     sps = np.asarray(out["sps"])

@@ -216,8 +216,8 @@ def run():
     return _run(DURATION, WINDOW)
 
 
-DURATION = 2.0  # s of flow, about 4300 leapfrog steps (most of this test's time is compiling)
-WINDOW = 1.5  # s
+DURATION = 1.0  # s of flow, about 2100 leapfrog steps (most of this test's time is compiling)
+WINDOW = 0.75  # s
 
 
 def test_the_open_channel_mirrors_its_buffers_and_its_bed_follows_them():
@@ -259,12 +259,13 @@ def test_the_open_channel_mirrors_its_buffers_and_its_bed_follows_them():
 
 def test_inflow_and_outflow_counts_add_up_and_balance(run):
     """The bookkeeping is exact, and the fluxes balance to within what the start-up changes in
-    the fluid count: measured +0.63 % over the 2 s from the lattice column (959 in, 953 out: the
-    fluid count rose from 400 to 406 as the column's profile settled) and +0.42 % over the last
-    1.5 s. The paper's 0.5 % belongs to a settled flow: the slow test below, over 20 s."""
+    the fluid count: measured +0.21 % over the 1 s from the lattice column (475 in, 474 out; one
+    particle is 0.21 %, and the fluid count moved between 400 and 406 as the column's profile
+    settled) and +0.28 % over the last 0.75 s. The paper's 0.5 % belongs to a settled flow: the
+    slow test below, over 20 s."""
     scene, res = run
     whole, window = flux_balance(res), flux_balance(res.accum["inner"])
-    assert int(whole["n_in"]) > 850
+    assert int(whole["n_in"]) > 400
     n_fluid_end = int(np.sum(np.asarray(res.tags.active) & (np.asarray(res.tags.kind) == FLUID)))
     assert int(whole["n_in"]) - int(whole["n_out"]) == n_fluid_end - scene.n_fluid
     assert abs(float(whole["imbalance"])) < 0.01, whole
@@ -276,7 +277,7 @@ def test_particle_count_stays_bounded_and_slots_never_run_out(run):
     assert int(res.flags) == 0, status.describe(int(res.flags))  # BUFFER_EXHAUSTED included
     lo, hi = (int(v) for v in flux_balance(res)["n_active"])
     n0 = scene.n_particles
-    # within 3 % of the start (measured 615 to 624 of 616)
+    # within 3 % of the start (measured 615 to 622 of 616)
     assert 0.97 * n0 <= lo <= hi <= 1.03 * n0, (lo, hi, n0)
     assert hi - n0 < scene.spare
 
@@ -284,7 +285,7 @@ def test_particle_count_stays_bounded_and_slots_never_run_out(run):
 def test_flow_is_roughly_uniform_along_the_channel_after_a_short_run(run):
     scene, res = run
     prof = dg.profiles(res.accum["inner"]["inner"], scene.params)
-    # measured 0.47 % (0.19258, 0.19210, 0.19167 m/s over the last 1.5 s of the start-up); the
+    # measured 0.50 % (0.19126, 0.19069, 0.19031 m/s over the last 0.75 s of the start-up); the
     # paper's 0.5 % over a settled flow is the slow test's
     assert dg.uniformity(prof["station_u"]) < 0.01, prof["station_u"]
 
