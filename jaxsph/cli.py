@@ -64,9 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scheme", default=None, choices=["consistent", "k17"],
                    help="2D scheme: consistent (default: corrected pressure and velocity"
                         " gradients, surface ghosts, density diffusion, shifting, an"
-                        " extrapolated bed, and with inflow/outflow ends an inflow read just"
-                        " inside the outlet; spec section 10, docs/results.md) or k17, the"
-                        " reference study's scheme and inflow/outflow method")
+                        " extrapolated bed, and with inflow/outflow ends buffers that read the"
+                        " fluid inside the opposite end; spec section 10, docs/results.md) or"
+                        " k17, the reference study's scheme and inflow/outflow method")
     r.add_argument("--length", type=float, default=None,
                    help="periodic channel length L in units of the depth H (default 4)")
     r.add_argument("--columns", type=int, default=None,

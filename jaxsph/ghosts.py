@@ -35,7 +35,7 @@ import jax.numpy as jnp
 
 from jaxsph import neighbors, status
 from jaxsph.neighbors import NeighborList
-from jaxsph.state import FLUID, GHOST, INFLOW, OUTFLOW, Config, Params, State, Tags
+from jaxsph.state import FLUID, GHOST, Config, Params, State, Tags, buffer_mask
 
 # sign of each SPS component (tau_xx, tau_xz, tau_zz) on a ghost
 TAU_PARITY = (1.0, -1.0, 1.0)
@@ -69,7 +69,7 @@ def select(pos, tags: Tags, params: Params, cfg: Config):
     z_s = surface_elevation(params.depth, cfg.dp)
     # with inflow/outflow ends the buffer particles are mirrored too, so that the fluid next to
     # the ends has a complete support above the surface there as well
-    water = ((tags.kind == FLUID) | (tags.kind == INFLOW) | (tags.kind == OUTFLOW)) & tags.active
+    water = ((tags.kind == FLUID) & tags.active) | buffer_mask(tags)
     band = water & (pos[:, 1] > z_s - cfg.cutoff)
     # the band's slots first: a stable partition by one packed sort (lax.top_k of the heights
     # cost 1.1 ms at 10^4 particles and 5 ms at 4 x 10^4, this 0.4 and 2)

@@ -58,6 +58,11 @@ class Tags(NamedTuple):
     active: jax.Array
 
 
+def buffer_mask(tags: Tags):
+    """bool [N]: the active inflow and outflow (buffer) particles."""
+    return ((tags.kind == INFLOW) | (tags.kind == OUTFLOW)) & tags.active
+
+
 class Params(NamedTuple):
     """Traced physical parameters (scalars, or leading batch axis under vmap).
 

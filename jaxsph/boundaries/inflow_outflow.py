@@ -116,7 +116,7 @@ class InflowOutflow:
         the fluid at its elevation, d_p/2 inside the outlet line, as the inlet does; see below)
         or "cross" (the same average d_p/2 inside the inlet line: with source="outlet" the two
         buffers then couple the ends as a periodic channel does).
-      n_outflow: static bound on the outflow count, for outlet="probe".
+      n_outflow: static bound on the outflow count, for an outlet other than "frozen".
       interpolation: "shepard" (the spec), "linear" (first-order moving least squares, exact
         for a linear field) or "row" (the probe's own particle row only, |z_b - z| < dz / 2,
         weighted by the kernel along x: exact for a layered flow on the lattice); see
@@ -179,12 +179,23 @@ class InflowOutflow:
         if self.interpolation == "row" and self.dz <= 0:
             raise ValueError("interpolation='row' needs dz, the row spacing of the lattice")
         if self.outlet != "frozen" and self.n_outflow < 1:
-            raise ValueError("outlet='probe' needs n_outflow, a bound on the outflow count")
+            raise ValueError(f"outlet={self.outlet!r} needs n_outflow, a bound on the outflow"
+                             " count")
+
+    @property
+    def forward_only(self) -> bool:
+        """Whether the buffer particles' motion is clipped at zero upstream: with a probed
+        outlet (any but the spec's frozen one; see the module docstring)."""
+        return self.outlet != "frozen"
+
+    def line_inside(self, end: str, length):
+        """The probe line d_p/2 inside the "inlet" (x = 0) or "outlet" (x = L) line [m]."""
+        return self.probe_offset if end == "inlet" else length - self.probe_offset
 
     def probe(self, state: State, tags: Tags, params, probe_z):
         """Kernel average of the FLUID at the inflow probes (see `kernel_average`)."""
         fluid = tags.active & (tags.kind == FLUID)
-        x0 = self.probe_offset if self.source == "inlet" else params.length - self.probe_offset
+        x0 = self.line_inside(self.source, params.length)
         return self.kernel_average(state, params, fluid, x0, probe_z, self.n_candidates)
 
     def kernel_average(self, state: State, params, select, x0, probe_z, size):
@@ -283,7 +294,7 @@ class InflowOutflow:
         v_in = jnp.where(good[:, None], u_p, vel[i])
         r_in = jnp.where(good, rho_p, rho[i])
         step = v_in if self.vertical else v_in * jnp.array([1.0, 0.0], v_in.dtype)
-        if self.outlet != "frozen":  # (the consistent scheme's buffers: never upstream, as above)
+        if self.forward_only:
             step = step.at[:, 0].set(jnp.maximum(step[:, 0], 0.0))
         p_in = p_in + dt * step
         crossed = has & (p_in[:, 0] >= 0.0)
@@ -303,18 +314,18 @@ class InflowOutflow:
             oi = jnp.nonzero(outflow, size=self.n_outflow, fill_value=n)[0]
             o = jnp.minimum(oi, n - 1)
             fluid_now = active & (kind == FLUID)
+            end = "outlet" if self.outlet == "probe" else "inlet"  # ("cross": the other end)
             u_o, rho_o, cov_o, ovf_o = self.kernel_average(
-                state, params, fluid_now,
-                length - self.probe_offset if self.outlet == "probe" else self.probe_offset,
-                pos[o, 1], self.n_candidates)
+                state, params, fluid_now, self.line_inside(end, length), pos[o, 1],
+                self.n_candidates)
             good_o = cov_o > MIN_COVERAGE
             vel = vel.at[oi].set(jnp.where(good_o[:, None], u_o, vel[o]), mode="drop")
             rho = rho.at[oi].set(jnp.where(good_o, rho_o, rho[o]), mode="drop")
             overflow = overflow | ovf_o | (jnp.sum(outflow) > self.n_outflow)
             mv = vel if self.vertical else vel * jnp.array([1.0, 0.0], vel.dtype)
-            # a probed outflow particle never moves upstream: where the fluid at the outlet
-            # flows back, moving with it would carry the buffer into the fluid (a channel started
-            # from rest blew up within 0.8 s); its velocity is still what the fluid sees
+            # (forward_only) where the fluid at an end flows back, moving with it would carry the
+            # buffer into the fluid (a channel started from rest blew up within 1.2 s); the
+            # velocity, which the fluid sees, is not clipped
             mv = mv.at[:, 0].set(jnp.maximum(mv[:, 0], 0.0))
         else:
             mv = vel

@@ -19,7 +19,7 @@ from jax import lax
 from jaxsph import ghosts, kernels
 from jaxsph.neighbors import NeighborList, minimum_image
 from jaxsph.physics import pressure, roughness, turbulence, viscosity
-from jaxsph.state import BED, FLUID, INFLOW, OUTFLOW, Config, Params, State, Tags
+from jaxsph.state import BED, FLUID, Config, Params, State, Tags, buffer_mask
 
 
 class Pairs(NamedTuple):
@@ -271,6 +271,7 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
     n = rho.shape[0]
     fluid = (tags.kind == FLUID) & tags.active
     solid = (tags.kind == BED) & tags.active
+    buffer = buffer_mask(tags)
     m = params.mass
     tiles = Tiles(nbrs.idx, pos_nb_count=ext.rho.shape[0], size=tile_size(cfg, n))
 
@@ -279,7 +280,7 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
 
     if cfg.bed_extrapolated:  # the bed's density, set from the fluid above it
         # (and from the buffer particles, which carry the fluid's density beyond open ends)
-        water = fluid | (((tags.kind == INFLOW) | (tags.kind == OUTFLOW)) & tags.active)
+        water = fluid | buffer
         fluid_nb = water if not ghosts_on else jnp.concatenate(
             [water, jnp.zeros(src.shape, bool)])
         def bed_density(t):
@@ -338,7 +339,6 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
     )
     # buffer particles carry the SPS stress of their own velocity field (their equations are not
     # solved, but fluid next to them would otherwise see a one-sided stress sum); bed: none
-    buffer = ((tags.kind == INFLOW) | (tags.kind == OUTFLOW)) & tags.active
     nu_t = jnp.where(fluid | buffer, nu_t, 0.0)
     tau = jnp.stack(turbulence.sps_stress_over_rho(nu_t, *grad_u.T), -1)  # tau / rho
     # a ghost carries its source's stress, the shear stress reversed
