@@ -53,21 +53,18 @@ SECTIONS = (0.25, 0.5, 0.75)  # x / L
 
 
 def sample(state, tags, length, bins, dp):
-    """U, the depth-mean u at the sections, and per-bin u and surface elevation of one state."""
+    """U, the depth-mean u at the sections, and per-bin u and surface elevation of one state
+    (the bins as benchmarks/open_channel_budget.py samples them)."""
+    from open_channel_budget import sample as sample_bins
+
     from jaxsph.state import FLUID
 
+    _, surf, ub, big_u = sample_bins(state, tags, length, bins, dp)
     pos, vel = np.asarray(state.pos), np.asarray(state.vel)
     fluid = (np.asarray(tags.kind) == FLUID) & np.asarray(tags.active)
-    x, z, u = pos[fluid, 0], pos[fluid, 1], vel[fluid, 0]
+    x, u = pos[fluid, 0], vel[fluid, 0]
     sec = [float(np.mean(u[np.abs(x - f * length) < length / 16])) for f in SECTIONS]
-    edges = np.linspace(0.0, length, bins + 1)
-    surf, ub = [], []
-    for b in range(bins):
-        sel = (x >= edges[b]) & (x < edges[b + 1])
-        per_col = max(1, int(round((edges[b + 1] - edges[b]) / dp)))
-        surf.append(float(np.mean(np.sort(z[sel])[-per_col:])) if sel.any() else float("nan"))
-        ub.append(float(np.mean(u[sel])) if sel.any() else float("nan"))
-    return float(np.mean(u)), sec, ub, surf
+    return big_u, sec, [float(v) for v in ub], [float(v) for v in surf]
 
 
 def build(args):
