@@ -23,7 +23,7 @@ from jax import lax
 
 from jaxsph import ghosts, neighbors, status
 from jaxsph.physics.rates import Rates, compute_rates, drift_rates, shepard_density
-from jaxsph.state import BED, FLUID, Config, Params, State, Tags
+from jaxsph.state import BED, FLUID, Config, Params, State, Tags, squared_norm
 
 
 class Carry(NamedTuple):
@@ -46,8 +46,8 @@ def cfl_time_step(state: State, tags: Tags, rates: Rates, params: Params, cfg: C
     """dt = C min(h / (c0 + max|u|), sqrt(h / max|a|), h^2 / max(nu_0 + nu_t)), fluid particles."""
     fluid = (tags.kind == FLUID) & tags.active
     h = cfg.h
-    umax = jnp.sqrt(jnp.max(jnp.where(fluid, jnp.sum(state.vel**2, -1), 0.0)))
-    amax = jnp.sqrt(jnp.max(jnp.where(fluid, jnp.sum(rates.acc**2, -1), 0.0)))
+    umax = jnp.sqrt(jnp.max(jnp.where(fluid, squared_norm(state.vel), 0.0)))
+    amax = jnp.sqrt(jnp.max(jnp.where(fluid, squared_norm(rates.acc), 0.0)))
     numax = params.nu + jnp.max(jnp.where(fluid, rates.nu_t, 0.0))
     dt = jnp.minimum(h / (cfg.sound_speed + umax), jnp.sqrt(h / jnp.maximum(amax, 1e-30)))
     return cfg.cfl * jnp.minimum(dt, h * h / numax)
@@ -80,7 +80,7 @@ def shift(state: State, rates: Rates, moving, dt, params: Params, cfg: Config) -
         return state
     d = -cfg.shift_a * cfg.h * cfg.shift_velocity * dt * rates.grad_c
     cap = cfg.shift_cap * cfg.dp
-    d = d / jnp.sqrt(1.0 + jnp.sum(d * d, -1, keepdims=True) / cap**2)
+    d = d / jnp.sqrt(1.0 + squared_norm(d)[:, None] / cap**2)
     pos = jnp.where(moving[:, None], state.pos + d, state.pos)
     return _wrap(state._replace(pos=pos), params, cfg)
 

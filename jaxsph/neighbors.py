@@ -66,6 +66,14 @@ def cells_along_x(length, cfg: Config):
     return jnp.clip(n, 3, cfg.nx_cells)
 
 
+def take(a, j):
+    """a[j] for indices j known to lie in [0, len(a)): the candidate and pair gathers, whose
+    indices are clamped where they are made. jnp's default indexing also wraps negative indices
+    and clamps, two selects per element (measured: one rate evaluation at 10^4 particles
+    0.59 of its time with jnp indexing, against 0.78 with the fused sums alone)."""
+    return a.at[j].get(mode="promise_in_bounds", wrap_negative_indices=False)
+
+
 Z_QUANTA = 8  # sort-key quanta per cell height: z is keyed to cutoff / 8
 
 
@@ -198,20 +206,24 @@ def build(pos, active, length, cfg: Config, n_targets: int | None = None) -> Nei
     def candidate(carry, rank, lo_r, hi_r):
         idx, count = carry
         slot = jnp.minimum(lo_r + rank, n - 1)
-        b = order[slot]
-        dx = minimum_image(x_t - x_sorted[slot], length, cfg.periodic)
-        dz = z_t - z_sorted[slot]
+        b = take(order, slot)
+        dx = minimum_image(x_t - take(x_sorted, slot), length, cfg.periodic)
+        dz = z_t - take(z_sorted, slot)
         ok = (lo_r + rank < hi_r) & (b != me) & (dx * dx + dz * dz < cfg.cutoff**2) & act_t
         row = jnp.where(ok & (count < k_max), count, k_max)  # row K is a dump
-        return (idx.at[row, me].set(b, unique_indices=True), count + ok)
+        # into the flat list at row * nt + me: one index vector (a [row, me] scatter builds an
+        # [nt, 2] index array each time; measured 0.86 of the build's time with the flat one)
+        flat = idx.at[row * nt + me].set(b, unique_indices=True, mode="promise_in_bounds")
+        return flat, count + ok
 
     def run(carry, bounds):
         lo_r, hi_r = bounds
         ranks = jnp.arange(w_cap, dtype=jnp.int32)
         return lax.scan(lambda c, r: (candidate(c, r, lo_r, hi_r), None), carry, ranks)[0], None
 
-    idx0 = jnp.full((k_max + 1, nt), n, dtype=jnp.int32)
+    idx0 = jnp.full((k_max + 1) * nt, n, dtype=jnp.int32)
     (idx, counts), _ = lax.scan(run, (idx0, jnp.zeros(nt, jnp.int32)), (lo, hi))
+    idx = idx.reshape(k_max + 1, nt)
 
     flags = jnp.where(max_cell > w_cap, status.CELL_OVERFLOW, 0) | jnp.where(
         jnp.max(counts) > k_max, status.NEIGHBOR_OVERFLOW, 0

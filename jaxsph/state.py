@@ -58,6 +58,13 @@ class Tags(NamedTuple):
     active: jax.Array
 
 
+def squared_norm(v):
+    """|v|^2 of 2-vectors v [..., 2], written out: XLA's CPU reduction over a minor axis of
+    length 2 costs as much as a pass over a whole pair array (0.3 ms at 10^4 particles,
+    measured in issue 16's profile of a step)."""
+    return v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1]
+
+
 def buffer_mask(tags: Tags):
     """bool [N]: the active inflow and outflow (buffer) particles."""
     return ((tags.kind == INFLOW) | (tags.kind == OUTFLOW)) & tags.active

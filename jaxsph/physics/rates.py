@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from jaxsph import ghosts, kernels
-from jaxsph.neighbors import NeighborList, minimum_image
+from jaxsph.neighbors import NeighborList, minimum_image, take
 from jaxsph.physics import pressure, roughness, turbulence, viscosity
 from jaxsph.state import BED, FLUID, Config, Params, State, Tags, buffer_mask
 
@@ -33,6 +33,10 @@ class Pairs(NamedTuple):
     r2: jax.Array  # |r_ab|^2
     f: jax.Array  # F_ab, grad_a W_ab = F_ab r_ab; zero outside the support or for padding
     valid: jax.Array  # bool, a real neighbour within the kernel support
+
+    def of(self, a):
+        """a_b [K, N] of a per-slot array a [N + G] (`take`)."""
+        return take(a, self.j)
 
 
 class Rates(NamedTuple):
@@ -53,8 +57,35 @@ def pair_sum(x):
     the CPU once N exceeds about 2 x 10^4 (measured: 7 ns against 0.35 ns per pair at
     N = 4 x 10^4, benchmarks/step_throughput.py), and a tree of row additions makes XLA fuse and
     recompute whole pair expressions inside each sum (a predictor-corrector step 9 times slower
-    at N = 10^4)."""
+    at N = 10^4). Used for the tangents of `pair_sums`."""
     return jnp.ones(x.shape[0], x.dtype) @ x
+
+
+def _fused_sums(xs):
+    zeros = tuple(jnp.zeros((), x.dtype) for x in xs)
+
+    def add(a, b):
+        return tuple(p + q for p, q in zip(a, b, strict=True))
+
+    return lax.reduce(tuple(xs), zeros, add, (0,))
+
+
+@jax.custom_jvp
+def pair_sums(*xs):
+    """(sum_b x_ab for x in xs): the neighbour sums of several pair arrays [K, N] as one
+    variadic reduction, which XLA compiles into a single loop that computes every pair array
+    from its inputs (gathers included) and accumulates all the sums, so that no pair array is
+    written to memory. Each `pair_sum` instead materialises its operand, and the gathers its
+    operands share, as [K, N] arrays (measured: ten sums of one pass over 2.4 x 10^5 pairs, 1.3
+    to 1.6 ms against 2.1 to 2.5 ms as products with ones, this CPU, benchmarks in issue 16's
+    note). The tangents are summed by `pair_sum`, since a generic reduction has no transpose
+    (reverse-mode gradients then run through its products with ones)."""
+    return _fused_sums(xs)
+
+
+@pair_sums.defjvp
+def _pair_sums_jvp(primals, tangents):
+    return pair_sums(*primals), tuple(pair_sum(t) for t in tangents)
 
 
 def pair_geometry(pos, nbrs: NeighborList, length, cfg: Config, pos_nb=None) -> Pairs:
@@ -70,8 +101,8 @@ def pair_geometry_of(pos, idx, length, cfg: Config, pos_nb=None) -> Pairs:
     n = pos_nb.shape[0]
     j = jnp.minimum(idx, n - 1)  # [K, n]
     x, z = pos[:, 0], pos[:, 1]
-    rx = minimum_image(x - pos_nb[:, 0][j], length, cfg.periodic)
-    rz = z - pos_nb[:, 1][j]
+    rx = minimum_image(x - take(pos_nb[:, 0], j), length, cfg.periodic)
+    rz = z - take(pos_nb[:, 1], j)
     r2 = rx * rx + rz * rz
     h = cfg.h
     valid = (idx < n) & (r2 < (kernels.SUPPORT * h) ** 2)
@@ -80,22 +111,26 @@ def pair_geometry_of(pos, idx, length, cfg: Config, pos_nb=None) -> Pairs:
     return Pairs(j=j, rx=rx, rz=rz, r2=r2, f=f, valid=valid)
 
 
-def velocity_gradient(vel, volume, pairs: Pairs, vel_nb=None):
-    """(du_i/dx_j)_a = sum_b V_b (u_b - u_a)_i (grad_a W_ab)_j, V_b = m_b / rho_b.
+def velocity_gradient_terms(vel, volume, pairs: Pairs, vel_nb=None):
+    """The pair arrays whose neighbour sums are (du_i/dx_j)_a = sum_b V_b (u_b - u_a)_i
+    (grad_a W_ab)_j, V_b = m_b / rho_b, in the order du/dx, du/dz, dw/dx, dw/dz.
 
     vel [N, 2] of the targets; vel_nb and volume those of the neighbour slots (vel_nb default
-    vel). Returns [N, 4] (du/dx, du/dz, dw/dx, dw/dz) and the pair velocity differences u_b - u_a.
-    """
+    vel). Returns the four arrays and the pair velocity differences u_b - u_a."""
     vel_nb = vel if vel_nb is None else vel_nb
     u, w = vel[:, 0], vel[:, 1]
-    du = vel_nb[:, 0][pairs.j] - u
-    dw = vel_nb[:, 1][pairs.j] - w
-    wgt = volume[pairs.j] * pairs.f
+    du = pairs.of(vel_nb[:, 0]) - u
+    dw = pairs.of(vel_nb[:, 1]) - w
+    wgt = pairs.of(volume) * pairs.f
     gx, gz = wgt * pairs.rx, wgt * pairs.rz
-    grad = jnp.stack(
-        [pair_sum(du * gx), pair_sum(du * gz), pair_sum(dw * gx), pair_sum(dw * gz)], -1
-    )
-    return grad, du, dw
+    return [du * gx, du * gz, dw * gx, dw * gz], du, dw
+
+
+def velocity_gradient(vel, volume, pairs: Pairs, vel_nb=None):
+    """(du_i/dx_j)_a as [N, 4] (du/dx, du/dz, dw/dx, dw/dz; `velocity_gradient_terms`), and
+    the pair velocity differences u_b - u_a."""
+    terms, du, dw = velocity_gradient_terms(vel, volume, pairs, vel_nb)
+    return jnp.stack(pair_sums(*terms), -1), du, dw
 
 
 def compute_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config,
@@ -116,19 +151,22 @@ def drift_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cf
     return _rates(state, tags, nbrs, params, cfg, dt, bed_slots=bed_slots)
 
 
-def correction_matrix(volume, pairs: Pairs, apply):
-    """Kernel gradient correction L_a = M_a^-1, M_a = sum_b V_b (x_b - x_a) (x) grad_a W_ab
-    (Bonet & Lok 1999), as [N, 3] (L_xx, L_xz, L_zz; M is symmetric since grad W is along r).
+def correction_terms(volume, pairs: Pairs):
+    """The pair arrays whose neighbour sums are M_a = sum_b V_b (x_b - x_a) (x) grad_a W_ab
+    (xx, xz, zz; M is symmetric since grad W is along r), for `correction_matrix`."""
+    wgt = -pairs.of(volume) * pairs.f
+    return [wgt * pairs.rx * pairs.rx, wgt * pairs.rx * pairs.rz, wgt * pairs.rz * pairs.rz]
+
+
+def correction_matrix(mxx, mxz, mzz, apply):
+    """Kernel gradient correction L_a = M_a^-1 (Bonet & Lok 1999) from the sums of
+    `correction_terms`, as [N, 3] (L_xx, L_xz, L_zz).
 
     L sum_b V_b (phi_b - phi_a) grad_a W_ab is then exact for any linear phi, on any arrangement.
     Where `apply` is False, or M is ill-conditioned (det M < 0.25 where a complete support gives
     about 1: an isolated particle), L is the identity, so the raw sum is used; the switch is a
     `where`, which gradients pass through.
     """
-    wgt = -volume[pairs.j] * pairs.f
-    mxx = pair_sum(wgt * pairs.rx * pairs.rx)
-    mxz = pair_sum(wgt * pairs.rx * pairs.rz)
-    mzz = pair_sum(wgt * pairs.rz * pairs.rz)
     det = mxx * mzz - mxz * mxz
     ok = apply & (det > 0.25)
     inv = 1.0 / jnp.where(ok, det, 1.0)
@@ -142,16 +180,17 @@ def corrected(corr, gx, gz):
     return corr[:, 0] * gx + corr[:, 1] * gz, corr[:, 1] * gx + corr[:, 2] * gz
 
 
-def density_diffusion(rho, rho_nb, volume, pairs: Pairs, params: Params, cfg: Config):
-    """delta-SPH density diffusion D_a = 2 delta h c_0 sum_b psi_ab (x_b - x_a).grad_a W_ab
-    V_b / |x_ab|^2 (Molteni & Colagrossi 2009, Antuono et al. 2010) with the hydrostatic part of
-    the density difference taken out, psi_ab = (rho_b - rho_a) - (rho^H_b - rho^H_a) (Fourtakas
-    et al. 2019), so that a hydrostatic column is not diffused towards uniform density;
-    rho^H_b - rho^H_a = rho_0 g_n (z_a - z_b) / c_0^2 for P = c_0^2 (rho - rho_0).
-    Since grad_a W_ab = F_ab r_ab, (x_b - x_a).grad_a W_ab / |r|^2 = -F_ab."""
+def density_diffusion_term(rho, rho_nb, volume, pairs: Pairs, params: Params, cfg: Config):
+    """The pair array whose neighbour sum is the delta-SPH density diffusion D_a = 2 delta h c_0
+    sum_b psi_ab (x_b - x_a).grad_a W_ab V_b / |x_ab|^2 (Molteni & Colagrossi 2009, Antuono et
+    al. 2010), with the hydrostatic part of the density difference taken out, psi_ab =
+    (rho_b - rho_a) - (rho^H_b - rho^H_a) (Fourtakas et al. 2019), so that a hydrostatic column
+    is not diffused towards uniform density; rho^H_b - rho^H_a = rho_0 g_n (z_a - z_b) / c_0^2
+    for P = c_0^2 (rho - rho_0). Since grad_a W_ab = F_ab r_ab, (x_b - x_a).grad_a W_ab / |r|^2
+    = -F_ab."""
     g_n = -params.gravity[..., 1]
-    psi = (rho_nb[pairs.j] - rho) - cfg.rho0 * g_n * pairs.rz / cfg.sound_speed**2
-    return -2.0 * cfg.delta * cfg.h * cfg.sound_speed * pair_sum(volume[pairs.j] * psi * pairs.f)
+    psi = (pairs.of(rho_nb) - rho) - cfg.rho0 * g_n * pairs.rz / cfg.sound_speed**2
+    return -2.0 * cfg.delta * cfg.h * cfg.sound_speed * pairs.of(volume) * psi * pairs.f
 
 
 def extrapolated_bed_density(rho, rho_nb, fluid_nb, pairs: Pairs, params: Params, cfg: Config):
@@ -162,12 +201,12 @@ def extrapolated_bed_density(rho, rho_nb, fluid_nb, pairs: Pairs, params: Params
     Particles without fluid neighbours keep `rho`. Returns [N] densities (fluid ones unchanged
     here; the caller picks the bed's)."""
     g_n = -params.gravity[..., 1]
-    inside = pairs.valid & fluid_nb[pairs.j]
+    inside = pairs.valid & pairs.of(fluid_nb)
     w = jnp.where(inside, kernels.w(jnp.sqrt(jnp.where(inside, pairs.r2, cfg.h**2)), cfg.h), 0.0)
     # pairs.rz = z_w - z_f: the fluid particle's density carried down by -rz
-    carried = rho_nb[pairs.j] - cfg.rho0 * g_n * pairs.rz / cfg.sound_speed**2
-    den = pair_sum(w)
-    return jnp.where(den > 0, pair_sum(w * carried) / jnp.where(den > 0, den, 1.0), rho)
+    carried = pairs.of(rho_nb) - cfg.rho0 * g_n * pairs.rz / cfg.sound_speed**2
+    den, num = pair_sums(w, w * carried)
+    return jnp.where(den > 0, num / jnp.where(den > 0, den, 1.0), rho)
 
 
 CPU_TILE = 8192  # largest tile of targets on the CPU (Config.tile = None)
@@ -305,21 +344,26 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
     # pass 1: velocity gradient -> continuity and SPS stress
     volume_nb = m / ext.rho
 
-    def pass1(t):
+    def pass1(t):  # every neighbour sum of the pass in one fused reduction (`pair_sums`)
         pairs = geometry(t)
-        grad_u = velocity_gradient(t["vel"], volume_nb, pairs, ext.vel)[0]
-        out = {"grad_u": grad_u}
+        terms = velocity_gradient_terms(t["vel"], volume_nb, pairs, ext.vel)[0]
         if cfg.consistent:
-            corr = correction_matrix(volume_nb, pairs, t["fluid"])
-            dudx, dudz = corrected(corr, grad_u[:, 0], grad_u[:, 1])
-            dwdx, dwdz = corrected(corr, grad_u[:, 2], grad_u[:, 3])
+            wgt = pairs.of(volume_nb) * pairs.f
+            terms += correction_terms(volume_nb, pairs) + [wgt * pairs.rx, wgt * pairs.rz]
+            if cfg.delta > 0:
+                terms.append(density_diffusion_term(t["rho"], ext.rho, volume_nb, pairs,
+                                                    params, cfg))
+        sums = pair_sums(*terms)
+        out = {"grad_u": jnp.stack(sums[:4], -1)}
+        if cfg.consistent:
+            corr = correction_matrix(*sums[4:7], t["fluid"])
+            dudx, dudz = corrected(corr, sums[0], sums[1])
+            dwdx, dwdz = corrected(corr, sums[2], sums[3])
             out["grad_u"] = jnp.stack([dudx, dudz, dwdx, dwdz], -1)
-            wgt = volume_nb[pairs.j] * pairs.f
-            out["grad_c"] = jnp.stack([pair_sum(wgt * pairs.rx), pair_sum(wgt * pairs.rz)], -1)
+            out["grad_c"] = jnp.stack(sums[7:9], -1)
             out["corr"] = corr
             if cfg.delta > 0:
-                out["diffusion"] = density_diffusion(t["rho"], ext.rho, volume_nb, pairs,
-                                                     params, cfg)
+                out["diffusion"] = sums[9]
         return out
 
     one = tiles.map(pass1, pos=pos, vel=vel, rho=rho, fluid=fluid)
@@ -367,30 +411,42 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
 
     def pass2(t):
         pairs = geometry(t)
-        j, sv = pairs.j, t["s"]
-        du = ext.vel[:, 0][j] - t["vel"][:, 0]  # u_b - u_a; u_ab = -du
-        dw = ext.vel[:, 1][j] - t["vel"][:, 1]
-        cxx, cxz, czz = sv[:, 0] + sxx_nb[j], sv[:, 1] + sxz_nb[j], sv[:, 2] + szz_nb[j]
+        sv = t["s"]
+        du = pairs.of(ext.vel[:, 0]) - t["vel"][:, 0]  # u_b - u_a; u_ab = -du
+        dw = pairs.of(ext.vel[:, 1]) - t["vel"][:, 1]
+        cxx = sv[:, 0] + pairs.of(sxx_nb)
+        cxz = sv[:, 1] + pairs.of(sxz_nb)
+        czz = sv[:, 2] + pairs.of(szz_nb)
         vc = viscosity.laminar_pair_coefficient(
-            t["rho"], rho_nb[j], pairs.r2, nu=params.nu, eta2=cfg.eta2_factor * cfg.h**2
+            t["rho"], pairs.of(rho_nb), pairs.r2, nu=params.nu, eta2=cfg.eta2_factor * cfg.h**2
         )
         mf = m * pairs.f
-        out = {"acc": jnp.stack([pair_sum(mf * (cxx * pairs.rx + cxz * pairs.rz - vc * du)),
-                                 pair_sum(mf * (cxz * pairs.rx + czz * pairs.rz - vc * dw))], -1)}
+        # every neighbour sum of the pass in one fused reduction (`pair_sums`): the stress and
+        # laminar sum (x, z), then the corrected pressure's raw sum or, for split=True, the
+        # symmetric pressure (k17), then the SPS and laminar terms alone
+        terms = [mf * (cxx * pairs.rx + cxz * pairs.rz - vc * du),
+                 mf * (cxz * pairs.rx + czz * pairs.rz - vc * dw)]
         if cfg.consistent:
-            wp = volume_new_nb[j] * (p_nb[j] - t["p"]) * pairs.f
-            gpx, gpz = corrected(t["corr"], pair_sum(wp * pairs.rx), pair_sum(wp * pairs.rz))
-            out["pressure"] = -jnp.stack([gpx, gpz], -1) * t["inv_rho"][:, None]
+            wp = pairs.of(volume_new_nb) * (pairs.of(p_nb) - t["p"]) * pairs.f
+            terms += [wp * pairs.rx, wp * pairs.rz]
         if split:
             if not cfg.consistent:
-                c_p = t["p_r2"] + p_r2_nb[j]
-                out["pressure"] = jnp.stack([-pair_sum(mf * c_p * pairs.rx),
-                                             -pair_sum(mf * c_p * pairs.rz)], -1)
-                cxx = sv[:, 0] + t["p_r2"] + (tau_nb[:, 0] * inv_rho_nb)[j]
-                czz = sv[:, 2] + t["p_r2"] + (tau_nb[:, 2] * inv_rho_nb)[j]
-            out["sps"] = jnp.stack([pair_sum(mf * (cxx * pairs.rx + cxz * pairs.rz)),
-                                    pair_sum(mf * (cxz * pairs.rx + czz * pairs.rz))], -1)
-            out["laminar"] = jnp.stack([pair_sum(-mf * vc * du), pair_sum(-mf * vc * dw)], -1)
+                c_p = t["p_r2"] + pairs.of(p_r2_nb)
+                terms += [-mf * c_p * pairs.rx, -mf * c_p * pairs.rz]
+                cxx = sv[:, 0] + t["p_r2"] + pairs.of(tau_nb[:, 0] * inv_rho_nb)
+                czz = sv[:, 2] + t["p_r2"] + pairs.of(tau_nb[:, 2] * inv_rho_nb)
+            terms += [mf * (cxx * pairs.rx + cxz * pairs.rz),
+                      mf * (cxz * pairs.rx + czz * pairs.rz), -mf * vc * du, -mf * vc * dw]
+        sums = pair_sums(*terms)
+        out = {"acc": jnp.stack(sums[:2], -1)}
+        if cfg.consistent:
+            gpx, gpz = corrected(t["corr"], sums[2], sums[3])
+            out["pressure"] = -jnp.stack([gpx, gpz], -1) * t["inv_rho"][:, None]
+        else:
+            out["pressure"] = jnp.stack(sums[2:4], -1) if split else None
+        if split:
+            out["sps"] = jnp.stack(sums[4:6], -1)
+            out["laminar"] = jnp.stack(sums[6:8], -1)
         return out
 
     extra = {"corr": corr} if cfg.consistent else {}
@@ -459,8 +515,9 @@ def shepard_density(state: State, tags: Tags, nbrs: NeighborList, params: Params
     h = cfg.h
     wab = jnp.where(pairs.valid, kernels.w(jnp.sqrt(jnp.where(pairs.valid, pairs.r2, 0.0)), h), 0.0)
     w0 = kernels.w(jnp.zeros((), rho.dtype), h)
-    num = w0 + pair_sum(wab)  # uniform mass: m cancels
-    den = w0 / rho + pair_sum(wab / ext.rho[pairs.j])
+    sum_w, sum_v = pair_sums(wab, wab / pairs.of(ext.rho))
+    num = w0 + sum_w  # uniform mass: m cancels
+    den = w0 / rho + sum_v
     apply = tags.active & ((tags.kind == FLUID) | (tags.kind == BED))
     return jnp.where(apply, num / den, rho)
 

@@ -19,6 +19,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxsph.state import squared_norm
+
 
 @jax.custom_jvp
 def _cap_area(a, r):
@@ -87,6 +89,6 @@ def drag_acceleration(vel, z, *, rd, ds, dp, cd, eps=1e-12):
     Returns:
       acceleration [N, 2] [m/s^2].
     """
-    speed = jnp.sqrt(jnp.sum(vel * vel, axis=-1) + eps * eps)
+    speed = jnp.sqrt(squared_norm(vel) + eps * eps)
     coef = -cd * shape_function(z, rd, ds, dp) * speed / (2.0 * ds)
     return coef[..., None] * vel
