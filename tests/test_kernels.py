@@ -176,3 +176,26 @@ def test_sph_gradient_of_linear_field_is_not_exact_on_lattice(linear_field_gradi
     grad, inner = linear_field_gradient
     ratio = grad[inner] / G_LINEAR
     np.testing.assert_allclose(ratio, 1.0 - 9.2069e-3, rtol=0, atol=1e-7)
+
+
+def test_fused_pair_sums_equal_the_sums_and_carry_their_derivatives():
+    """rates.pair_sums (one fused reduction with a custom JVP) against jnp.sum over the
+    neighbour axis: values, a reverse-mode gradient and a batched (vmap) call."""
+    from jaxsph.physics.rates import pair_sums
+
+    rng = np.random.default_rng(3)
+    a, b = (jnp.asarray(rng.normal(size=(24, 37))) for _ in range(2))
+
+    def loss(fn, a, b):
+        s1, s2 = fn(a * b, jnp.sin(a))
+        return jnp.sum(s1**2 * s2)
+
+    fused = lambda x, y: pair_sums(x, y)  # noqa: E731
+    plain = lambda x, y: (jnp.sum(x, 0), jnp.sum(y, 0))  # noqa: E731
+    for s, r in zip(fused(a, b), plain(a, b), strict=True):
+        np.testing.assert_allclose(s, r, rtol=1e-13)
+    for g, r in zip(jax.grad(functools.partial(loss, fused), (0, 1))(a, b),
+                    jax.grad(functools.partial(loss, plain), (0, 1))(a, b), strict=True):
+        np.testing.assert_allclose(g, r, rtol=1e-12)
+    batched = jax.vmap(lambda x: pair_sums(x, 2 * x)[1])(jnp.stack([a, b]))
+    np.testing.assert_allclose(batched, 2 * jnp.stack([jnp.sum(a, 0), jnp.sum(b, 0)]), rtol=1e-13)
