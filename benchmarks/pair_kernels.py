@@ -6,6 +6,7 @@ Run by hand (not part of the test suite):
 
     python benchmarks/pair_kernels.py
     python benchmarks/pair_kernels.py --sizes 700 2500 10000 40000 --rounds 20
+    python benchmarks/pair_kernels.py --scene poiseuille --dtype float64   # the peers' box
 
 For each size and integrator the benchmark scene of `step_throughput.py` (periodic channel at
 d_p = 2 mm, the consistent scheme, cell order on) is compiled three times, with the earlier
@@ -14,7 +15,9 @@ code), by swapping the module functions before tracing. The three compiled chunk
 turn, `--rounds` times, each round one 30-step chunk of each from the same carry; the median of
 the per-round ratios to the earlier form is reported (this machine's speed drifts up to 2.5
 times within minutes, so only ratios within a round are compared). Each form's velocities after
-one chunk are compared with the earlier form's (float32 round-off only).
+one chunk are compared with the earlier form's (float32 round-off only). --scene poiseuille
+times instead the laminar box of `benchmarks/peers.py` (9 975 particles, k17 scheme, no ghosts;
+--sizes is then ignored), --dtype float64 in double precision.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from step_throughput import clean_warm_chunk, machine, make_scene
 
+import jaxsph
 from jaxsph import neighbors
 from jaxsph.integrate import init_carry, make_chunk
 from jaxsph.physics import rates
@@ -52,14 +56,26 @@ def main(argv=None):
     ap.add_argument("--sizes", type=int, nargs="+", default=[2500, 10000, 40000])
     ap.add_argument("--integrators", nargs="+", default=["leapfrog", "predictor-corrector"])
     ap.add_argument("--rounds", type=int, default=12)
+    ap.add_argument("--scene", choices=("channel", "poiseuille"), default="channel")
+    ap.add_argument("--dtype", choices=("float32", "float64"), default="float32")
     args = ap.parse_args(argv)
+    if args.dtype == "float64":
+        jax.config.update("jax_enable_x64", True)
+    if args.scene == "poiseuille":
+        args.sizes = [9975]
     print(machine())
     print(f"{'N':>7} {'integrator':>19} {'form':>8} {'ms/step min':>11} {'median':>8} "
           f"{'ratio':>6} {'max |du| [m/s]':>14}")
     library = (rates.take, neighbors.take, rates._fused_sums)
     for n in args.sizes:
         for integrator in args.integrators:
-            scene = make_scene(n, integrator, "consistent", "shuffled", reorder=True)
+            if args.scene == "poiseuille":
+                dp = 0.0005
+                scene = jaxsph.poiseuille(width=100 * dp, dp=dp, length=95 * dp, body_force=1.0,
+                                          nu=1.0e-6, dtype=args.dtype, integrator=integrator)
+            else:
+                scene = make_scene(n, integrator, "consistent", "shuffled", reorder=True,
+                                   dtype=args.dtype)
             carry0 = init_carry(scene.state, scene.tags, scene.params, 1.0e6)
             _, warm, cfg, _ = clean_warm_chunk(scene.cfg, 1, carry0, scene.params)
             fns, outs = {}, {}
