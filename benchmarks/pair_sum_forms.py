@@ -27,7 +27,9 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import lax
+
+from jaxsph.neighbors import take
+from jaxsph.physics.rates import pair_sums
 
 K = 24
 
@@ -50,16 +52,7 @@ def ones(a):
 
 
 def fused_sums(ts):
-    zeros = tuple(jnp.zeros((), t.dtype) for t in ts)
-
-    def add(a, b):
-        return tuple(p + q for p, q in zip(a, b, strict=True))
-
-    return lax.reduce(tuple(ts), zeros, add, (0,))
-
-
-def unchecked(a, j):
-    return a.at[j].get(mode="promise_in_bounds", wrap_negative_indices=False)
+    return pair_sums(*ts)
 
 
 def form_products(x, z, u, w, v, j):
@@ -71,12 +64,12 @@ def form_fused(x, z, u, w, v, j):
 
 
 def form_fused_unchecked(x, z, u, w, v, j):
-    g = [unchecked(a, j) for a in (x, z, u, w, v)]
+    g = [take(a, j) for a in (x, z, u, w, v)]
     return jnp.stack(fused_sums(terms(x, z, u, w, *g)))
 
 
 def gather_all(x, z, u, w, v, j):
-    return jnp.stack([unchecked(a, j) for a in (x, z, u, w, v)])
+    return jnp.stack([take(a, j) for a in (x, z, u, w, v)])
 
 
 def form_pregathered(x, z, u, w, v, g):
