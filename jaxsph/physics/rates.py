@@ -76,10 +76,11 @@ def pair_sums(*xs):
     variadic reduction, which XLA compiles into a single loop that computes every pair array
     from its inputs (gathers included) and accumulates all the sums, so that no pair array is
     written to memory. Each `pair_sum` instead materialises its operand, and the gathers its
-    operands share, as [K, N] arrays (measured: ten sums of one pass over 2.4 x 10^5 pairs, 1.3
-    to 1.6 ms against 2.1 to 2.5 ms as products with ones, this CPU, benchmarks in issue 16's
-    note). The tangents are summed by `pair_sum`, since a generic reduction has no transpose
-    (reverse-mode gradients then run through its products with ones)."""
+    operands share, as [K, N] arrays (measured on this project's CPU: ten sums of one pass over
+    2.4 x 10^5 pairs 0.69 to 0.87 of the products' time, benchmarks/pair_sum_forms.py; a whole
+    predictor-corrector step 0.69 to 0.90, benchmarks/pair_kernels.py). The tangents are
+    summed by `pair_sum`, since a generic reduction has no transpose (reverse-mode gradients
+    then run through its products with ones)."""
     return _fused_sums(xs)
 
 
