@@ -69,8 +69,9 @@ def cells_along_x(length, cfg: Config):
 def take(a, j):
     """a[j] for indices j known to lie in [0, len(a)): the candidate and pair gathers, whose
     indices are clamped where they are made. jnp's default indexing also wraps negative indices
-    and clamps, two selects per element (measured: one rate evaluation at 10^4 particles
-    0.59 of its time with jnp indexing, against 0.78 with the fused sums alone)."""
+    and clamps, two selects per element (measured: one rate evaluation at 10^4 particles took
+    0.59 of the earlier code's time with these gathers and the fused sums, 0.78 with the fused
+    sums alone; one neighbour build 0.67)."""
     return a.at[j].get(mode="promise_in_bounds", wrap_negative_indices=False)
 
 

@@ -188,6 +188,17 @@ class InflowOutflow:
         outlet (any but the spec's frozen one; see the module docstring)."""
         return self.outlet != "frozen"
 
+    def motion(self, vel):
+        """The velocity [M, 2] a probed buffer particle moves with, from the velocity `vel` it
+        carries: along x only unless `vertical`, and with `forward_only` never upstream (where
+        the fluid at an end flows back, moving with it would carry the buffer into the fluid: a
+        channel started from rest blew up within 1.2 s). The carried velocity, which the fluid
+        sees, is not clipped."""
+        mv = vel if self.vertical else vel * jnp.array([1.0, 0.0], vel.dtype)
+        if self.forward_only:
+            mv = mv.at[:, 0].set(jnp.maximum(mv[:, 0], 0.0))
+        return mv
+
     def line_inside(self, end: str, length):
         """The probe line d_p/2 inside the "inlet" (x = 0) or "outlet" (x = L) line [m]."""
         return self.probe_offset if end == "inlet" else length - self.probe_offset
@@ -293,10 +304,7 @@ class InflowOutflow:
         good = cover > MIN_COVERAGE
         v_in = jnp.where(good[:, None], u_p, vel[i])
         r_in = jnp.where(good, rho_p, rho[i])
-        step = v_in if self.vertical else v_in * jnp.array([1.0, 0.0], v_in.dtype)
-        if self.forward_only:
-            step = step.at[:, 0].set(jnp.maximum(step[:, 0], 0.0))
-        p_in = p_in + dt * step
+        p_in = p_in + dt * self.motion(v_in)
         crossed = has & (p_in[:, 0] >= 0.0)
 
         # each crossing takes the next slot that was free when the step began
@@ -322,11 +330,7 @@ class InflowOutflow:
             vel = vel.at[oi].set(jnp.where(good_o[:, None], u_o, vel[o]), mode="drop")
             rho = rho.at[oi].set(jnp.where(good_o, rho_o, rho[o]), mode="drop")
             overflow = overflow | ovf_o | (jnp.sum(outflow) > self.n_outflow)
-            mv = vel if self.vertical else vel * jnp.array([1.0, 0.0], vel.dtype)
-            # (forward_only) where the fluid at an end flows back, moving with it would carry the
-            # buffer into the fluid (a channel started from rest blew up within 1.2 s); the
-            # velocity, which the fluid sees, is not clipped
-            mv = mv.at[:, 0].set(jnp.maximum(mv[:, 0], 0.0))
+            mv = self.motion(vel)
         else:
             mv = vel
         pos = jnp.where(outflow[:, None], pos + dt * mv, pos)
