@@ -148,6 +148,7 @@ def channel(
     seed: int = 0,
     scheme: str = "consistent",
     datum: Datum | str | None = None,
+    normal_gravity: float = 1.0,
     **cfg_kw,
 ) -> Scene:
     """A periodic, uniform open channel over a dummy-particle bed (spec sections 1 and 5).
@@ -174,9 +175,19 @@ def channel(
         crest).
       length_max, depth_max: size the neighbour grid for the largest scene of a batch
         (depth_max: its model depth D).
+      normal_gravity: the bed-normal gravity g cos(theta) scaled by this factor in (0, 1] (the
+        rest cancelled by a bed-normal body force, `Params.body_force`; the start's hydrostatic
+        density follows), the streamwise g sin(theta) unchanged. In a uniform flow the
+        bed-normal gravity only sets the hydrostatic pressure, and the weakly compressible
+        fluid's error is its compression rho_0 g_n D / c_0^2 (measured:
+        benchmarks/diagnostics/sound_speed_bias.py): a factor (c_0 / c)^2 runs at c_0 with the
+        compression of a sound speed c (`calibration.ensemble`, Sound speed).
       **cfg_kw: further `Config` fields (turbulence, sound_speed, cfl, dt, ...).
     """
     datum = Datum.of(datum)
+    if not 0.0 < normal_gravity <= 1.0:
+        raise ValueError(f"normal_gravity = {normal_gravity} must lie in (0, 1]: it scales the"
+                         " bed-normal gravity down, never up or to zero")
     check_channel(depth=depth, slope=slope, rd=rd, dp=dp, sphere_diameter=sphere_diameter,
                   length=length, datum=datum)
     stated = float(depth)
@@ -214,6 +225,7 @@ def channel(
         cd=cd, nu=nu, wake=wake, g=GRAVITY, body_force=(0.0, 0.0), capacity=capacity,
         box=(length_max or length, -dz * (BED_ROWS - 1 + half), (depth_max or depth) * 1.5),
         dtype=dtype, cfg_kw=cfg_kw, surface=surface, datum=datum, stated_depth=stated,
+        normal_gravity=normal_gravity,
     )
 
 
@@ -245,14 +257,16 @@ def film_mean_velocity(*, depth, slope, nu, dp, g=GRAVITY, noslip: bool = False)
 
 
 def film(*, depth: float, slope: float, nu: float, dp: float, length: float | None = None,
-         start: str = "analytic", jitter: float = 0.0, seed: int = 0, **cfg_kw) -> Scene:
+         start: str = "analytic", jitter: float = 0.0, seed: int = 0,
+         normal_gravity: float = 1.0, **cfg_kw) -> Scene:
     """A laminar film on a slope: the periodic channel with no turbulence model and no drag.
 
     Args:
       depth, slope, nu, dp: H [m], S0 [-], nu [m^2/s], d_p [m].
       length: L [m], default 2 H.
       start: "analytic" (the film of the SPH geometry, `film_solution`) or "rest".
-      jitter, seed: a disordered start (see `channel`).
+      jitter, seed, normal_gravity: a disordered start, the bed-normal gravity's factor (see
+        `channel`).
       **cfg_kw: further `Config` fields (scheme, integrator, cfl, ...).
     """
     if start not in ("analytic", "rest"):
@@ -271,12 +285,12 @@ def film(*, depth: float, slope: float, nu: float, dp: float, length: float | No
     return channel(depth=depth, slope=slope, rd=0.5 * dp, dp=dp,
                    length=2.0 * depth if length is None else length, nu=nu,
                    velocity=analytic if start == "analytic" else None, jitter=jitter, seed=seed,
-                   datum="bed", **cfg_kw)
+                   datum="bed", normal_gravity=normal_gravity, **cfg_kw)
 
 
 def _assemble(*, fluid, fluid_vel, walls, mass, depth, slope, rd, dp, length, sphere_diameter,
               cd, nu, wake, g, body_force, capacity, box, dtype, cfg_kw, surface=None,
-              datum=None, stated_depth=None):
+              datum=None, stated_depth=None, normal_gravity=1.0):
     n = len(fluid) + len(walls)
     capacity = n if capacity is None else int(capacity)
     if capacity < n:
@@ -292,6 +306,9 @@ def _assemble(*, fluid, fluid_vel, walls, mass, depth, slope, rd, dp, length, sp
     vel = np.zeros((capacity, 2))
     vel[: len(fluid)] = fluid_vel
     g_normal = g * np.cos(np.arctan(slope))
+    if normal_gravity != 1.0:  # (`channel`: the rest of g_n cancelled by a body force)
+        body_force = (body_force[0], body_force[1] + (1.0 - normal_gravity) * g_normal)
+        g_normal = normal_gravity * g_normal
     rho = np.full(capacity, cfg.rho0)
     rho[:n] = hydrostatic_density(pos[:n, 1], depth=surface or depth, g_normal=g_normal,
                                   rho0=cfg.rho0, c0=cfg.sound_speed)

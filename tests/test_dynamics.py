@@ -76,6 +76,28 @@ def test_still_tank_stays_at_rest_with_hydrostatic_pressure(integrator):
     assert np.abs(p - ref)[below_top].max() < RHO0 * 9.81 * dz
 
 
+def test_a_scaled_bed_normal_gravity_keeps_the_drive_and_scales_the_hydrostatic_column():
+    # (calibration.ensemble: the 2D calibration's runs keep c_0 = 16 m/s's compression at a
+    # lower c_0 this way)
+    sloped = jaxsph.channel(**SMALL, normal_gravity=0.25)
+    g = 9.81 * np.array([np.sin(np.arctan(0.004)), -0.25 * np.cos(np.arctan(0.004))])
+    np.testing.assert_allclose(np.asarray(sloped.params.gravity), g, rtol=1e-6)
+    with pytest.raises(ValueError, match="must lie in"):
+        jaxsph.channel(**SMALL, normal_gravity=0.0)
+    scene = jaxsph.channel(**{**SMALL, "slope": 0.0}, normal_gravity=0.25)
+    res = jaxsph.simulate(scene, duration=0.2)
+    assert res.flags == 0
+    fl = _fluid(scene)
+    assert np.abs(np.asarray(res.state.vel)[fl]).max() < 1e-3
+    z = np.asarray(res.state.pos)[fl, 1]
+    p = 16.0**2 * (np.asarray(res.state.rho)[fl] - RHO0)
+    dz = SMALL["depth"] / 10
+    rows = np.round(z / dz).astype(int)
+    mean_p = np.array([p[rows == k].mean() for k in range(1, 10)])
+    slope = np.polyfit(dz * np.arange(1, 10), mean_p, 1)[0]
+    assert slope == pytest.approx(-0.25 * RHO0 * 9.81, rel=0.03)
+
+
 @pytest.mark.parametrize("integrator,scheme", [
     ("predictor-corrector", "k17"), pytest.param("leapfrog", "k17", marks=pytest.mark.slow),
     ("predictor-corrector", "consistent"), ("leapfrog", "consistent")])  # (the last: what the 2D
