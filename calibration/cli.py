@@ -402,16 +402,30 @@ def _settings_2d(args):
 
     dp = args.dp if args.dp is not None else 0.004
     s = EnsembleSettings(dp=dp, duration=args.time, window=args.window, members=args.members,
+                         sound_speed=args.sound_speed_2d, asymptote=args.asymptote,
                          columns=None if args.length is not None else args.columns,
                          length_over_h=2.0 if args.length is None else args.length,
                          turbulence=args.turbulence)
     try:
         s.check()
     except ValueError as e:
-        raise BadInput(f"{e} (--dp, --time, --window, --members, --columns, --length)") from None
+        raise BadInput(f"{e} (--dp, --time, --window, --members, --columns, --length,"
+                       " --sound-speed)") from None
     if args.max_stages < 1:
         raise BadInput(f"--max-stages {args.max_stages}: need at least one 2D stage")
     return s
+
+
+def _sound(settings) -> str:
+    """How the 2D runs' sound speed and bed-normal gravity are chosen, in words."""
+    from calibration import ensemble
+
+    c = (f"c_0 = max({ensemble.SOUND_SPEED_FLOOR:g} m/s, {ensemble.MACH_FACTOR:g} u_max) per bucket"
+         if settings.sound_speed is None else f"c_0 = {settings.sound_speed:g} m/s")
+    if settings.compression_sound_speed is None:
+        return c + " with full gravity"
+    return (c + f", the bed-normal gravity scaled to keep the hydrostatic compression of"
+                f" c_0 = {settings.compression_sound_speed:g} m/s")
 
 
 def _calibrate_2d(args, profiles, notes) -> int:
@@ -446,8 +460,10 @@ def _calibrate_2d(args, profiles, notes) -> int:
     _say(args, f"calibrating {len(profiles)} profile(s) with the 2D particle solver: method"
                f" {args.method}, loss {args.loss}, d_p = {settings.dp} m, {settings.members}"
                f" members, {settings.duration:g} s runs averaged over the last"
-               f" {settings.window:g} s, L = " + (f"{settings.columns} d_p" if settings.columns
-                                                  else f"{settings.length_over_h:g} H"))
+               f" {settings.window:g} s" + (" corrected to their fitted asymptote" if
+                                            settings.asymptote else "")
+               + ", L = " + (f"{settings.columns} d_p" if settings.columns
+                             else f"{settings.length_over_h:g} H") + ", " + _sound(settings))
     log = None if args.quiet else (lambda *m: print(*m, flush=True))
     t0, c0 = time.perf_counter(), time.process_time()
     col = fit.sweep(column, profiles, loss=args.loss)

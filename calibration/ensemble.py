@@ -1,6 +1,6 @@
 """Ensembles of long 2D runs: the particle solver's steady flow at given R_d, with its spread.
 
-    settings = EnsembleSettings(dp=0.004, duration=30.0, window=5.0, members=3)
+    settings = EnsembleSettings(dp=0.004, duration=8.0, window=4.0, members=3)
     stage = run_ensemble(specs, settings, workdir="out/stage_1")   # specs: ChannelSpec list
     stage.u_at(i, z)          # member-mean velocity of channel i at elevations z [m/s]
     stage.bulk                # [channels, members] time-averaged U of each member [m/s]
@@ -27,13 +27,28 @@ points). Each bucket is one compiled batch of all its channels' members
 (`jaxsph.batch.over_members`: one member after the other on a CPU, vectorised on an
 accelerator); the padding waste is reported.
 
-**Run length (Choice).** The default 30 s, averaged over its last 5 s, rests on the long runs of
-the consistent scheme (docs/results.md, 2D consistency): from the column start every flume test
-relaxes exponentially from about 1 % above its final U with an e-folding time of 6 to 8 s; at
-30 s all twelve are within 0.03 % of their U at 40 to 80 s, and none drifted by more than 0.0001
-m/s between 25 and 80 s (the five tests run to 80 s at 4 mm). Each member's own drift over its
-last two windows is reported (`drift`) and a member whose drift exceeds the steady test's 2 % is
-flagged unsteady.
+**Sound speed (Choice).** c_0 = max(6 m/s, 10 u_max) (u_max the largest velocity of the
+bucket's column starts; one compiled batch has one c_0), and the bed-normal gravity scaled by
+(c_0 / 16 m/s)^2 (`scenes.channel`'s normal_gravity), so that the hydrostatic compression
+rho_0 g_n D / c_0^2 is that of the reference study's c_0 = 16 m/s. The leapfrog's step is
+C h / (c_0 + u_max), so this runs 2.2 to 2.6 times fewer steps than c_0 = 16. Measured
+(`benchmarks/calibration_cost.py`, `benchmarks/diagnostics/sound_speed_bias.py`, d_p = 4 mm,
+docs/results.md "The 2D calibration's cost"): with full gravity a lower c_0 slows the flow by
+0.26 % at 8 m/s and 0.87 % at 5 (S002H60, S004H100), in proportion to 1/c_0^2, not the time
+step (the same at C = 0.5); with the gravity scaled it does not (S002H60 at 8 m/s: -0.003 %,
+S004H100 at 7 m/s, 10 u_max: -0.001 %), since in a uniform flow the bed-normal gravity only sets
+the hydrostatic pressure. Below about 5 m/s the flow departs again (S002H60 at 4 m/s: +0.4 %;
+3 m/s: +2.3 %), hence the floor.
+
+**Run length (Choice).** The default 8 s, averaged over its last 4 s, and each member's window
+averages corrected to the asymptote of an exponential fitted to its U(t) (`asymptote`; its
+uncertainty goes into the search's interval). From the column start the 2D flow relaxes by 0.1
+to 0.4 % with e-folding times of 3 to 8 s; measured on the 30 s runs' series, the 8 s estimate
+of the asymptote is within 1.2e-4 of the 25 to 30 s mean (the raw 4 s window: up to 1.8e-3) at
+every c_0 tried from 5 to 16 m/s. The earlier choice (30 s, last 5 s, no fit) rested on the
+long runs of the consistent scheme: at 30 s all twelve tests were within 0.03 % of their U at
+40 to 80 s. Each member's own drift over its last two windows is reported (`drift`) and a
+member whose drift exceeds the steady test's 2 % is flagged unsteady.
 
 **Checkpoints.** With a `workdir`, each bucket's carry and time series go to
 `workdir/bucket_<b>.h5` every `checkpoint_every` wall seconds and at its end; a rerun with the
@@ -63,6 +78,79 @@ from jaxsph.scenes import channel, check_columns, periodic_length
 from jaxsph.simulate import simulate
 
 STEADY_TOL = 0.02  # the spec's steady test: successive window means within 2 %
+
+# Sound speed rule (module docstring): c_0 = max(SOUND_SPEED_FLOOR, MACH_FACTOR u_max), at the
+# hydrostatic compression of COMPRESSION_SOUND_SPEED
+SOUND_SPEED_FLOOR = 6.0  # [m/s] measured: benchmarks/diagnostics/sound_speed_bias.py
+MACH_FACTOR = 10.0  # the reference study's rule, c_0 >= 10 u_max
+COMPRESSION_SOUND_SPEED = 16.0  # [m/s] the reference study's c_0: today's compression
+ASYMPTOTE_SKIP = 1.0  # [s] the start's fast (acoustic) transient, left out of the fit
+# Relaxation times the fit tries [s]. Measured from the column start on the twelve tests' 30 s
+# runs (benchmarks/results/calibration_cost/): 2.4 to 13 s. A longer one cannot be told from a
+# drift within a run of a few seconds, and is not tried (a fit that ends at the bound says so by
+# an error as large as its correction).
+TAU_MAX = 30.0
+_TAUS = np.geomspace(0.5, TAU_MAX, 4001)
+
+
+def normal_gravity_of(c0: float, settings) -> float:
+    """The bed-normal gravity factor of runs at c_0 (`EnsembleSettings.compression_sound_speed`)."""
+    c = settings.compression_sound_speed
+    return 1.0 if c is None else min(1.0, (float(c0) / float(c)) ** 2)
+
+
+def sound_speed_of(u_max: float) -> float:
+    """c_0 of a channel whose start's largest velocity is u_max [m/s] (the rule when
+    `EnsembleSettings.sound_speed` is None)."""
+    return max(SOUND_SPEED_FLOOR, MACH_FACTOR * float(u_max))
+
+
+def asymptote(t, u, window: float, skip: float = ASYMPTOTE_SKIP):
+    """The asymptote of a relaxing series u(t) and what it changes in its last window's mean.
+
+    Fits u = U_inf + A exp(-(t - t_end) / tau) to the points with t >= skip: for each tau of a
+    log-spaced grid (0.5 s to TAU_MAX) U_inf and A by linear least squares, tau the one with the
+    least residual. Returns (correction, error, tau): correction = U_inf / m - 1 with m the
+    series' mean over the last `window` s, and error the half-range of U_inf / m over every tau
+    whose residual is within 4 variances of the best (a 2-sigma profile interval), or the
+    change of the correction when the fit starts 1 s later, whichever is larger; where the best
+    tau is TAU_MAX (a drift, not a resolved relaxation) the error is at least the correction.
+    A series too short to fit (fewer than 6 points) gives (0, nan, nan).
+    """
+    t = np.asarray(t, float)
+    u = np.asarray(u, float)
+    ok = np.isfinite(u)
+    t, u = t[ok], u[ok]
+    if t.size == 0:
+        return 0.0, float("nan"), float("nan")
+    m = float(np.mean(u[t > t[-1] - window + 1e-9]))
+
+    def fit(t0):
+        keep = t >= t0
+        tt, uu = t[keep], u[keep]
+        if tt.size < 6:
+            return None
+        # for every tau at once: u = U_inf + A e, e = exp((t_end - t) / tau), least squares
+        e = np.exp((tt[-1] - tt)[None, :] / _TAUS[:, None])
+        de = e - e.mean(1, keepdims=True)
+        du = uu - uu.mean()
+        a = (de @ du) / np.maximum(np.sum(de * de, 1), 1e-300)
+        uinf = uu.mean() - a * e.mean(1)
+        rss = np.sum((du[None, :] - a[:, None] * de) ** 2, 1)
+        best = int(np.argmin(rss))
+        near = rss <= rss[best] + 4.0 * rss[best] / max(tt.size - 3, 1)
+        return uinf[best], 0.5 * float(np.ptp(uinf[near])), float(_TAUS[best])
+
+    first = fit(skip)
+    if first is None:
+        return 0.0, float("nan"), float("nan")
+    later = fit(skip + 1.0)
+    u_inf, half, tau = first
+    err = max(half, abs(later[0] - u_inf) if later is not None else 0.0)
+    if tau >= TAU_MAX * (1 - 1e-9):
+        err = max(err, abs(u_inf - m))
+    scale = max(abs(m), 1e-30)
+    return u_inf / scale - 1.0, err / scale, tau
 
 
 @dataclasses.dataclass(frozen=True)
@@ -160,18 +248,25 @@ class EnsembleSettings:
         default 10 columns rests on a measurement (module docstring).
       length_over_h: L / H where columns is None.
       buckets: batches of similar size (at most; fewer when there are fewer channels).
-      integrator, cfl, sound_speed, scheme, turbulence: the particle solver (`jaxsph.Config`).
+      integrator, cfl, scheme, turbulence: the particle solver (`jaxsph.Config`).
+      sound_speed: c_0 [m/s] (`jaxsph.Config`), or None: each bucket's `sound_speed_of` its
+        channels (module docstring, Sound speed).
+      compression_sound_speed: the runs keep the hydrostatic compression rho_0 g_n D / c^2 of
+        this sound speed c [m/s] at their own c_0 by scaling the bed-normal gravity by
+        min(1, (c_0 / c)^2) (`scenes.channel`'s normal_gravity); None: full gravity.
       wall, sps, drag_points: its near-bed discretisation (`jaxsph.Config`; None: the scheme's
         default), which the members' lattice-column start shares.
       dtype: "float32" or "float64".
       seed: base seed of the members' displacements.
       checkpoint_every: wall seconds between checkpoints of a bucket.
       chunk: simulated seconds between host checks (progress, checkpoint, time series).
+      asymptote: correct each member's window averages to its relaxation's asymptote
+        (`asymptote`, module docstring) and report the correction's uncertainty.
     """
 
     dp: float = 0.004
-    duration: float = 30.0
-    window: float = 5.0
+    duration: float = 8.0
+    window: float = 4.0
     members: int = 3
     noise: float = 0.01
     columns: int | None = 10
@@ -179,7 +274,8 @@ class EnsembleSettings:
     buckets: int = 3
     integrator: str = "leapfrog"
     cfl: float = 1.0
-    sound_speed: float = 16.0
+    sound_speed: float | None = None
+    compression_sound_speed: float | None = COMPRESSION_SOUND_SPEED
     scheme: str = "consistent"
     turbulence: str = "mixing-length"
     dtype: str = "float32"
@@ -189,6 +285,7 @@ class EnsembleSettings:
     wall: str | None = None
     sps: str | None = None
     drag_points: int | None = None
+    asymptote: bool = True
 
     def near_bed(self) -> dict:
         """The near-bed options as given (Config resolves the unset ones from the scheme)."""
@@ -201,7 +298,8 @@ class EnsembleSettings:
 
         return Config(dp=self.dp, capacity=1, nx_cells=3, nz_cells=1, z_min=0.0,
                       scheme=self.scheme, integrator=self.integrator, cfl=self.cfl,
-                      sound_speed=self.sound_speed, turbulence=self.turbulence,
+                      sound_speed=self.sound_speed or SOUND_SPEED_FLOOR,
+                      turbulence=self.turbulence,
                       **self.near_bed())
 
     def check(self):
@@ -221,6 +319,12 @@ class EnsembleSettings:
                              " positive multiple of the depth")
         if self.buckets < 1:
             raise ValueError(f"buckets = {self.buckets}: need at least one")
+        if self.compression_sound_speed is not None and not self.compression_sound_speed > 0:
+            raise ValueError(f"compression_sound_speed = {self.compression_sound_speed} m/s must"
+                             " be positive (or None: full bed-normal gravity)")
+        if self.sound_speed is not None and not self.sound_speed > 0:
+            raise ValueError(f"sound_speed = {self.sound_speed} m/s must be positive (or None:"
+                             " the rule of `sound_speed_of`)")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"unknown dtype {self.dtype!r}; expected float32 or float64")
 
@@ -287,6 +391,12 @@ class EnsembleResult:
       wall, cpu: seconds of the stage (all buckets; the CPU time of this process).
       padding: the buckets' padding waste.
       particles: particles of each channel.
+      sound_speed: c_0 each channel ran with [m/s].
+      steps: [channels, members] time steps each member took.
+      asymptote, asymptote_err: [channels, members] the relative correction of each member's
+        window averages to its fitted asymptote (`asymptote`; applied to `bulk` and to the
+        profiles; 0 when EnsembleSettings.asymptote is off) and its uncertainty (nan: not
+        estimated).
     """
 
     specs: list
@@ -301,6 +411,15 @@ class EnsembleResult:
     cpu: float
     padding: float
     particles: list
+    sound_speed: np.ndarray | None = None
+    steps: np.ndarray | None = None
+    asymptote: np.ndarray | None = None
+    asymptote_err: np.ndarray | None = None
+
+    def _factor(self, i: int) -> np.ndarray:
+        """[members] the asymptote's factor on channel i's members' velocities."""
+        a = self.asymptote
+        return np.ones(self.bulk.shape[1]) if a is None else 1.0 + np.nan_to_num(a[i])
 
     @property
     def ok(self) -> np.ndarray:
@@ -325,8 +444,9 @@ class EnsembleResult:
         acc = self.accum[i]
         spec = self.specs[i]
         z = jnp.asarray(spec.reference.model_z(np.asarray(z, float), spec.rd), jnp.float64)
-        return np.stack([np.asarray(rows_at(z, {k: jnp.asarray(v[m], jnp.float64)
-                                                for k, v in acc.items()})[0])
+        f = self._factor(i)
+        return np.stack([f[m] * np.asarray(rows_at(z, {k: jnp.asarray(v[m], jnp.float64)
+                                                       for k, v in acc.items()})[0])
                          for m in range(self.bulk.shape[1])])
 
     def u_at(self, i: int, z) -> np.ndarray:
@@ -343,6 +463,8 @@ class EnsembleResult:
         good = self.ok[i] if self.ok[i].any() else np.ones(self.bulk.shape[1], bool)
         acc = {k: np.asarray(v)[good].sum(0) for k, v in self.accum[i].items() if k != "window"}
         prof = row_profile(acc)
+        f = float(np.mean(self._factor(i)[good]))
+        prof["u"], prof["dudz"] = f * prof["u"], f * prof["dudz"]
         spec = self.specs[i]
         prof["z_datum"] = prof["z"] - float(spec.reference.shift(spec.rd))
         return prof
@@ -350,15 +472,22 @@ class EnsembleResult:
     def summary(self, i: int) -> dict:
         good = self.ok[i]
         u = self.bulk[i][good]
+        err = (np.full(good.shape, np.nan) if self.asymptote_err is None
+               else self.asymptote_err[i])
         return {"U": float(u.mean()) if u.size else float("nan"),
                 "U_spread": float(u.std(ddof=1)) if u.size > 1 else 0.0,
+                "asymptote": float(np.mean(self.asymptote[i][good]))
+                if self.asymptote is not None and good.any() else 0.0,
+                "asymptote_err": float(np.max(err[good])) if good.any() else float("nan"),
+                "sound_speed": (float(self.sound_speed[i]) if self.sound_speed is not None
+                                else float("nan")),
                 "members_ok": int(good.sum()), "members": int(self.bulk.shape[1]),
                 "max_drift": float(np.max(np.abs(self.drift[i]))),
                 "status": [self.status_of(i, k) for k in range(self.bulk.shape[1])]}
 
 
 def _member_scene(spec: ChannelSpec, k: int, settings: EnsembleSettings, lmax, hmax, velocity,
-                  sphere_diameter):
+                  sphere_diameter, sound_speed):
     s = settings
     return channel(depth=spec.depth, slope=spec.slope, rd=spec.rd, dp=s.dp,
                    length=s.length(spec.depth), sphere_diameter=sphere_diameter,
@@ -366,7 +495,8 @@ def _member_scene(spec: ChannelSpec, k: int, settings: EnsembleSettings, lmax, h
                    datum=spec.reference,
                    seed=s.seed + 7919 * k + 1, scheme=s.scheme, dtype=s.jnp_dtype,
                    turbulence=s.turbulence, integrator=s.integrator, cfl=s.cfl,
-                   sound_speed=s.sound_speed, **s.near_bed())
+                   sound_speed=sound_speed, normal_gravity=normal_gravity_of(sound_speed, s),
+                   **s.near_bed())
 
 
 def channel_particles(spec: ChannelSpec, settings: EnsembleSettings) -> int:
@@ -412,6 +542,10 @@ def run_ensemble(specs, settings: EnsembleSettings = DEFAULT_SETTINGS, *,
     flags = np.zeros((nspec, members), np.int64)
     fail_time = np.full((nspec, members), np.nan)
     accum, series = [None] * nspec, [None] * nspec
+    c0 = np.full(nspec, np.nan)
+    steps = np.zeros((nspec, members), np.int64)
+    corr = np.zeros((nspec, members))
+    corr_err = np.full((nspec, members), np.nan)
     cpu0, wall0 = time.process_time(), time.perf_counter()
     if workdir is not None:
         os.makedirs(workdir, exist_ok=True)
@@ -433,11 +567,18 @@ def run_ensemble(specs, settings: EnsembleSettings = DEFAULT_SETTINGS, *,
             t, u = out["t"], out["u"][:, sl]
             series[i] = {"t": t, "u": u}
             drift[i] = _drift(t, u, s.window)
+            c0[i] = out["sound_speed"]
+            steps[i] = out["steps"][sl]
+            if s.asymptote:
+                for m in range(members):
+                    corr[i, m], corr_err[i, m], _ = asymptote(t, u[:, m], s.window)
+            bulk[i] = bulk[i] * (1.0 + corr[i])
             bulk[i] = np.where((flags[i] & status.UNSTABLE) != 0, np.nan, bulk[i])
     return EnsembleResult(specs=list(specs), settings=s, bulk=bulk, drift=drift, flags=flags,
                           fail_time=fail_time, accum=accum, series=series,
                           wall=time.perf_counter() - wall0, cpu=time.process_time() - cpu0,
-                          padding=waste, particles=sizes)
+                          padding=waste, particles=sizes, sound_speed=c0, steps=steps,
+                          asymptote=corr, asymptote_err=corr_err)
 
 
 def _drift(t, u, window) -> np.ndarray:
@@ -454,14 +595,28 @@ def _drift(t, u, window) -> np.ndarray:
     return (b - a) / np.maximum(np.abs(b), 1e-30)
 
 
+def bucket_sound_speed(group, specs, s: EnsembleSettings, sphere_diameter: float = 0.024
+                       ) -> float:
+    """c_0 of one bucket: the settings' own, or the largest `sound_speed_of` the channels'
+    column starts (one compiled batch has one c_0)."""
+    if s.sound_speed is not None:
+        return float(s.sound_speed)
+    u_max = 0.0
+    for i in group:
+        z = np.linspace(0.0, specs[i].model_depth, 201)
+        u_max = max(u_max, float(np.max(np.abs(_column_start(specs[i], s, sphere_diameter)(z)))))
+    return sound_speed_of(u_max)
+
+
 def bucket_batch(group, specs, s: EnsembleSettings, sphere_diameter: float = 0.024):
     """The batch of every member of the channels specs[group] (one bucket)."""
     lmax = max(s.length(specs[i].depth) for i in group)
     hmax = max(specs[i].model_depth for i in group)
+    c0 = bucket_sound_speed(group, specs, s, sphere_diameter)
     scenes = []
     for i in group:
         vel = _column_start(specs[i], s, sphere_diameter)
-        scenes += [_member_scene(specs[i], k, s, lmax, hmax, vel, sphere_diameter)
+        scenes += [_member_scene(specs[i], k, s, lmax, hmax, vel, sphere_diameter, c0)
                    for k in range(s.members)]
     return stack(scenes)
 
@@ -496,6 +651,11 @@ def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, lab
     path = None if workdir is None else os.path.join(workdir, f"bucket_{b}.h5")
     batch = bucket_batch(group, specs, s, sphere_diameter)
     size = batch.size
+    c0 = batch.cfg.sound_speed
+    say(f"{label}: bucket {b + 1}/{n_buckets}: c_0 = {c0:.3g} m/s"
+        + (f" (max({SOUND_SPEED_FLOOR:g} m/s, {MACH_FACTOR:g} u_max) of its channels)"
+           if s.sound_speed is None else "")
+        + f", bed-normal gravity x {normal_gravity_of(c0, s):.3g}")
     carry, t0, steps0 = None, 0.0, 0
     log = {"t": [], "u": []}
     if path is not None and os.path.exists(path):
@@ -513,7 +673,8 @@ def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, lab
         batch = dataclasses.replace(batch, cfg=batch.cfg.replace(**kept))
         if np.all(t_done >= s.duration - 1e-9):
             say(f"{label}: bucket {b + 1}/{n_buckets} already finished in {path}")
-            return _bucket_out(carry, ck["flags"], np.full(size, np.nan), log)
+            return _bucket_out(carry, ck["flags"], np.full(size, np.nan), log, ck["steps"],
+                               batch.cfg.sound_speed)
         t0, steps0 = t_done, np.asarray(ck["steps"])
         say(f"{label}: bucket {b + 1}/{n_buckets} resumed at t = {float(np.min(t0)):.2f} s")
     last_ck, wall0 = [time.perf_counter()], time.perf_counter()
@@ -537,7 +698,7 @@ def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, lab
                   inputs, log)
             last_ck[0] = now
 
-    dt_est = s.cfl * 1.2 * s.dp / (s.sound_speed + 1.0)
+    dt_est = s.cfl * 1.2 * s.dp / (batch.cfg.sound_speed + 1.0)
     chunk = min(s.chunk, s.window / 5)  # at least five points of U(t) in each window
     blocks = max(1, int(round(chunk / dt_est / batch.cfg.shepard_every)))
     res = simulate(batch, duration=s.duration, observer=observer, callback=on_chunk,
@@ -547,7 +708,8 @@ def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, lab
     final = _final_carry(res)
     if path is not None:
         _save(path, final, res.time, res.steps + steps0, res.flags, res.cfg, inputs, log)
-    return _bucket_out(final, res.flags, res.fail_time, log)
+    return _bucket_out(final, res.flags, res.fail_time, log, res.steps + steps0,
+                       batch.cfg.sound_speed)
 
 
 def _save(path, carry, t, steps, flags, cfg, inputs, log):
@@ -557,8 +719,9 @@ def _save(path, carry, t, steps, flags, cfg, inputs, log):
                         series={"t": np.asarray(log["t"]), "u": np.asarray(log["u"])})
 
 
-def _bucket_out(carry, flags, fail_time, log):
+def _bucket_out(carry, flags, fail_time, log, steps, sound_speed):
     acc = carry.accum
-    return {"accum": {k: np.asarray(v) for k, v in acc.items()},
+    return {"steps": np.asarray(steps, np.int64), "sound_speed": float(sound_speed),
+            "accum": {k: np.asarray(v) for k, v in acc.items()},
             "flags": np.asarray(flags, np.int64), "fail_time": np.asarray(fail_time, float),
             "t": np.asarray(log["t"], float), "u": np.asarray(log["u"], float)}

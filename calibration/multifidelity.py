@@ -218,10 +218,17 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
             members = stage.member_u_at(j, p.z)
             member_bulk = np.asarray(t1.comparable_bulk(jnp.asarray(stage.bulk[j]),
                                                         jnp.asarray(members)))
+            # each member, and (for a member stopped before its asymptote) the member moved by
+            # the asymptote's uncertainty either way: the interval includes it
+            err = getattr(stage, "asymptote_err", None)
+            err = (np.zeros(stage.bulk.shape[1]) if err is None
+                   else np.nan_to_num(err[j]))
             per_member = [Corrected(corr[i].rd[:-1] + [float(rd[i])],
-                                    corr[i].du[:-1] + [members[mm] - uc],
-                                    corr[i].dbulk[:-1] + [float(member_bulk[mm]) - Uc])
-                          for mm in np.flatnonzero(stage.ok[j])]
+                                    corr[i].du[:-1] + [(1 + sg * err[mm]) * members[mm] - uc],
+                                    corr[i].dbulk[:-1] + [(1 + sg * err[mm])
+                                                          * float(member_bulk[mm]) - Uc])
+                          for mm in np.flatnonzero(stage.ok[j])
+                          for sg in ((0.0, 1.0, -1.0) if err[mm] > 0 else (0.0,))]
             r_next, *r_members = corrected_minima(column, p, [corr[i], *per_member], loss,
                                                   rd[i])
             lo, hi = float(min(r_members)), float(max(r_members))
@@ -258,7 +265,7 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
     for i, p in enumerate(profiles):
         r, m, u2, summ, stage, j, note, (lo, hi), r_run = answer[i]
         extra = {"R_d_lo": lo, "R_d_hi": hi, "R_d_run": r_run,
-                 "U_spread": summ["U_spread"],
+                 "U_spread": summ["U_spread"], **_run_extra(summ),
                  "members": summ["members_ok"], "sim_time": float(sim[i]),
                  "stages": len(hist[i]["rd"]), "cpu_2d": cpu_2d, "wall_2d": wall_2d}
         out.append(fit.Calibration(profile=p, rd=float(r), model="sph", method="multifidelity",
@@ -267,6 +274,12 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
                                    history={k: np.asarray(v) for k, v in hist[i].items()},
                                    extra=extra, profile_2d=stage.profile(j)))
     return out
+
+
+def _run_extra(summ) -> dict:
+    """calibration.csv's columns of how the reported 2D run was made: its c_0 [m/s], the
+    asymptote's relative correction of U and that correction's uncertainty."""
+    return {k: summ.get(k, np.nan) for k in ("sound_speed", "asymptote", "asymptote_err")}
 
 
 def _write_record(workdir, profiles, hist):
@@ -309,6 +322,7 @@ def sweep2d(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: st
                 "best point of the 2D sweep")
         m, u2, summ = res[b]
         extra = {"R_d_lo": np.nan, "R_d_hi": np.nan, "U_spread": summ["U_spread"],
+                 **_run_extra(summ),
                  "members": summ["members_ok"], "sim_time": settings.duration
                  * settings.members * len(f), "stages": 1, "cpu_2d": stage.cpu,
                  "wall_2d": stage.wall}

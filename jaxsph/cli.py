@@ -126,12 +126,22 @@ def build_parser() -> argparse.ArgumentParser:
                         " --profile)")
     _add_physics_options(c)
     g = c.add_argument_group("2D runs (--model sph)")
-    g.add_argument("--time", type=float, default=30.0,
-                   help="simulated seconds of each 2D run from the column start (default 30:"
-                        " from the column start the 2D flow is within 0.03 %% of its 80 s value"
-                        " by 30 s; docs/results.md)")
-    g.add_argument("--window", type=float, default=5.0,
-                   help="the last WINDOW seconds of each run are averaged (default 5)")
+    g.add_argument("--time", type=float, default=8.0,
+                   help="simulated seconds of each 2D run from the column start (default 8:"
+                        " the column start is within 0.2 %% of the 2D flow, which then relaxes"
+                        " with an e-folding time of 3 to 8 s; see --asymptote and"
+                        " docs/results.md)")
+    g.add_argument("--window", type=float, default=4.0,
+                   help="the last WINDOW seconds of each run are averaged (default 4)")
+    g.add_argument("--asymptote", action=argparse.BooleanOptionalAction, default=True,
+                   help="correct each run's averages to the asymptote of its fitted"
+                        " exponential relaxation and widen the R_d interval by the fit's"
+                        " uncertainty (default on)")
+    g.add_argument("--sound-speed", type=float, default=None, dest="sound_speed_2d",
+                   metavar="C0",
+                   help="c_0 of the 2D runs in m/s (default: max(10 m/s, 10 u_max) of each"
+                        " bucket's column starts; the calibrated R_d moves by up to 0.5 %% at"
+                        " 10 m/s against 16, docs/results.md)")
     g.add_argument("--members", type=int, default=3,
                    help="realisations per R_d, differing by a tiny initial displacement"
                         " (default 3)")
@@ -410,10 +420,34 @@ def _maybe_distributed():
         jax.distributed.initialize()
 
 
+def compilation_cache() -> str | None:
+    """Keeps the compiled programs between runs in JAX's persistent cache, under
+    $XDG_CACHE_HOME/jaxsph/xla (default ~/.cache/jaxsph/xla), so that a second calibration or
+    run of the same shapes skips compilation (measured: a one-test 2D calibration at 5 mm, 79
+    CPU-s cold, 29 warm; docs/results.md "The 2D calibration's cost"). Off with
+    JAXSPH_COMPILATION_CACHE=0; a JAX_COMPILATION_CACHE_DIR set by the user is JAX's own and
+    left alone. Returns the folder used (None: none)."""
+    if os.environ.get("JAXSPH_COMPILATION_CACHE", "1") == "0":
+        return None
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return os.environ["JAX_COMPILATION_CACHE_DIR"]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    path = os.path.join(base, "jaxsph", "xla")
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError:
+        return None  # (no writable cache: compile every time, as before)
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", path)
+    return path
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _maybe_distributed()
+    compilation_cache()
     try:
         if args.command == "run":
             return _run(args)

@@ -1,12 +1,18 @@
-"""Test-session setup: float64 everywhere, and the one small channel the suite shares.
+"""Test-session setup: float64 everywhere, no persistent compilation cache, and the one small
+channel the suite shares.
 
 x64 is switched on at import time of this conftest, before any test module builds an array, so
 that invariant tests can use round-off tolerances. Scenes built with `dtype=None` then get float64.
 """
 
+import os
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
+# the command line's persistent compilation cache (jaxsph.cli.compilation_cache) stays off in the
+# suite, which must not write to the user's home (its own test turns it on in a temporary folder)
+os.environ["JAXSPH_COMPILATION_CACHE"] = "0"
 
 import pytest  # noqa: E402
 

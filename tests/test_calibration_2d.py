@@ -40,6 +40,44 @@ def test_best_cuts_pad_no_more_than_any_other_cut_of_the_sorted_sizes():
             assert _padded(sizes, groups) == brute
 
 
+def test_the_asymptote_of_an_exponential_relaxation_is_found_within_its_stated_error():
+    rng = np.random.default_rng(3)
+    t = np.arange(1, 17) * 0.5  # an 8 s run's host checks
+    for tau, amp in ((7.0, 2e-3), (3.0, -1e-3), (20.0, 5e-4)):
+        u = 0.3 * (1 + amp * np.exp(-t / tau)) + 2e-7 * rng.standard_normal(t.size)
+        corr, err, fitted = ensemble.asymptote(t, u, window=4.0)
+        window_mean = u[t > 4.0].mean()
+        truth = 0.3 / window_mean - 1
+        assert abs(corr - truth) <= max(err, 1e-6), (tau, corr, truth, err)
+        assert err < 0.5 * abs(truth)  # a usable correction, not a shrug
+        assert fitted == pytest.approx(tau, rel=0.3)
+    # a flow that is already steady needs no correction
+    corr, err, _ = ensemble.asymptote(t, np.full(t.size, 0.3), window=4.0)
+    assert abs(corr) < 1e-12
+    # too few points after the start's transient: no estimate, and it says so
+    corr, err, tau = ensemble.asymptote(np.array([0.5, 1.0, 1.5]), np.ones(3), window=1.0)
+    assert corr == 0.0 and np.isnan(err) and np.isnan(tau)
+
+
+def test_the_sound_speed_rule_and_each_bucket_takes_its_fastest_channels():
+    assert ensemble.sound_speed_of(0.3) == ensemble.SOUND_SPEED_FLOOR
+    assert ensemble.sound_speed_of(1.5) == pytest.approx(15.0)
+    specs = [ChannelSpec(depth=0.04, slope=0.004, rd=0.011), ChannelSpec(depth=0.1, slope=0.004,
+                                                                         rd=0.007)]
+    rule = EnsembleSettings(dp=0.004, sound_speed=None)
+    # the shallow slow channel is at the floor; the deep one (u_max about 0.72 m/s) sets 10 u_max
+    # for any bucket it is in
+    assert ensemble.bucket_sound_speed([0], specs, rule) == ensemble.SOUND_SPEED_FLOOR
+    assert 6.5 < ensemble.bucket_sound_speed([0, 1], specs, rule) < 8.0
+    assert ensemble.bucket_sound_speed([0], specs, EnsembleSettings(sound_speed=16.0)) == 16.0
+    with pytest.raises(ValueError, match="must be positive"):
+        EnsembleSettings(sound_speed=-1.0).check()
+    # the bed-normal gravity keeps the compression of c_0 = 16 m/s; never raised above g
+    assert ensemble.normal_gravity_of(8.0, rule) == pytest.approx(0.25)
+    assert ensemble.normal_gravity_of(20.0, rule) == 1.0
+    assert ensemble.normal_gravity_of(8.0, EnsembleSettings(compression_sound_speed=None)) == 1.0
+
+
 def test_padding_waste_counts_the_empty_slots():
     assert padding_waste([100, 200], [[0, 1]]) == pytest.approx(0.25)
     assert padding_waste([100, 200], [[0], [1]]) == 0.0

@@ -1,6 +1,7 @@
 """End-to-end runs: the command line, bad input, checkpoint/resume, the twelve-test batch."""
 
 import json
+import os
 
 import h5py
 import numpy as np
@@ -186,3 +187,25 @@ def test_open_channel_inputs_without_a_scheme_are_the_k17_runs_of_before_issue_1
     assert new.cfg.scheme == "consistent" and new.boundary.outlet == "cross"
     assert old.boundary.source == "inlet" and new.boundary.source == "outlet"
     assert new.boundary.interpolation == "row" and new.cfg.ghost_capacity > 0
+
+
+def test_the_command_line_keeps_compiled_programs_in_a_cache_it_can_be_told_not_to(
+        tmp_path, monkeypatch):
+    import jax
+
+    from jaxsph.cli import compilation_cache
+
+    before = jax.config.jax_compilation_cache_dir
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setenv("JAXSPH_COMPILATION_CACHE", "0")
+    assert compilation_cache() is None
+    monkeypatch.setenv("JAXSPH_COMPILATION_CACHE", "1")
+    try:
+        path = compilation_cache()
+        assert path == str(tmp_path / "jaxsph" / "xla") and os.path.isdir(path)
+        assert jax.config.jax_compilation_cache_dir == path
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "own"))
+    assert compilation_cache() == str(tmp_path / "own")  # the user's own, left to JAX
