@@ -134,6 +134,23 @@ def report():
                      f" {per_test:8.1f} {rate} {100 * np.max(np.abs(du)):7.3f}"
                      f" {100 * np.max(np.abs(dr)):7.3f} {100 * np.mean(dr):+7.3f}  {worst}")
         pts.append((d["name"], per_test, 100 * np.max(np.abs(dr)), len(dr)))
+    # the full calibrations at the defaults, against the record's R_d (their 2D stages' CPU)
+    rec = record()
+    for name in ("calibration_2d_4mm_issue27",):
+        path = os.path.join(HERE, "results", name, "calibration.csv")
+        if not os.path.exists(path):
+            continue
+        with open(path) as f:
+            rows = list(csv.DictReader(f))
+        dr = np.array([float(r["R_d"]) / float(rec[r["test_id"]]["R_d"]) - 1 for r in rows])
+        per_test = float(rows[0]["cpu_2d"]) / len(rows)
+        worst = rows[int(np.argmax(np.abs(dr)))]["test_id"]
+        steps = sum(int(r.get("member_steps") or 0) for r in rows)
+        rate = f"{steps / float(rows[0]['cpu_2d']):9.0f}" if steps else "        -"
+        lines.append(f"{name:14s} {'jaxsph calibrate --model sph --dp 0.004 (the defaults)':58s}"
+                     f" {len(dr):2d} {per_test:8.1f} {rate} {'-':>7s}"
+                     f" {100 * np.max(np.abs(dr)):7.3f} {100 * np.mean(dr):+7.3f}  {worst}")
+        pts.append(("calibrate (defaults)", per_test, 100 * np.max(np.abs(dr)), len(dr)))
     head = (f"{'name':14s} {'settings (others: the record: c_0 16 m/s, 30 s, window 5 s)':58s}"
             f" {'n':>2s} {'CPU-s/t':>8s} {'m-step/s':>9s} {'max|dU|%':>7s} {'max|dR|%':>7s}"
             f" {'mean dR%':>7s}  worst")

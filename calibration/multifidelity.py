@@ -183,6 +183,7 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
     done = np.zeros(nt, bool)
     answer = [None] * nt
     wall_2d, cpu_2d, sim = 0.0, 0.0, np.zeros(nt)
+    steps = np.zeros(nt, np.int64)  # member-steps of each test's 2D runs
     for k in range(max_stages):
         todo = np.flatnonzero(~done)
         if not todo.size:
@@ -198,6 +199,8 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
             p = profiles[i]
             m, u2, summ = _stage_metrics(stage, j, p, weights)
             sim[i] += settings.duration * settings.members
+            if getattr(stage, "steps", None) is not None:
+                steps[i] += int(np.sum(stage.steps[j]))
             for mm, st in enumerate(summ["status"]):
                 if not st.startswith("ok"):
                     say(f"stage {k + 1}: {p.test_id} member {mm + 1} excluded: {st}")
@@ -267,6 +270,7 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
         extra = {"R_d_lo": lo, "R_d_hi": hi, "R_d_run": r_run,
                  "U_spread": summ["U_spread"], **_run_extra(summ),
                  "members": summ["members_ok"], "sim_time": float(sim[i]),
+                 "member_steps": int(steps[i]),
                  "stages": len(hist[i]["rd"]), "cpu_2d": cpu_2d, "wall_2d": wall_2d}
         out.append(fit.Calibration(profile=p, rd=float(r), model="sph", method="multifidelity",
                                    loss=loss, metrics=m, u_model=u2, seconds=seconds,
