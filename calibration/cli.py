@@ -261,9 +261,10 @@ def _calibrate(args) -> int:
         raise BadInput(
             "--model sph --method gradient would descend along the gradient through the 2D runs,"
             f" but gradients through the particle solver are verified only up to"
-            f" {RELIABLE_ROLLOUT_STEPS} steps (about 2 s of flow at d_p = 4 mm;"
-            " benchmarks/gradient_horizon.py), far short of the tens of seconds a steady 2D flow"
-            " needs. Use --method multifidelity (the default with --model sph: the column's exact"
+            f" {RELIABLE_ROLLOUT_STEPS} steps of a short rollout (about 2 s of flow at d_p = 4 mm"
+            " and c_0 = 16 m/s; benchmarks/gradient_horizon.py), not through the 8 s relaxation"
+            " of each run and its asymptote, which is what the calibration fits. Use --method"
+            " multifidelity (the default with --model sph: the column's exact"
             " gradient corrected by a few 2D runs) or --method sweep")
     if level == "sph":
         return _calibrate_2d(args, profiles, notes)

@@ -42,10 +42,11 @@ the hydrostatic pressure. Below about 5 m/s the flow departs again (S002H60 at 4
 
 **Run length (Choice).** The default 8 s, averaged over its last 4 s, and each member's window
 averages corrected to the asymptote of an exponential fitted to its U(t) (`asymptote`; its
-uncertainty goes into the search's interval). From the column start the 2D flow relaxes by 0.1
-to 0.4 % with e-folding times of 3 to 8 s; measured on the 30 s runs' series, the 8 s estimate
-of the asymptote is within 1.2e-4 of the 25 to 30 s mean (the raw 4 s window: up to 1.8e-3) at
-every c_0 tried from 5 to 16 m/s. The earlier choice (30 s, last 5 s, no fit) rested on the
+uncertainty goes into the search's interval). From the column start the 2D flow relaxes by 0.04
+to 0.5 % with e-folding times of 2.4 to 13 s; measured on the 30 s runs' series cut at 8 s, the
+estimate of the asymptote is within 2.4e-4 of the 25 to 30 s mean for the twelve tests' 36
+members at c_0 = 10 m/s (the raw 4 s window: up to 1.6e-3), and 4.1e-4 at 5 m/s with full
+gravity, the largest relaxation seen. The earlier choice (30 s, last 5 s, no fit) rested on the
 long runs of the consistent scheme: at 30 s all twelve tests were within 0.03 % of their U at
 40 to 80 s. Each member's own drift over its last two windows is reported (`drift`) and a
 member whose drift exceeds the steady test's 2 % is flagged unsteady.

@@ -128,8 +128,8 @@ def build_parser() -> argparse.ArgumentParser:
     g = c.add_argument_group("2D runs (--model sph)")
     g.add_argument("--time", type=float, default=8.0,
                    help="simulated seconds of each 2D run from the column start (default 8:"
-                        " the column start is within 0.2 %% of the 2D flow, which then relaxes"
-                        " with an e-folding time of 3 to 8 s; see --asymptote and"
+                        " from the column start the 2D flow relaxes by 0.04 to 0.5 %% with"
+                        " e-folding times of 2 to 13 s, and --asymptote estimates the rest;"
                         " docs/results.md)")
     g.add_argument("--window", type=float, default=4.0,
                    help="the last WINDOW seconds of each run are averaged (default 4)")
@@ -139,9 +139,10 @@ def build_parser() -> argparse.ArgumentParser:
                         " uncertainty (default on)")
     g.add_argument("--sound-speed", type=float, default=None, dest="sound_speed_2d",
                    metavar="C0",
-                   help="c_0 of the 2D runs in m/s (default: max(10 m/s, 10 u_max) of each"
-                        " bucket's column starts; the calibrated R_d moves by up to 0.5 %% at"
-                        " 10 m/s against 16, docs/results.md)")
+                   help="c_0 of the 2D runs in m/s (default: max(6 m/s, 10 u_max) of each"
+                        " bucket's column starts); at any c_0 below 16 m/s the bed-normal gravity"
+                        " is scaled by (c_0 / 16)^2 to keep the hydrostatic compression, and the"
+                        " flow, of 16 m/s (docs/results.md, the 2D calibration's cost)")
     g.add_argument("--members", type=int, default=3,
                    help="realisations per R_d, differing by a tiny initial displacement"
                         " (default 3)")
