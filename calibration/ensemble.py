@@ -36,9 +36,11 @@ C h / (c_0 + u_max), so this runs 2.2 to 2.6 times fewer steps than c_0 = 16. Me
 docs/results.md "The 2D calibration's cost"): with full gravity a lower c_0 slows the flow by
 0.24 to 0.31 % at 8 m/s and 0.85 to 0.90 % at 5 (S002H60, S004H100), in proportion to
 1/c_0^2, not the time step (the same at C = 0.5); with the gravity scaled it does not
-(S002H60 at 8 m/s: -0.003 %, S004H100 at 7 m/s, 10 u_max: -0.001 %), since in a uniform flow the bed-normal gravity only sets
-the hydrostatic pressure. Below about 5 m/s the flow departs again (S002H60 at 4 m/s: +0.4 %;
-3 m/s: +2.3 %), hence the floor.
+(S002H60 at 8 m/s: -0.003 %, S004H100 at 7 m/s, 10 u_max: -0.001 %), since in a uniform
+flow the bed-normal gravity only sets the hydrostatic pressure. Below about 5 m/s the flow
+departs again at C = 1 (S002H60 at 4 m/s: +0.4 %; 3 m/s: +2.3 %) but not at C = 0.5 (4 m/s:
+-0.006 %): a time-step limit near dt = 1 ms at d_p = 4 mm, of a cause not found; hence the
+floor (dt 0.77 ms at 4 mm).
 
 **Run length (Choice).** The default 8 s, averaged over its last 4 s, and each member's window
 averages corrected to the asymptote of an exponential fitted to its U(t) (`asymptote`; its
