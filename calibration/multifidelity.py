@@ -22,9 +22,10 @@ milliseconds. The 2D solver is its expensive correction:
    run the next stage, for at most `max_stages`.
 
 **The interval.** Each member m gives its own correction d_(k,m) and its own minimiser R*_m of
-the corrected model; (R_d_lo, R_d_hi) = (min, max) over the good members. It measures how much
-the answer depends on the particle arrangement (the ensemble), not the uncertainty of the
-reference data.
+the corrected model; (R_d_lo, R_d_hi) = (min, max) over the good members, each taken at its
+run's estimated asymptote and at that estimate +- its error (`ensemble.asymptote`: a short run
+that had not settled widens the interval by as much). It measures how much the answer depends
+on the particle arrangement and the run's length, not the uncertainty of the reference data.
 
 **The sweep** runs the 2D ensemble at fixed multiples of the column's R_0 (one stage of tests x
 R values) and takes the vertex of the parabola through the best point and its neighbours; it is
