@@ -134,8 +134,13 @@ def report():
                      f" {per_test:8.1f} {rate} {100 * np.max(np.abs(du)):7.3f}"
                      f" {100 * np.max(np.abs(dr)):7.3f} {100 * np.mean(dr):+7.3f}  {worst}")
         pts.append((d["name"], per_test, 100 * np.max(np.abs(dr)), len(dr)))
-    # the full calibrations at the defaults, against the record's R_d (their 2D stages' CPU)
+    # the full calibrations at the defaults, against the record's R_d (their 2D stages' CPU),
+    # and the record itself (the reference: no change by definition; its CPU beside a long job)
     rec = record()
+    ref_cpu = float(next(iter(rec.values()))["cpu_2d"]) / len(rec)
+    lines.append(f"{'record':14s} {'issue 26: c_0 16 m/s, 30 s, window 5 s (the reference)':58s}"
+                 f" {len(rec):2d} {ref_cpu:8.1f}         - {'-':>7s} {0.0:7.3f} {0.0:+7.3f}")
+    pts.append(("issue 26 record (reference, at 0)", ref_cpu, 0.0, len(rec)))
     for name in ("calibration_2d_4mm_issue27",):
         path = os.path.join(HERE, "results", name, "calibration.csv")
         if not os.path.exists(path):
