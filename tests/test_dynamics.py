@@ -52,20 +52,27 @@ def test_momentum_is_conserved_in_a_free_periodic_slab():
     assert np.abs(np.asarray(res.state.vel) - vel).max() > 1e-3
 
 
-@pytest.mark.parametrize("integrator", ["predictor-corrector", "leapfrog"])
-def test_still_tank_stays_at_rest_with_hydrostatic_pressure(integrator):
-    scene = jaxsph.channel(**{**SMALL, "slope": 0.0}, integrator=integrator)
+def _still_tank(**kw):
+    """0.2 s of the small channel without slope: (fluid z, pressure, row index, the rows' fitted
+    pressure gradient), after checking that it stayed stable and at rest (spurious velocities
+    below 1 mm/s, 0.2 % of sqrt(g H) = 0.63 m/s; measured 3.4e-4 m/s)."""
+    scene = jaxsph.channel(**{**SMALL, "slope": 0.0}, **kw)
     res = jaxsph.simulate(scene, duration=0.2)
     assert res.flags == 0
     fl = _fluid(scene)
-    # spurious velocities stay below 1 mm/s (0.2 % of sqrt(g H) = 0.63 m/s); measured 3.4e-4 m/s
     assert np.abs(np.asarray(res.state.vel)[fl]).max() < 1e-3
     z = np.asarray(res.state.pos)[fl, 1]
     p = 16.0**2 * (np.asarray(res.state.rho)[fl] - RHO0)
-    h, dz = SMALL["depth"], SMALL["depth"] / 10
+    dz = SMALL["depth"] / 10
     rows = np.round(z / dz).astype(int)
     mean_p = np.array([p[rows == k].mean() for k in range(1, 10)])
-    slope = np.polyfit(dz * np.arange(1, 10), mean_p, 1)[0]
+    return z, p, rows, np.polyfit(dz * np.arange(1, 10), mean_p, 1)[0]
+
+
+@pytest.mark.parametrize("integrator", ["predictor-corrector", "leapfrog"])
+def test_still_tank_stays_at_rest_with_hydrostatic_pressure(integrator):
+    z, p, rows, slope = _still_tank(integrator=integrator)
+    h, dz = SMALL["depth"], SMALL["depth"] / 10
     # the pressure gradient is hydrostatic to 3 % (measured 1.4 %)
     assert slope == pytest.approx(-RHO0 * 9.81, rel=0.03)
     # the level is that of rho g (H - z) to within one particle layer, rho g d_p: the free
@@ -84,17 +91,7 @@ def test_a_scaled_bed_normal_gravity_keeps_the_drive_and_scales_the_hydrostatic_
     np.testing.assert_allclose(np.asarray(sloped.params.gravity), g, rtol=1e-6)
     with pytest.raises(ValueError, match="must lie in"):
         jaxsph.channel(**SMALL, normal_gravity=0.0)
-    scene = jaxsph.channel(**{**SMALL, "slope": 0.0}, normal_gravity=0.25)
-    res = jaxsph.simulate(scene, duration=0.2)
-    assert res.flags == 0
-    fl = _fluid(scene)
-    assert np.abs(np.asarray(res.state.vel)[fl]).max() < 1e-3
-    z = np.asarray(res.state.pos)[fl, 1]
-    p = 16.0**2 * (np.asarray(res.state.rho)[fl] - RHO0)
-    dz = SMALL["depth"] / 10
-    rows = np.round(z / dz).astype(int)
-    mean_p = np.array([p[rows == k].mean() for k in range(1, 10)])
-    slope = np.polyfit(dz * np.arange(1, 10), mean_p, 1)[0]
+    *_, slope = _still_tank(normal_gravity=0.25)
     assert slope == pytest.approx(-0.25 * RHO0 * 9.81, rel=0.03)
 
 
