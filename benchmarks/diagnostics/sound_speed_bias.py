@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import os
 
 import numpy as np
@@ -35,35 +34,20 @@ RECORD = os.path.join(HERE, "..", "results", "calibration_2d_4mm_crest", "calibr
 
 
 def run_one(spec, c0, gn_factor, duration, window, cfl=1.0):
-    import jax.numpy as jnp
-
     from calibration import ensemble
     from calibration.ensemble import EnsembleSettings, RowObserver, row_profile
     from jaxsph import row_count
     from jaxsph.diagnostics import depth_mean_velocity
-    from jaxsph.physics.pressure import hydrostatic_density
     from jaxsph.simulate import simulate
 
+    # the bed-normal gravity x gn_factor through the scene's own option: the compression of a
+    # sound speed c = c_0 / sqrt(gn_factor) (`ensemble.normal_gravity_of`)
+    c = None if gn_factor == 1.0 else c0 / np.sqrt(gn_factor)
     s = EnsembleSettings(dp=0.004, sound_speed=c0, duration=duration, window=window, cfl=cfl,
-                         compression_sound_speed=None)
+                         compression_sound_speed=c)
     vel = ensemble._column_start(spec, s, 0.024)
     scene = ensemble._member_scene(spec, 0, s, s.length(spec.depth), spec.model_depth, vel,
                                    0.024, c0)
-    p = scene.params
-    theta = np.arctan(float(p.slope))
-    g_n = float(p.g) * np.cos(theta)
-    if gn_factor != 1.0:
-        p = p._replace(body_force=jnp.asarray([0.0, (1.0 - gn_factor) * g_n], p.g.dtype))
-        z = np.asarray(scene.state.pos[:, 1], float)
-        rho = np.asarray(scene.state.rho, float)
-        from jaxsph import ghosts
-
-        zs = float(ghosts.surface_elevation(float(p.depth), 0.004, scene.cfg.noslip))
-        n = scene.n_particles
-        rho[:n] = hydrostatic_density(z[:n], depth=zs, g_normal=gn_factor * g_n,
-                                      rho0=scene.cfg.rho0, c0=c0)
-        scene = dataclasses.replace(scene, params=p, state=scene.state._replace(
-            rho=jnp.asarray(rho, scene.state.rho.dtype)))
     obs = RowObserver(n_bins=row_count(spec.model_depth, 0.004) + 1, dp=0.004, offset=0.5,
                       window=window)
     series = {"t": [], "u": []}
