@@ -101,12 +101,15 @@ def unstable_flags(state: State, tags: Tags, cfg: Config):
     return flags.astype(jnp.int32)
 
 
-def make_step(cfg: Config, bed_slots: int = 0):
+def make_step(cfg: Config, bed_slots: int = 0, frozen_dt: bool = False):
     """Returns step(state, tags, nbrs, params, t_left, last) -> (state, dt, rates).
 
     bed_slots: the bed particles are in the first bed_slots slots (the chunk's cell order with
     the bed first), so that the extrapolated bed density is evaluated there only
     (`physics.rates.compute_rates`); 0: anywhere.
+    frozen_dt: the CFL step passes no derivative (`lax.stop_gradient`): a derivative is then
+    that of the run along its own sequence of steps, not of where each step lands in time
+    (`jaxsph.tangents`). Values are unchanged.
 
     cfg.integrator == "predictor-corrector" (the spec's scheme; `last` is unused): one Monaghan
     (1989) step, two evaluations of the rates,
@@ -133,7 +136,8 @@ def make_step(cfg: Config, bed_slots: int = 0):
             dt = cfl_time_step(state, tags, rates, params, cfg)
         else:
             dt = jnp.asarray(cfg.dt, state.rho.dtype)
-        return jnp.clip(dt, 0.0, t_left)
+        dt = jnp.clip(dt, 0.0, t_left)
+        return lax.stop_gradient(dt) if frozen_dt else dt
 
     def masks(tags):
         moving = (tags.kind == FLUID) & tags.active
@@ -177,7 +181,8 @@ class Observer(NamedTuple):
     update: Any
 
 
-def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: bool = False):
+def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: bool = False,
+               frozen_dt: bool = False):
     """Returns chunk(carry, params) -> carry: n_blocks * shepard_every steps, one jit-able body.
 
     Args:
@@ -194,6 +199,7 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
       remat: wrap each sub-block (one list rebuild and its steps) in `jax.checkpoint`, so that a
         reverse-mode gradient through the chunk stores one carry per sub-block instead of every
         intermediate of every step (memory O(sub-blocks), one extra forward pass).
+      frozen_dt: the time step passes no derivative (`make_step`).
 
     Not jitted here, so that callers can vmap it first; see `simulate.compiled_chunk`.
     """
@@ -203,7 +209,7 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
     leapfrog = cfg.integrator == "leapfrog"
     reorder = cfg.reorder and boundary is None
     bed_first = reorder and cfg.bed_slots > 0 and cfg.bed_extrapolated
-    step = make_step(cfg, bed_slots=cfg.bed_slots if bed_first else 0)
+    step = make_step(cfg, bed_slots=cfg.bed_slots if bed_first else 0, frozen_dt=frozen_dt)
 
     def one_step(nbrs, params):
         def body(cl, _):

@@ -20,7 +20,7 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
-from jaxsph import sharding, status
+from jaxsph import sharding, status, tangents
 from jaxsph.batch import over_members
 from jaxsph.integrate import Carry, Observer, init_carry, make_chunk
 from jaxsph.state import Config, Params, State, Tags
@@ -53,6 +53,7 @@ class Result(NamedTuple):
     cfg: Config  # the configuration finally used (capacities may have grown)
     wall: float  # wall-clock seconds, compilation included
     regrowths: int  # how many chunks were rerun with more capacity
+    tangent: Any = None  # jaxsph.tangents.Tangent of a run with tangent=..., else None
 
 
 @functools.lru_cache(maxsize=64)
@@ -132,6 +133,9 @@ def simulate(
     t_end=None,
     boundary=None,
     shard: bool | None = None,
+    tangent=None,
+    tangent_carry=None,
+    time_step: str = "frozen",
 ) -> Result:
     """Advances a scene (or a batch) by `duration` seconds of simulated time.
 
@@ -151,6 +155,11 @@ def simulate(
       t_end: absolute end time (overrides time_offset + duration; a resumed run passes the
         original end time so that its chunks see exactly the same time left as an uninterrupted
         run, and give the same result).
+      tangent: `jaxsph.tangents.Directions`: also carry the forward-mode derivative of the run
+        along these directions (`jaxsph.tangents`); the Result's `tangent` holds it, and the
+        callback's dict has it as "tangent".
+      tangent_carry: resume the tangent from this `Tangent` (with `carry`, from a checkpoint).
+      time_step: "frozen" (the CFL step passes no derivative) or "traced" (`jaxsph.tangents`).
     """
     if duration <= 0:
         raise ValueError(f"duration = {duration} s must be positive")
@@ -166,11 +175,20 @@ def simulate(
             scene.state, tags, params, duration
         )
     size = int(np.shape(params.rd)[0]) if batched else 1
+    tan, dparams = None, None
+    if tangent is not None:
+        tangents.check_time_step(time_step)
+        tan = tangent_carry if tangent_carry is not None else tangents.start(carry, tangent,
+                                                                              batched)
+        dparams = tangent.params
     mesh = sharding.batch_mesh(shard) if batched else None
     target = sharding.padded_size(size, mesh)
     if mesh is not None:
         carry = sharding.shard(sharding.pad_batch(carry, size, target), mesh)
         params = sharding.shard(sharding.pad_batch(params, size, target), mesh)
+        if tan is not None:
+            tan = sharding.shard(sharding.pad_batch(tan, size, target), mesh)
+            dparams = sharding.shard(sharding.pad_batch(dparams, size, target), mesh)
         time_offset = np.broadcast_to(np.asarray(time_offset, float), (size,))
         time_offset = np.concatenate([time_offset, np.repeat(time_offset[:1], target - size)])
         if t_end is not None:
@@ -200,9 +218,14 @@ def simulate(
         carry = carry._replace(t_left=jax.numpy.asarray(t_left, carry.t_left.dtype))
         # a batch sharded over several devices is vectorised, so that its member axis can be
         # partitioned (a lax.map over members would run them one after the other)
-        fn = compiled_chunk(cfg, blocks_per_chunk, observer, batched, boundary,
-                            "vmap" if mesh is not None else None)
-        new = fn(carry, params)
+        mode = "vmap" if mesh is not None else None
+        if tan is None:
+            new = compiled_chunk(cfg, blocks_per_chunk, observer, batched, boundary, mode)(
+                carry, params)
+        else:
+            new, new_tan = tangents.compiled_tangent_chunk(
+                cfg, blocks_per_chunk, observer, batched, boundary, mode, time_step)(
+                carry, tan, params, dparams)
         flags = np.asarray(new.flags)
         cap = int(np.bitwise_or.reduce(flags.ravel() & status.CAPACITY)) if flags.size else 0
         if cap and before_try is not None and cap == status.SKIN_EXCEEDED:
@@ -219,6 +242,8 @@ def simulate(
             grown = grow(cfg, new, cap)
             if grown.capacity != cfg.capacity:  # more slots: pad the chunk's start to match
                 carry = pad_slots(carry, cfg.capacity, grown.capacity, batched)
+                if tan is not None:
+                    tan = tangents.pad_tangent(tan, cfg.capacity, grown.capacity, batched)
             cfg = grown
             continue  # rerun the same chunk from its start with the larger configuration
         elapsed = np.asarray(new.elapsed, np.float64)
@@ -231,6 +256,8 @@ def simulate(
         t_now = t_now + elapsed
         flags_all |= flags
         carry = new
+        if tan is not None:
+            tan = new_tan
         clean += 1
         if cfg.rebuild_every < base_rebuild and clean >= wait:
             larger = [d for d in range(cfg.rebuild_every + 1, base_rebuild + 1)
@@ -242,15 +269,19 @@ def simulate(
             callback({"time": cut(t_now.copy()), "steps": cut(steps.copy()),
                       "flags": cut(flags_all.copy()), "wall": time.perf_counter() - start,
                       "carry": sharding.unpad_batch(carry, size) if batched else carry,
-                      "cfg": cfg})
+                      "cfg": cfg,
+                      "tangent": (sharding.unpad_batch(tan, size) if batched and tan is not None
+                                  else tan)})
     jax.block_until_ready(carry.state)
     if batched and target != size:
         carry = sharding.unpad_batch(carry, size)
+        if tan is not None:
+            tan = sharding.unpad_batch(tan, size)
         t_now, steps, flags_all = t_now[:size], steps[:size], flags_all[:size]
         fail_time, fail_step = fail_time[:size], fail_step[:size]
     return Result(state=carry.state, tags=carry.tags, time=t_now, steps=steps, flags=flags_all,
                   fail_time=fail_time, fail_step=fail_step, accum=carry.accum, cfg=cfg,
-                  wall=time.perf_counter() - start, regrowths=regrowths)
+                  wall=time.perf_counter() - start, regrowths=regrowths, tangent=tan)
 
 
 def check_stable(result: Result) -> Result:

@@ -1,0 +1,210 @@
+"""Forward-mode sensitivities of a run: the tangent of the whole state, carried beside it.
+
+    dirs = directions(lambda rd: channel(..., rd=rd), {"rd": 0.011})   # d(scene)/d(R_d)
+    res = simulate(scene, duration=30.0, observer=obs, tangent=dirs)
+    res.tangent.accum            # d(accumulator)/d(R_d): of the window-averaged profile
+    res.tangent.state.vel        # d(velocities)/d(R_d) at the end of the run
+
+A parameter theta (R_d; or C_d, S0, H) enters a run twice: through `Params`, which every step
+reads, and through the scene that the run starts from (the model's depth D = H + R_d in the
+crest datum moves every particle row, their masses and hydrostatic densities; a column start
+depends on R_d). `directions` gives both: d(Params)/d(theta) and d(State)/d(theta) of the
+scene builder, by central differences of two scenes built in float64 at theta (1 +- step) with
+the same particle rows (the builder is host numpy; its outputs are linear or smooth in theta at
+fixed rows). `simulate(..., tangent=dirs)` then runs `jax.jvp` of each compiled chunk, so that
+the state's tangent is carried through every step beside the state: the cost is a fixed
+multiple of the plain run, and no memory grows with the number of steps (unlike reverse mode,
+`calibration.sph`, whose horizon is a few 10^4 steps).
+
+Several directions (R_d and C_d, say) are one batched jvp: the primal run is done once and the
+tangents ride on a leading axis of length k.
+
+**The time step (Choice).** By default the CFL step passes no derivative (`time_step="frozen"`,
+`integrate.make_step`'s frozen_dt): the tangent is that of the run along its own sequence of
+steps. A traced step also differentiates where each step lands in time, which in a steady flow
+is noise: its tangent is the state's time derivative times d(t_n)/d(theta), and t_n is a sum
+over every step taken. "traced" keeps it, for comparison (benchmarks/tangent_convergence.py).
+
+What a tangent cannot see: the neighbour lists, the cell order, the surface ghosts' selection and
+the profile bins are integer choices, held fixed within each step (their kernels go to zero
+smoothly at the cutoff, so nothing jumps there); a particle that changes bin carries its own
+velocity's tangent into the new bin, not the jump of the bin mean.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph.batch import over_members
+from jaxsph.integrate import Carry, make_chunk
+from jaxsph.state import Params, State
+
+TIME_STEPS = ("frozen", "traced")
+DIRECTION_STEP = 1e-3  # relative step of the scene builder's central differences
+
+
+class Tangent(NamedTuple):
+    """d(what a run carries)/d(theta), one row per direction (leading axis k; a batch has its
+    member axis first): the particle state and the observer's accumulator (None without one)."""
+
+    state: State
+    accum: Any
+
+
+class Directions(NamedTuple):
+    """Where a tangent run starts: d(State)/d(theta) of its scene and d(Params)/d(theta), each
+    with a leading axis of k directions; `names` says which theta each is (static)."""
+
+    state: State
+    params: Params
+    names: tuple[str, ...]
+
+    @property
+    def size(self) -> int:
+        return len(self.names)
+
+
+def directions(build: Callable[..., Any], values: dict, *, step: float = DIRECTION_STEP,
+               dtype=None) -> Directions:
+    """d(scene)/d(theta) for each named parameter, by central differences of the builder.
+
+    Args:
+      build: keyword arguments -> Scene (e.g. `lambda **kw: channel(**{**base, **kw})`); called
+        with each name at value (1 +- step), inside `jax.enable_x64`, with dtype=float64.
+      values: {name: value} of the parameters to differentiate (names of `build`'s keywords,
+        which need not be Params fields: "rd" also moves a crest datum's rows).
+      step: relative step of the differences.
+      dtype: the run's float dtype (default: JAX's default float).
+
+    Raises ValueError if a step changes the scene's particle rows, tags or capacity (a depth
+    on a half-integer of d_p: no derivative at fixed rows exists there; move theta or d_p).
+    """
+    if not values:
+        raise ValueError("directions() needs at least one parameter, e.g. {'rd': 0.01}")
+    dtype = dtype or jnp.zeros(()).dtype
+    rows_s, rows_p = [], []
+    with jax.enable_x64(True):
+        for name, v in values.items():
+            h = step * max(abs(float(v)), 1e-12)
+            up = build(**{name: float(v) + h}, dtype=jnp.float64)
+            dn = build(**{name: float(v) - h}, dtype=jnp.float64)
+            if (up.n_particles != dn.n_particles or up.state.pos.shape != dn.state.pos.shape
+                    or not np.array_equal(np.asarray(up.tags.kind), np.asarray(dn.tags.kind))):
+                raise ValueError(
+                    f"{name} = {v} +- {h:.3g} changes the scene's particles (rows or capacity):"
+                    " a depth on a half-integer of d_p has no derivative at fixed rows; move"
+                    f" {name} or d_p a little")
+            active = np.asarray(up.tags.active)[..., None]
+
+            def diff(a, b, act=active, h=h):
+                d = (np.asarray(a, np.float64) - np.asarray(b, np.float64)) / (2.0 * h)
+                if d.ndim and d.shape[: act.ndim - 1] == act.shape[:-1]:  # per-particle
+                    d = np.where(act.reshape(act.shape[:-1] + (1,) * (d.ndim - act.ndim + 1)),
+                                 d, 0.0)
+                return d
+
+            rows_s.append(jax.tree.map(diff, up.state, dn.state))
+            rows_p.append(jax.tree.map(diff, up.params, dn.params))
+    stack = lambda *a: jnp.asarray(np.stack(a), dtype)  # noqa: E731
+    return Directions(state=jax.tree.map(stack, *rows_s), params=jax.tree.map(stack, *rows_p),
+                      names=tuple(values))
+
+
+def stack_directions(dirs) -> Directions:
+    """The Directions of a batch's members (as `batch.stack` stacks their scenes), each padded
+    to the batch's capacity with zeros."""
+    dirs = list(dirs)
+    names = {d.names for d in dirs}
+    if len(names) != 1:
+        raise ValueError("every member of a batch needs the same directions (names)")
+    n = max(d.state.rho.shape[-1] for d in dirs)
+
+    def pad(a):
+        a = jnp.asarray(a)
+        if a.ndim >= 2 and a.shape[1] != n and a.ndim >= 2:
+            widths = [(0, 0)] * a.ndim
+            widths[1] = (0, n - a.shape[1])
+            a = jnp.pad(a, widths)
+        return a
+
+    states = [jax.tree.map(pad, d.state) for d in dirs]
+    return Directions(state=jax.tree.map(lambda *a: jnp.stack(a), *states),
+                      params=jax.tree.map(lambda *a: jnp.stack(a), *[d.params for d in dirs]),
+                      names=names.pop())
+
+
+def zero_accum(accum, k: int):
+    """A zero tangent of an observer's accumulator for k directions."""
+    if accum is None:
+        return None
+    return jax.tree.map(lambda a: jnp.zeros((k,) + jnp.shape(a), jnp.asarray(a).dtype), accum)
+
+
+def start(carry: Carry, dirs: Directions, batched: bool) -> Tangent:
+    """The tangent at a run's start: the scene's, and a zero accumulator."""
+    if batched:
+        acc = None if carry.accum is None else jax.tree.map(
+            lambda a: jnp.zeros((a.shape[0], dirs.size) + a.shape[1:], a.dtype), carry.accum)
+    else:
+        acc = zero_accum(carry.accum, dirs.size)
+    return Tangent(state=dirs.state, accum=acc)
+
+
+def check_time_step(time_step: str) -> None:
+    if time_step not in TIME_STEPS:
+        raise ValueError(f"unknown time_step {time_step!r} for a tangent run; expected one of"
+                         f" {', '.join(TIME_STEPS)}")
+
+
+def make_tangent_chunk(cfg, n_blocks: int, observer=None, boundary=None,
+                       time_step: str = "frozen"):
+    """Returns chunk(carry, tangent, params, dparams) -> (carry, tangent): `make_chunk`'s chunk
+    and its forward-mode derivative along k directions (tangent and dparams with a leading axis
+    of k). The primal is computed once for all directions."""
+    check_time_step(time_step)
+    chunk = make_chunk(cfg, n_blocks, observer, boundary, frozen_dt=time_step == "frozen")
+
+    def run(carry: Carry, tan: Tangent, params: Params, dparams: Params):
+        def f(state, accum, p):
+            out = chunk(carry._replace(state=state, accum=accum), p)
+            return (out.state, out.accum), out
+
+        def one(ts, ta, dp):
+            _, (dst, dacc), out = jax.jvp(f, (carry.state, carry.accum, params), (ts, ta, dp),
+                                          has_aux=True)
+            return out, Tangent(dst, dacc)
+
+        return jax.vmap(one, in_axes=(0, 0, 0), out_axes=(None, 0))(tan.state, tan.accum,
+                                                                   dparams)
+
+    return run
+
+
+@functools.lru_cache(maxsize=32)
+def compiled_tangent_chunk(cfg, n_blocks: int, observer, batched: bool, boundary=None,
+                           mode: str | None = None, time_step: str = "frozen"):
+    """The jitted tangent chunk (mapped over a batch's members as `batch.over_members` says)."""
+    fn = make_tangent_chunk(cfg, n_blocks, observer, boundary, time_step)
+    if batched:
+        fn = over_members(fn, mode=mode)
+    return jax.jit(fn)
+
+
+def pad_tangent(tan: Tangent, old: int, new: int, batched: bool) -> Tangent:
+    """The tangent with `new - old` zero slots appended (after a capacity regrowth)."""
+    axis = 2 if batched else 1
+
+    def pad(a):
+        if not hasattr(a, "ndim") or a.ndim <= axis or a.shape[axis] != old:
+            return a
+        widths = [(0, 0)] * a.ndim
+        widths[axis] = (0, new - old)
+        return jnp.pad(a, widths)
+
+    return Tangent(state=jax.tree.map(pad, tan.state), accum=jax.tree.map(pad, tan.accum))
