@@ -255,17 +255,6 @@ def _calibrate(args) -> int:
                  f" {losses.describe_loss(args.loss, profiles[0].reconstructed)}")
     method = getattr(args, "method", None) or ("multifidelity" if level == "sph" else "sweep")
     args.method = method
-    if level == "sph" and method == "gradient":
-        from calibration.sph import RELIABLE_ROLLOUT_STEPS
-
-        raise BadInput(
-            "--model sph --method gradient would descend along the gradient through the 2D runs,"
-            f" but gradients through the particle solver are verified only up to"
-            f" {RELIABLE_ROLLOUT_STEPS} steps of a short rollout (about 2 s of flow at d_p = 4 mm"
-            " and c_0 = 16 m/s; benchmarks/gradient_horizon.py), not through the 8 s relaxation"
-            " of each run and its asymptote, which is what the calibration fits. Use --method"
-            " multifidelity (the default with --model sph: the column's exact"
-            " gradient corrected by a few 2D runs) or --method sweep")
     if level == "sph":
         return _calibrate_2d(args, profiles, notes)
     if method == "multifidelity":
@@ -479,10 +468,10 @@ def _calibrate_2d(args, profiles, notes) -> int:
         if args.method == "sweep":
             results = multifidelity.sweep2d(profiles, settings, loss=args.loss, workdir=workdir,
                                             log=log, rd0=rd0)
-        else:
+        else:  # multifidelity or gradient: one loop, two ways to take the next R
             results = multifidelity.search(profiles, settings, loss=args.loss,
                                            max_stages=args.max_stages, workdir=workdir,
-                                           log=log, rd0=rd0)
+                                           log=log, rd0=rd0, method=args.method)
     except KeyboardInterrupt:
         print(f"\ninterrupted; continue with the same options and --resume {out}",
               file=sys.stderr)

@@ -400,6 +400,13 @@ class EnsembleResult:
         window averages to its fitted asymptote (`asymptote`; applied to `bulk` and to the
         profiles; 0 when EnsembleSettings.asymptote is off) and its uncertainty (nan: not
         estimated).
+      dbulk: with `run_ensemble(..., tangent=True)`, [channels, members] the forward-mode
+        derivative dU/dR_d of each member's window-averaged bulk velocity (`member_bulk`) [1/s],
+        through the whole run (`jaxsph.tangents`); the asymptote's correction factor is applied
+        to it as to `bulk`. None without tangents.
+      dseries: per channel, [chunks, members] d(mean velocity)/dR_d in time (the tangent's
+        history, on `series`' times).
+      daccum: per channel, the members' accumulator tangents (dict of [members, rows]).
     """
 
     specs: list
@@ -418,6 +425,9 @@ class EnsembleResult:
     steps: np.ndarray | None = None
     asymptote: np.ndarray | None = None
     asymptote_err: np.ndarray | None = None
+    dbulk: np.ndarray | None = None
+    dseries: list | None = None
+    daccum: list | None = None
 
     def _factor(self, i: int) -> np.ndarray:
         """[members] the asymptote's factor on channel i's members' velocities."""
@@ -451,6 +461,30 @@ class EnsembleResult:
         return np.stack([f[m] * np.asarray(rows_at(z, {k: jnp.asarray(v[m], jnp.float64)
                                                        for k, v in acc.items()})[0])
                          for m in range(self.bulk.shape[1])])
+
+    def member_du_at(self, i: int, z) -> np.ndarray:
+        """[members, M] d(member_u_at)/dR_d at elevations z above the datum [1/s]: the rows'
+        tangent (a run with tangents), and in the crest datum the points' own move, since z
+        above the datum sits at z + R_d above the zero-velocity plane."""
+        if self.daccum is None:
+            raise ValueError("this stage ran without tangents; run_ensemble(..., tangent=True)")
+        spec = self.specs[i]
+        f = self._factor(i)
+        keys = ("w", "wu", "wz")
+        out = []
+        with jax.enable_x64(True):
+            zq = jnp.asarray(np.asarray(z, float))
+            for m in range(self.bulk.shape[1]):
+                acc = {k: jnp.asarray(self.accum[i][k][m], jnp.float64) for k in keys}
+                dacc = {k: jnp.asarray(self.daccum[i][k][m], jnp.float64) for k in keys}
+
+                def u_of(a, r):
+                    return rows_at(spec.reference.model_z(zq, r), a)[0]
+
+                _, du = jax.jvp(u_of, (acc, jnp.asarray(spec.rd, jnp.float64)),
+                                (dacc, jnp.asarray(1.0, jnp.float64)))
+                out.append(f[m] * np.asarray(du))
+        return np.stack(out)
 
     def u_at(self, i: int, z) -> np.ndarray:
         """The mean over the channel's good members of the velocity at z above the datum [m/s]
@@ -490,13 +524,13 @@ class EnsembleResult:
 
 
 def _member_scene(spec: ChannelSpec, k: int, settings: EnsembleSettings, lmax, hmax, velocity,
-                  sphere_diameter, sound_speed):
+                  sphere_diameter, sound_speed, dtype=None):
     s = settings
     return channel(depth=spec.depth, slope=spec.slope, rd=spec.rd, dp=s.dp,
                    length=s.length(spec.depth), sphere_diameter=sphere_diameter,
                    velocity=velocity, length_max=lmax, depth_max=hmax, jitter=s.noise,
                    datum=spec.reference,
-                   seed=s.seed + 7919 * k + 1, scheme=s.scheme, dtype=s.jnp_dtype,
+                   seed=s.seed + 7919 * k + 1, scheme=s.scheme, dtype=dtype or s.jnp_dtype,
                    turbulence=s.turbulence, integrator=s.integrator, cfl=s.cfl,
                    sound_speed=sound_speed, normal_gravity=normal_gravity_of(sound_speed, s),
                    **s.near_bed())
@@ -518,7 +552,8 @@ def _inputs(specs, settings, sphere_diameter, group) -> dict:
 
 def run_ensemble(specs, settings: EnsembleSettings = DEFAULT_SETTINGS, *,
                  sphere_diameter: float = 0.024, workdir: str | None = None,
-                 log=print, label: str = "stage") -> EnsembleResult:
+                 log=print, label: str = "stage", tangent: bool = False,
+                 tangent_options: dict | None = None) -> EnsembleResult:
     """Runs every channel of `specs` (ChannelSpec, each with its R_d) as `settings.members`
     realisations, bucketed by size, and returns their averages (module docstring).
 
@@ -529,6 +564,13 @@ def run_ensemble(specs, settings: EnsembleSettings = DEFAULT_SETTINGS, *,
       workdir: folder for the buckets' checkpoints (None: none kept).
       log: called with one progress line per host check interval (None: silent).
       label: names the stage in the progress lines.
+      tangent: also carry each member's forward-mode derivative with respect to R_d through the
+        whole run (`jaxsph.tangents`; the scene's own derivative included: the crest datum's
+        depth, the column start); the result's `dbulk`, `dseries` and `daccum` hold it.
+      tangent_options: `simulate`'s time_step and positions for the tangent, and "start":
+        "scene" (default: the tangent starts as the scene's derivative, the column start's
+        dU/dR_d included) or "geometry" (its velocities' tangent starts at zero: a test of
+        whether the tangent relaxes to its own steady value).
     """
     settings.check()
     s = settings
@@ -549,6 +591,9 @@ def run_ensemble(specs, settings: EnsembleSettings = DEFAULT_SETTINGS, *,
     steps = np.zeros((nspec, members), np.int64)
     corr = np.zeros((nspec, members))
     corr_err = np.full((nspec, members), np.nan)
+    dbulk = np.full((nspec, members), np.nan) if tangent else None
+    dseries = [None] * nspec if tangent else None
+    daccum = [None] * nspec if tangent else None
     cpu0, wall0 = time.process_time(), time.perf_counter()
     if workdir is not None:
         os.makedirs(workdir, exist_ok=True)
@@ -558,7 +603,7 @@ def run_ensemble(specs, settings: EnsembleSettings = DEFAULT_SETTINGS, *,
         f" {100 * waste:.1f} %), {s.duration:g} s each at d_p = {s.dp:g} m")
     for b, group in enumerate(groups):
         out = _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, label,
-                          len(groups))
+                          len(groups), tangent, tangent_options or {})
         for j, i in enumerate(group):
             sl = slice(j * members, (j + 1) * members)
             acc = {k: np.asarray(v)[sl] for k, v in out["accum"].items()}
@@ -577,11 +622,20 @@ def run_ensemble(specs, settings: EnsembleSettings = DEFAULT_SETTINGS, *,
                     corr[i, m], corr_err[i, m], _ = asymptote(t, u[:, m], s.window)
             bulk[i] = bulk[i] * (1.0 + corr[i])
             bulk[i] = np.where((flags[i] & status.UNSTABLE) != 0, np.nan, bulk[i])
+            if tangent:
+                dacc = {k: np.asarray(v)[sl, 0] for k, v in out["daccum"].items()}
+                daccum[i] = dacc
+                dseries[i] = out["du"][:, sl]
+                dbulk[i] = [member_bulk_tangent(specs[i], {k: v[m] for k, v in acc.items()},
+                                                {k: v[m] for k, v in dacc.items()})
+                            for m in range(members)]
+                dbulk[i] = np.where(np.isfinite(bulk[i]), dbulk[i] * (1.0 + corr[i]), np.nan)
     return EnsembleResult(specs=list(specs), settings=s, bulk=bulk, drift=drift, flags=flags,
                           fail_time=fail_time, accum=accum, series=series,
                           wall=time.perf_counter() - wall0, cpu=time.process_time() - cpu0,
                           padding=waste, particles=sizes, sound_speed=c0, steps=steps,
-                          asymptote=corr, asymptote_err=corr_err)
+                          asymptote=corr, asymptote_err=corr_err, dbulk=dbulk, dseries=dseries,
+                          daccum=daccum)
 
 
 def _drift(t, u, window) -> np.ndarray:
@@ -609,6 +663,30 @@ def bucket_sound_speed(group, specs, s: EnsembleSettings, sphere_diameter: float
         z = np.linspace(0.0, specs[i].model_depth, 201)
         u_max = max(u_max, float(np.max(np.abs(_column_start(specs[i], s, sphere_diameter)(z)))))
     return sound_speed_of(u_max)
+
+
+def bucket_directions(group, specs, s: EnsembleSettings, sound_speed: float,
+                      sphere_diameter: float = 0.024):
+    """d(scene)/dR_d of every member of the channels specs[group] (`jaxsph.tangents`), stacked
+    like `bucket_batch`'s scenes: the builder's central differences at R_d (1 +- step), each
+    with its own column start (solved before, in the run's dtype)."""
+    from jaxsph import tangents
+
+    lmax = max(s.length(specs[i].depth) for i in group)
+    hmax = max(specs[i].model_depth for i in group)
+    dirs = []
+    for i in group:
+        sp = specs[i]
+        h = tangents.DIRECTION_STEP * max(abs(float(sp.rd)), 1e-12)
+        starts = {r: _column_start(dataclasses.replace(sp, rd=r), s, sphere_diameter)
+                  for r in (float(sp.rd) + h, float(sp.rd) - h)}
+        for k in range(s.members):
+            def build(rd, dtype, k=k, sp=sp, starts=starts):
+                return _member_scene(dataclasses.replace(sp, rd=rd), k, s, lmax, hmax,
+                                     starts[rd], sphere_diameter, sound_speed, dtype=dtype)
+
+            dirs.append(tangents.directions(build, {"rd": float(sp.rd)}, dtype=s.jnp_dtype))
+    return tangents.stack_directions(dirs)
 
 
 def bucket_batch(group, specs, s: EnsembleSettings, sphere_diameter: float = 0.024):
@@ -639,6 +717,29 @@ def _column_start(spec, s, sphere_diameter):
                                 tuple(sorted(s.near_bed().items())))
 
 
+def _bulk_traced(spec: ChannelSpec, acc, rd, full):
+    """`member_bulk` in jax.numpy, on the rows `full` (host bool), for its tangent."""
+    w, wu, wz = acc["w"], acc["wu"], acc["wz"]
+    mean_u = jnp.sum(wu) / jnp.sum(w)
+    return bulk_velocity(mean_u, z=wz[full] / w[full], u=wu[full] / w[full], depth=spec.depth,
+                         rd=rd, datum=spec.reference)
+
+
+def member_bulk_tangent(spec: ChannelSpec, acc, dacc) -> float:
+    """d(member_bulk)/dR_d of one member from its accumulator and the accumulator's tangent:
+    the rows' mean, and, in the crest datum, the layer below the crests, whose top moves with
+    R_d."""
+    full = np.asarray(acc["w"]) > 0
+    keys = ("w", "wu", "wz")
+    with jax.enable_x64(True):
+        prim = {k: jnp.asarray(acc[k], jnp.float64) for k in keys}
+        tan = {k: jnp.asarray(dacc[k], jnp.float64) for k in keys}
+        _, d = jax.jvp(lambda a, r: _bulk_traced(spec, a, r, full),
+                       (prim, jnp.asarray(spec.rd, jnp.float64)),
+                       (tan, jnp.asarray(1.0, jnp.float64)))
+    return float(d)
+
+
 def member_bulk(spec: ChannelSpec, acc) -> float:
     """One member's bulk velocity over the stated depth above the datum (`jaxsph.datum`) from
     its row accumulator: the rows' mean u, less the flow below the datum."""
@@ -648,19 +749,32 @@ def member_bulk(spec: ChannelSpec, acc) -> float:
                                datum=spec.reference))
 
 
-def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, label, n_buckets):
+def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, label, n_buckets,
+                tangent=False, tangent_options=None):
     """One bucket's batch from its start or its checkpoint, to the end of the run."""
     inputs = _inputs(specs, s, sphere_diameter, group)
+    if tangent:  # (only when on: checkpoints of plain runs keep their inputs)
+        inputs["tangent"] = {"names": ["rd"], **(tangent_options or {})}
     path = None if workdir is None else os.path.join(workdir, f"bucket_{b}.h5")
     batch = bucket_batch(group, specs, s, sphere_diameter)
     size = batch.size
     c0 = batch.cfg.sound_speed
+    options = dict(tangent_options or {})
+    start = options.pop("start", "scene")
+    if start not in ("scene", "geometry"):
+        raise ValueError(f"unknown tangent start {start!r}; expected scene or geometry")
+    dirs = bucket_directions(group, specs, s, c0, sphere_diameter) if tangent else None
+    if dirs is not None and start == "geometry":
+        dirs = dirs._replace(state=dirs.state._replace(vel=jnp.zeros_like(dirs.state.vel)))
+    tan0 = None
     say(f"{label}: bucket {b + 1}/{n_buckets}: c_0 = {c0:.3g} m/s"
         + (f" (max({SOUND_SPEED_FLOOR:g} m/s, {MACH_FACTOR:g} u_max) of its channels)"
            if s.sound_speed is None else "")
         + f", bed-normal gravity x {normal_gravity_of(c0, s):.3g}")
     carry, t0, steps0 = None, 0.0, 0
     log = {"t": [], "u": []}
+    if tangent:
+        log["du"] = []
     if path is not None and os.path.exists(path):
         ck = io.read_checkpoint(path)
         if ck["inputs"] != inputs:
@@ -669,6 +783,9 @@ def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, lab
         t_done = np.asarray(ck["time"], float)
         log = {"t": list(np.asarray(ck["series"].get("t", []))),
                "u": list(np.asarray(ck["series"].get("u", np.zeros((0, size)))))}
+        if tangent:
+            log["du"] = list(np.asarray(ck["series"].get("du", np.zeros((0, size)))))
+            tan0 = io.tangent_from_dict(ck["tangent"], s.jnp_dtype)
         carry = io.carry_from_dict(ck["carry"], s.jnp_dtype)
         kept = {k: v for k, v in ck["config"].items()
                 if k in ("cell_capacity", "max_neighbors", "rebuild_every", "skin", "capacity",
@@ -677,7 +794,7 @@ def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, lab
         if np.all(t_done >= s.duration - 1e-9):
             say(f"{label}: bucket {b + 1}/{n_buckets} already finished in {path}")
             return _bucket_out(carry, ck["flags"], np.full(size, np.nan), log, ck["steps"],
-                               batch.cfg.sound_speed)
+                               batch.cfg.sound_speed, tan0)
         t0, steps0 = t_done, np.asarray(ck["steps"])
         say(f"{label}: bucket {b + 1}/{n_buckets} resumed at t = {float(np.min(t0)):.2f} s")
     last_ck, wall0 = [time.perf_counter()], time.perf_counter()
@@ -689,6 +806,8 @@ def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, lab
         t = np.asarray(info["time"], float)
         log["t"].append(float(t.min()))
         log["u"].append(u)
+        if tangent:
+            log["du"].append(_mean_velocity_tangent(info["tangent"], c.tags))
         now = time.perf_counter()
         if now - last_say[0] > 60.0 or t.min() >= s.duration - 1e-9:
             last_say[0] = now
@@ -698,33 +817,47 @@ def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, lab
                 f" {u.max():.4f} m/s" + (f", {bad} unstable" if bad else ""))
         if path is not None and now - last_ck[0] > s.checkpoint_every:
             _save(path, c, info["time"], info["steps"] + steps0, info["flags"], info["cfg"],
-                  inputs, log)
+                  inputs, log, info["tangent"])
             last_ck[0] = now
 
     dt_est = s.cfl * 1.2 * s.dp / (batch.cfg.sound_speed + 1.0)
     chunk = min(s.chunk, s.window / 5)  # at least five points of U(t) in each window
     blocks = max(1, int(round(chunk / dt_est / batch.cfg.shepard_every)))
     res = simulate(batch, duration=s.duration, observer=observer, callback=on_chunk,
-                   carry=carry, time_offset=t0, t_end=s.duration, blocks_per_chunk=blocks)
+                   carry=carry, time_offset=t0, t_end=s.duration, blocks_per_chunk=blocks,
+                   tangent=dirs, tangent_carry=tan0, **options)
     from jaxsph.runner import _final_carry
 
     final = _final_carry(res)
     if path is not None:
-        _save(path, final, res.time, res.steps + steps0, res.flags, res.cfg, inputs, log)
+        _save(path, final, res.time, res.steps + steps0, res.flags, res.cfg, inputs, log,
+              res.tangent)
     return _bucket_out(final, res.flags, res.fail_time, log, res.steps + steps0,
-                       batch.cfg.sound_speed)
+                       batch.cfg.sound_speed, res.tangent)
 
 
-def _save(path, carry, t, steps, flags, cfg, inputs, log):
-    """A bucket's checkpoint: its carry, times, steps, status, configuration and U(t)."""
+def _mean_velocity_tangent(tan, tags) -> np.ndarray:
+    """[members] d(mean fluid velocity)/dR_d of a batch's tangent (its first direction)."""
+    fluid = np.asarray((tags.kind == FLUID) & tags.active)
+    dvel = np.asarray(tan.state.vel)[:, 0, :, 0]
+    return np.sum(np.where(fluid, dvel, 0.0), -1) / np.sum(fluid, -1)
+
+
+def _save(path, carry, t, steps, flags, cfg, inputs, log, tangent=None):
+    """A bucket's checkpoint: its carry, times, steps, status, configuration and U(t) (and the
+    tangent, with its history, in a tangent run)."""
     io.write_checkpoint(path, carry=carry, time=t, steps=steps, flags=flags, cfg=cfg,
-                        inputs=inputs,
-                        series={"t": np.asarray(log["t"]), "u": np.asarray(log["u"])})
+                        inputs=inputs, tangent=tangent,
+                        series={k: np.asarray(v) for k, v in log.items()})
 
 
-def _bucket_out(carry, flags, fail_time, log, steps, sound_speed):
+def _bucket_out(carry, flags, fail_time, log, steps, sound_speed, tangent=None):
     acc = carry.accum
-    return {"steps": np.asarray(steps, np.int64), "sound_speed": float(sound_speed),
-            "accum": {k: np.asarray(v) for k, v in acc.items()},
-            "flags": np.asarray(flags, np.int64), "fail_time": np.asarray(fail_time, float),
-            "t": np.asarray(log["t"], float), "u": np.asarray(log["u"], float)}
+    out = {"steps": np.asarray(steps, np.int64), "sound_speed": float(sound_speed),
+           "accum": {k: np.asarray(v) for k, v in acc.items()},
+           "flags": np.asarray(flags, np.int64), "fail_time": np.asarray(fail_time, float),
+           "t": np.asarray(log["t"], float), "u": np.asarray(log["u"], float)}
+    if tangent is not None:
+        out["daccum"] = {k: np.asarray(v) for k, v in tangent.accum.items()}
+        out["du"] = np.asarray(log["du"], float)
+    return out

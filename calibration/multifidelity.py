@@ -55,6 +55,16 @@ from jaxsph.columns import ColumnConfig
 from jaxsph.runner import ChannelSpec, column_depth_bucket
 
 GRID = 97  # R values of the dense column grid of step 3
+METHODS = ("multifidelity", "gradient")
+# The gradient method's tangents (`jaxsph.tangents`): the particles' displacements pass no
+# derivative. Measured (benchmarks/tangent_convergence.py, docs/results.md "Exact derivatives"):
+# the exact tangent grows exponentially through the particles' paths (S003H80 from -20 to
+# 1e22 1/s in 20 s, S002H60 to 1e11 in 30 s: the arrangement is chaotic), while with the paths
+# held it stays within 1 % of the central difference of two runs at R_d (1 +- 1 %).
+GRADIENT_TANGENT = {"positions": "frozen", "time_step": "frozen"}
+# the stated noise of a reference whose own error is unknown (a reconstruction's measured U, or
+# its assumed profile's points), as a fraction of its U, for the data's interval on R_d
+DATA_NOISE = 0.01
 
 
 def low_fidelity(settings: EnsembleSettings, profiles) -> ColumnModel:
@@ -122,6 +132,78 @@ def corrected_minima(column, profile, corrections, loss: str, r_center: float) -
     return out
 
 
+def newton_minima(stage, j, profile, loss: str, r: float) -> tuple[float, list, dict]:
+    """The gradient method's step (module docstring): from one 2D stage with tangents, the next
+    R of test j by Newton on the bulk loss's root U(R) = U_data, or Gauss-Newton on the
+    profile's least squares (loss "mae": the squared misfit of the same points, whose minimum
+    is near the MAE's where the misfit is small), from the members' mean and from each good
+    member (at its asymptote and +- its error, as the search's interval). Returns (R_next,
+    [R_next of each member variant], the Jacobian's record: dU/dR_d, du/dR_d at the points and
+    the data's interval).
+
+    The step is taken in ln R_d: R_next = R exp(-r / (R dU/dR_d)) (Newton on U(ln R)). Why: a
+    rough-bed flow's velocities go as ln(z / k_s), so U is nearly linear in ln R_d and a step in
+    ln R is nearly exact where a step in R overshoots (on the 5 %-biased stand-in of
+    tests/test_calibration_2d.py: three stages in R, two in ln R)."""
+    z = np.asarray(profile.z, float)
+    t1 = make_targets([profile])
+    members = stage.member_u_at(j, z)
+    dmembers = stage.member_du_at(j, z)
+    bulk = np.asarray(t1.comparable_bulk(jnp.asarray(stage.bulk[j]), jnp.asarray(members)))
+    dbulk = np.asarray(t1.comparable_bulk(jnp.asarray(stage.dbulk[j]), jnp.asarray(dmembers)))
+    u_ref, b_ref = np.asarray(profile.u, float), float(np.asarray(t1.bulk)[0])
+
+    def step(u, du, b, db):
+        """The next R: Newton (or Gauss-Newton) in ln R, the derivatives d/d(ln R) = R d/dR,
+        the factor held within [1/4, 4] and R within the sphere."""
+        if loss == "bulk":
+            dlog = -(b - b_ref) / (r * db)
+        else:
+            res, j_log = u - u_ref, r * du
+            dlog = -float(np.sum(j_log * res) / np.sum(j_log * j_log))
+        return float(min(r * np.exp(np.clip(dlog, -np.log(4.0), np.log(4.0))),
+                         rd_upper(profile)))
+
+    good = stage.ok[j]
+    u, du = members[good].mean(0), dmembers[good].mean(0)
+    b, db = float(bulk[good].mean()), float(dbulk[good].mean())
+    r_next = step(u, du, b, db)
+    err = getattr(stage, "asymptote_err", None)
+    err = np.zeros(stage.bulk.shape[1]) if err is None else np.nan_to_num(err[j])
+    variants = [step((1 + sg * err[m]) * members[m], dmembers[m],
+                     (1 + sg * err[m]) * bulk[m], dbulk[m])
+                for m in np.flatnonzero(good)
+                for sg in ((0.0, 1.0, -1.0) if err[m] > 0 else (0.0,))]
+    jac = {"dU_dRd": db, "du_dRd": du, **data_interval(profile, loss, r_next, u, du, db, b_ref)}
+    return r_next, variants, jac
+
+
+def data_interval(profile, loss: str, r: float, u, du, db: float, b_ref: float) -> dict:
+    """The data's interval on R_d from the Jacobian: R_d +- 2 sigma_R with the Gauss-Newton
+    variance sigma_R^2 = sigma^2 / (J^T J) (J = dU/dR_d for the bulk loss, du(z_i)/dR_d at the
+    reference's points for the profile's). sigma: a measured profile's residual standard
+    deviation; for a reconstruction, whose own error is unknown, the stated DATA_NOISE of its U
+    (the bulk loss: U's error; the profile loss: each point's)."""
+    if loss == "bulk":
+        sigma, jj = DATA_NOISE * abs(b_ref), db * db
+        what = (f"stated: {100 * DATA_NOISE:g} % of U_data (the measured U's own error is not"
+                " known)" if profile.reconstructed else
+                f"stated: {100 * DATA_NOISE:g} % of the profile's depth mean")
+    else:
+        res = np.asarray(u) - np.asarray(profile.u, float)
+        jj = float(np.sum(np.asarray(du) ** 2))
+        if profile.reconstructed:
+            sigma = DATA_NOISE * abs(b_ref)
+            what = (f"stated: {100 * DATA_NOISE:g} % of U at each point (a reconstruction's"
+                    " error is not known)")
+        else:
+            sigma = float(np.sqrt(np.sum(res**2) / max(len(res) - 1, 1)))
+            what = "the residuals' standard deviation at the 2D run"
+    s_r = sigma / np.sqrt(jj) if jj > 0 else np.inf
+    return {"R_d_data_lo": r - 2 * s_r, "R_d_data_hi": r + 2 * s_r, "data_sigma": sigma,
+            "data_sigma_is": what}
+
+
 def _stage_metrics(stage, i, profile, weights):
     """The 2D stage's metrics for test i against its reference (member mean): the loss terms,
     U_model (the members' mean U over H above the datum, or for a profile's mean the same
@@ -140,7 +222,7 @@ def _stage_metrics(stage, i, profile, weights):
 
 def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str | None = None,
            max_stages: int = 4, rd_tol: float = 0.02, workdir: str | None = None, log=print,
-           rd0=None):
+           rd0=None, method: str = "multifidelity", tangent_options: dict | None = None):
     """Calibrates every profile with the 2D solver by the multi-fidelity search (module
     docstring). Returns a list of `fit.Calibration` (method "multifidelity") whose `extra` holds
     R_d_lo, R_d_hi, R_d_run, U_spread, members, sim_time and stages, and whose history holds every
@@ -157,7 +239,16 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
         folder and inputs resumes (finished stages are read back, not rerun).
       log: progress lines (None: silent).
       rd0: start values [m] per profile (default: the column's own calibration).
+      method: "multifidelity" (the next R from the corrected column) or "gradient" (from the
+        2D runs' own derivative, `newton_minima`); both share this loop, its stopping rule and
+        its outputs.
+      tangent_options: the tangent runs' options (`ensemble.run_ensemble`; method gradient).
     """
+    if method not in METHODS:
+        raise ValueError(f"unknown 2D method {method!r}; expected one of {', '.join(METHODS)}")
+    gradient = method == "gradient"
+    if gradient and tangent_options is None:
+        tangent_options = GRADIENT_TANGENT
     settings.check()
     say = log or (lambda *a: None)
     ds = {p.sphere_diameter for p in profiles}
@@ -180,7 +271,9 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
     nt = len(profiles)
     corr = [Corrected([], [], []) for _ in range(nt)]
     hist = [{"rd": [], "objective": [], "U_model": [], "U_spread": [], "predicted": [],
-             "lo": [], "hi": [], "members_ok": []} for _ in range(nt)]
+             "lo": [], "hi": [], "members_ok": [], **({"dU_dRd": []} if gradient else {})}
+            for _ in range(nt)]
+    jacobian = [None] * nt
     done = np.zeros(nt, bool)
     answer = [None] * nt
     wall_2d, cpu_2d, sim = 0.0, 0.0, np.zeros(nt)
@@ -193,7 +286,8 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
         wd = None if workdir is None else os.path.join(workdir, f"stage_{k + 1}")
         stage = run_ensemble(_specs(sub, rd[todo]), settings,
                              sphere_diameter=sub[0].sphere_diameter, workdir=wd, log=log,
-                             label=f"stage {k + 1}")
+                             label=f"stage {k + 1}", tangent=gradient,
+                             tangent_options=tangent_options)
         wall_2d += stage.wall
         cpu_2d += stage.cpu
         for j, i in enumerate(todo):
@@ -211,30 +305,12 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
                              f"every member failed at stage {k + 1}: {summ['status']}",
                              (np.nan, np.nan), float(rd[i]))
                 continue
-            # the correction measured at R_k, from the members' mean and from each member
-            n = len(p.z)
-            t1 = make_targets([p])
-            evc = column.evaluate(np.array([rd[i]]), t1, weights)
-            uc, Uc = evc.u_model[0, :n], float(evc.metrics["U_model"][0])
-            corr[i].rd.append(float(rd[i]))
-            corr[i].du.append(u2 - uc)
-            corr[i].dbulk.append(m["U_model"] - Uc)
-            members = stage.member_u_at(j, p.z)
-            member_bulk = np.asarray(t1.comparable_bulk(jnp.asarray(stage.bulk[j]),
-                                                        jnp.asarray(members)))
-            # each member, and (for a member stopped before its asymptote) the member moved by
-            # the asymptote's uncertainty either way: the interval includes it
-            err = getattr(stage, "asymptote_err", None)
-            err = (np.zeros(stage.bulk.shape[1]) if err is None
-                   else np.nan_to_num(err[j]))
-            per_member = [Corrected(corr[i].rd[:-1] + [float(rd[i])],
-                                    corr[i].du[:-1] + [(1 + sg * err[mm]) * members[mm] - uc],
-                                    corr[i].dbulk[:-1] + [(1 + sg * err[mm])
-                                                          * float(member_bulk[mm]) - Uc])
-                          for mm in np.flatnonzero(stage.ok[j])
-                          for sg in ((0.0, 1.0, -1.0) if err[mm] > 0 else (0.0,))]
-            r_next, *r_members = corrected_minima(column, p, [corr[i], *per_member], loss,
-                                                  rd[i])
+            if gradient:
+                r_next, r_members, jacobian[i] = newton_minima(stage, j, p, loss, rd[i])
+                hist[i]["dU_dRd"].append(jacobian[i]["dU_dRd"])
+            else:
+                r_next, r_members = _corrected_step(column, corr[i], stage, j, p, loss, rd[i],
+                                                    weights, m, u2)
             lo, hi = float(min(r_members)), float(max(r_members))
             h = hist[i]
             for key, v in (("rd", float(rd[i])), ("objective", m["objective"]),
@@ -242,9 +318,12 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
                            ("predicted", r_next), ("lo", lo), ("hi", hi),
                            ("members_ok", summ["members_ok"])):
                 h[key].append(v)
+            what = ("the 2D runs' Newton step" if gradient else "the corrected column's minimum")
             say(f"stage {k + 1}: {p.test_id} R_d = {1e3 * rd[i]:.3f} mm: 2D U = {summ['U']:.4f}"
                 f" +- {summ['U_spread']:.4f} m/s (data {p.bulk_velocity:.4f}), MAE"
-                f" {m['mae_u']:.4f} m/s; the corrected column's minimum at {1e3 * r_next:.3f} mm"
+                f" {m['mae_u']:.4f} m/s" + (f", dU/dR_d = {jacobian[i]['dU_dRd']:.3f} 1/s"
+                                            if gradient else "")
+                + f"; {what} at {1e3 * r_next:.3f} mm"
                 f" (members {1e3 * lo:.3f} .. {1e3 * hi:.3f})")
             move = abs(r_next - rd[i])
             inside = lo - 1e-12 <= rd[i] <= hi + 1e-12
@@ -255,11 +334,13 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
                        if move <= rd_tol * rd[i] else
                        f"stopped after max_stages = {max_stages}, still moving by"
                        f" {100 * move / rd[i]:.2f} %")
+                lead = (f"gradient method, {k + 1} 2D stage(s) with forward-mode tangents: R_d"
+                        " is the Newton step from the last 2D run" if gradient else
+                        f"multi-fidelity search, {k + 1} 2D stage(s): R_d is the corrected"
+                        " column's minimum next to the last 2D run")
                 answer[i] = (r_next, m, u2, summ, stage, j,
-                             f"multi-fidelity search, {k + 1} 2D stage(s): R_d is the corrected"
-                             f" column's minimum next to the last 2D run (at"
-                             f" {1e3 * rd[i]:.3f} mm, whose profile and metrics are reported);"
-                             f" {why}", (lo, hi), float(rd[i]))
+                             f"{lead} (at {1e3 * rd[i]:.3f} mm, whose profile and metrics are"
+                             f" reported); {why}", (lo, hi), float(rd[i]))
             else:
                 rd[i] = r_next
         if workdir is not None:
@@ -273,12 +354,44 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
                  "members": summ["members_ok"], "sim_time": float(sim[i]),
                  "member_steps": int(steps[i]),
                  "stages": len(hist[i]["rd"]), "cpu_2d": cpu_2d, "wall_2d": wall_2d}
-        out.append(fit.Calibration(profile=p, rd=float(r), model="sph", method="multifidelity",
+        if gradient and jacobian[i] is not None:
+            jac = jacobian[i]
+            extra.update({"dU_dRd": jac["dU_dRd"], "R_d_data_lo": jac["R_d_data_lo"],
+                          "R_d_data_hi": jac["R_d_data_hi"], "data_sigma": jac["data_sigma"],
+                          "data_sigma_is": jac["data_sigma_is"]})
+        out.append(fit.Calibration(profile=p, rd=float(r), model="sph", method=method,
                                    loss=loss, metrics=m, u_model=u2, seconds=seconds,
                                    ok=summ["members_ok"] > 0, note=note,
                                    history={k: np.asarray(v) for k, v in hist[i].items()},
                                    extra=extra, profile_2d=stage.profile(j)))
     return out
+
+
+def _corrected_step(column, corr: Corrected, stage, j, p, loss, r, weights, m, u2):
+    """The multi-fidelity step of one test (module docstring, steps 2 and 3): the correction
+    measured at R_k = r is added to `corr`, and the corrected column's minimum is taken from the
+    members' mean and from each good member (and, for a member stopped before its asymptote,
+    the member moved by the asymptote's uncertainty either way: the interval includes it).
+    Returns (R_next, [R_next of each member variant])."""
+    n = len(p.z)
+    t1 = make_targets([p])
+    evc = column.evaluate(np.array([r]), t1, weights)
+    uc, Uc = evc.u_model[0, :n], float(evc.metrics["U_model"][0])
+    corr.rd.append(float(r))
+    corr.du.append(u2 - uc)
+    corr.dbulk.append(m["U_model"] - Uc)
+    members = stage.member_u_at(j, p.z)
+    member_bulk = np.asarray(t1.comparable_bulk(jnp.asarray(stage.bulk[j]),
+                                                jnp.asarray(members)))
+    err = getattr(stage, "asymptote_err", None)
+    err = np.zeros(stage.bulk.shape[1]) if err is None else np.nan_to_num(err[j])
+    per_member = [Corrected(corr.rd[:-1] + [float(r)],
+                            corr.du[:-1] + [(1 + sg * err[mm]) * members[mm] - uc],
+                            corr.dbulk[:-1] + [(1 + sg * err[mm]) * float(member_bulk[mm]) - Uc])
+                  for mm in np.flatnonzero(stage.ok[j])
+                  for sg in ((0.0, 1.0, -1.0) if err[mm] > 0 else (0.0,))]
+    r_next, *r_members = corrected_minima(column, p, [corr, *per_member], loss, r)
+    return r_next, r_members
 
 
 def _run_extra(summ) -> dict:

@@ -53,9 +53,15 @@ def cfl_time_step(state: State, tags: Tags, rates: Rates, params: Params, cfg: C
     return cfg.cfl * jnp.minimum(dt, h * h / numax)
 
 
-def _advance(state: State, base: State, rates: Rates, moving, evolving, dt):
+def _moved(dpos, frozen: bool):
+    """A particle displacement; with frozen positions it passes no derivative, so that the
+    positions' tangent stays the scene's (`make_step`)."""
+    return lax.stop_gradient(dpos) if frozen else dpos
+
+
+def _advance(state: State, base: State, rates: Rates, moving, evolving, dt, frozen=False):
     """base + dt * rates for moving (fluid) particles' x and u, evolving particles' rho."""
-    pos = jnp.where(moving[:, None], base.pos + dt * state.vel, base.pos)
+    pos = jnp.where(moving[:, None], base.pos + _moved(dt * state.vel, frozen), base.pos)
     vel = jnp.where(moving[:, None], base.vel + dt * rates.acc, base.vel)
     rho = jnp.where(evolving, base.rho + dt * rates.drho, base.rho)
     return State(pos, vel, rho)
@@ -68,7 +74,8 @@ def _wrap(state: State, params: Params, cfg: Config) -> State:
     return state._replace(pos=state.pos.at[:, 0].set(x))
 
 
-def shift(state: State, rates: Rates, moving, dt, params: Params, cfg: Config) -> State:
+def shift(state: State, rates: Rates, moving, dt, params: Params, cfg: Config,
+          frozen: bool = False) -> State:
     """Particle shifting of scheme "consistent" (Lind et al. 2012): dr = -A h u_ref dt grad C
     for fluid particles, grad C = sum_b V_b grad_a W_ab (`Rates.grad_c`), with a fixed u_ref
     (`Config.shift_velocity`) and a smooth cap at shift_cap d_p per step,
@@ -81,7 +88,7 @@ def shift(state: State, rates: Rates, moving, dt, params: Params, cfg: Config) -
     d = -cfg.shift_a * cfg.h * cfg.shift_velocity * dt * rates.grad_c
     cap = cfg.shift_cap * cfg.dp
     d = d / jnp.sqrt(1.0 + squared_norm(d)[:, None] / cap**2)
-    pos = jnp.where(moving[:, None], state.pos + d, state.pos)
+    pos = jnp.where(moving[:, None], state.pos + _moved(d, frozen), state.pos)
     return _wrap(state._replace(pos=pos), params, cfg)
 
 
@@ -101,7 +108,8 @@ def unstable_flags(state: State, tags: Tags, cfg: Config):
     return flags.astype(jnp.int32)
 
 
-def make_step(cfg: Config, bed_slots: int = 0, frozen_dt: bool = False):
+def make_step(cfg: Config, bed_slots: int = 0, frozen_dt: bool = False,
+              frozen_positions: bool = False):
     """Returns step(state, tags, nbrs, params, t_left, last) -> (state, dt, rates).
 
     bed_slots: the bed particles are in the first bed_slots slots (the chunk's cell order with
@@ -110,6 +118,11 @@ def make_step(cfg: Config, bed_slots: int = 0, frozen_dt: bool = False):
     frozen_dt: the CFL step passes no derivative (`lax.stop_gradient`): a derivative is then
     that of the run along its own sequence of steps, not of where each step lands in time
     (`jaxsph.tangents`). Values are unchanged.
+    frozen_positions: the particles' displacements (advection and shifting) pass no
+    derivative: the positions' tangent stays what the run started with (the scene's own, e.g.
+    a crest datum's rows moving with R_d), and the tangent is that of the velocities and
+    densities on the particles' own paths (`jaxsph.tangents`, where it is measured why).
+    Values are unchanged.
 
     cfg.integrator == "predictor-corrector" (the spec's scheme; `last` is unused): one Monaghan
     (1989) step, two evaluations of the rates,
@@ -148,21 +161,24 @@ def make_step(cfg: Config, bed_slots: int = 0, frozen_dt: bool = False):
         moving, evolving = masks(tags)
         r0 = compute_rates(state, tags, nbrs, params, cfg, bed_slots)
         dt = time_step(state, tags, r0, params, t_left)
-        half = _advance(state, state, r0, moving, evolving, 0.5 * dt)
+        fp = frozen_positions
+        half = _advance(state, state, r0, moving, evolving, 0.5 * dt, fp)
         r1 = compute_rates(half, tags, nbrs, params, cfg, bed_slots)
-        mid = _advance(half, state, r1, moving, evolving, 0.5 * dt)
+        mid = _advance(half, state, r1, moving, evolving, 0.5 * dt, fp)
         new = State(*(2.0 * m - s for m, s in zip(mid, state, strict=True)))
-        return shift(_wrap(new, params, cfg), r1, moving, dt, params, cfg), dt, r1
+        return shift(_wrap(new, params, cfg), r1, moving, dt, params, cfg, fp), dt, r1
 
     def leapfrog(state: State, tags: Tags, nbrs, params: Params, t_left, last=None):
         moving, _ = masks(tags)
         dt = time_step(state, tags, last, params, t_left)
         vel = jnp.where(moving[:, None], state.vel + 0.5 * dt * last.acc, state.vel)
-        pos = jnp.where(moving[:, None], state.pos + dt * vel, state.pos)
+        pos = jnp.where(moving[:, None], state.pos + _moved(dt * vel, frozen_positions),
+                        state.pos)
         drift = _wrap(State(pos, vel, state.rho), params, cfg)
         rho, r1 = drift_rates(drift, tags, nbrs, params, cfg, dt, bed_slots)
         vel = jnp.where(moving[:, None], vel + 0.5 * dt * r1.acc, vel)
-        return shift(drift._replace(vel=vel, rho=rho), r1, moving, dt, params, cfg), dt, r1
+        return shift(drift._replace(vel=vel, rho=rho), r1, moving, dt, params, cfg,
+                     frozen_positions), dt, r1
 
     return leapfrog if cfg.integrator == "leapfrog" else predictor_corrector
 
@@ -182,7 +198,7 @@ class Observer(NamedTuple):
 
 
 def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: bool = False,
-               frozen_dt: bool = False):
+               frozen_dt: bool = False, frozen_positions: bool = False):
     """Returns chunk(carry, params) -> carry: n_blocks * shepard_every steps, one jit-able body.
 
     Args:
@@ -199,7 +215,8 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
       remat: wrap each sub-block (one list rebuild and its steps) in `jax.checkpoint`, so that a
         reverse-mode gradient through the chunk stores one carry per sub-block instead of every
         intermediate of every step (memory O(sub-blocks), one extra forward pass).
-      frozen_dt: the time step passes no derivative (`make_step`).
+      frozen_dt, frozen_positions: the time step, the particles' displacements pass no
+        derivative (`make_step`).
 
     Not jitted here, so that callers can vmap it first; see `simulate.compiled_chunk`.
     """
@@ -209,7 +226,8 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
     leapfrog = cfg.integrator == "leapfrog"
     reorder = cfg.reorder and boundary is None
     bed_first = reorder and cfg.bed_slots > 0 and cfg.bed_extrapolated
-    step = make_step(cfg, bed_slots=cfg.bed_slots if bed_first else 0, frozen_dt=frozen_dt)
+    step = make_step(cfg, bed_slots=cfg.bed_slots if bed_first else 0, frozen_dt=frozen_dt,
+                     frozen_positions=frozen_positions)
 
     def one_step(nbrs, params):
         def body(cl, _):

@@ -68,15 +68,35 @@ def carry_from_dict(d: dict, dtype) -> Carry:
     return Carry(state=state, tags=tags, accum=accum, **fields)
 
 
+def tangent_to_dict(tangent) -> dict:
+    """A `jaxsph.tangents.Tangent` as a tree of arrays (for a checkpoint)."""
+    d = {"state": tangent.state._asdict()}
+    if tangent.accum is not None:
+        d["accum"] = dict(tangent.accum)
+    return d
+
+
+def tangent_from_dict(d: dict, dtype):
+    """The `Tangent` of `tangent_to_dict` (arrays cast to the run's dtype)."""
+    from jaxsph.tangents import Tangent
+
+    cast = lambda a: jnp.asarray(a, dtype)  # noqa: E731
+    accum = {k: cast(v) for k, v in d["accum"].items()} if "accum" in d else None
+    return Tangent(state=State(**{k: cast(v) for k, v in d["state"].items()}), accum=accum)
+
+
 def write_checkpoint(path: str, *, carry: Carry, time, steps, flags, cfg: Config, inputs: dict,
-                     series: dict):
-    """Atomically (write then rename) saves everything needed to resume a run."""
+                     series: dict, tangent=None):
+    """Atomically (write then rename) saves everything needed to resume a run (and its
+    forward-mode tangent, `jaxsph.tangents`, where it carries one)."""
     tmp = path + ".tmp"
     with h5py.File(tmp, "w") as f:
         f.attrs["inputs"] = json.dumps(inputs)
         f.attrs["config"] = json.dumps(dataclasses.asdict(cfg))
         g = f.create_group("checkpoint")
         _write_tree(g, carry_to_dict(carry))
+        if tangent is not None:
+            _write_tree(f.create_group("tangent"), tangent_to_dict(tangent))
         g.attrs["time"] = json.dumps(np.asarray(time, float).tolist())
         g.attrs["steps"] = json.dumps(np.asarray(steps).tolist())
         g.attrs["flags"] = json.dumps(np.asarray(flags).tolist())
@@ -123,6 +143,7 @@ def read_checkpoint(path: str) -> dict:
             "steps": np.asarray(json.loads(g.attrs["steps"])),
             "flags": np.asarray(json.loads(g.attrs["flags"])),
             "series": _read_tree(f["series"]) if "series" in f else {},
+            "tangent": _read_tree(f["tangent"]) if "tangent" in f else None,
         }
 
 

@@ -136,6 +136,7 @@ def simulate(
     tangent=None,
     tangent_carry=None,
     time_step: str = "frozen",
+    positions: str = "followed",
 ) -> Result:
     """Advances a scene (or a batch) by `duration` seconds of simulated time.
 
@@ -160,6 +161,8 @@ def simulate(
         callback's dict has it as "tangent".
       tangent_carry: resume the tangent from this `Tangent` (with `carry`, from a checkpoint).
       time_step: "frozen" (the CFL step passes no derivative) or "traced" (`jaxsph.tangents`).
+      positions: "followed" (the exact tangent) or "frozen" (the particles' displacements pass
+        no derivative; `jaxsph.tangents`).
     """
     if duration <= 0:
         raise ValueError(f"duration = {duration} s must be positive")
@@ -177,7 +180,7 @@ def simulate(
     size = int(np.shape(params.rd)[0]) if batched else 1
     tan, dparams = None, None
     if tangent is not None:
-        tangents.check_time_step(time_step)
+        tangents.check_options(time_step, positions)
         tan = tangent_carry if tangent_carry is not None else tangents.start(carry, tangent,
                                                                               batched)
         dparams = tangent.params
@@ -224,7 +227,7 @@ def simulate(
                 carry, params)
         else:
             new, new_tan = tangents.compiled_tangent_chunk(
-                cfg, blocks_per_chunk, observer, batched, boundary, mode, time_step)(
+                cfg, blocks_per_chunk, observer, batched, boundary, mode, time_step, positions)(
                 carry, tan, params, dparams)
         flags = np.asarray(new.flags)
         cap = int(np.bitwise_or.reduce(flags.ravel() & status.CAPACITY)) if flags.size else 0

@@ -46,6 +46,7 @@ from jaxsph.integrate import Carry, make_chunk
 from jaxsph.state import Params, State
 
 TIME_STEPS = ("frozen", "traced")
+POSITIONS = ("followed", "frozen")
 DIRECTION_STEP = 1e-3  # relative step of the scene builder's central differences
 
 
@@ -156,19 +157,24 @@ def start(carry: Carry, dirs: Directions, batched: bool) -> Tangent:
     return Tangent(state=dirs.state, accum=acc)
 
 
-def check_time_step(time_step: str) -> None:
+def check_options(time_step: str, positions: str) -> None:
+    """Raises ValueError for an unknown tangent option."""
     if time_step not in TIME_STEPS:
         raise ValueError(f"unknown time_step {time_step!r} for a tangent run; expected one of"
                          f" {', '.join(TIME_STEPS)}")
+    if positions not in POSITIONS:
+        raise ValueError(f"unknown positions {positions!r} for a tangent run; expected one of"
+                         f" {', '.join(POSITIONS)}")
 
 
 def make_tangent_chunk(cfg, n_blocks: int, observer=None, boundary=None,
-                       time_step: str = "frozen"):
+                       time_step: str = "frozen", positions: str = "followed"):
     """Returns chunk(carry, tangent, params, dparams) -> (carry, tangent): `make_chunk`'s chunk
     and its forward-mode derivative along k directions (tangent and dparams with a leading axis
     of k). The primal is computed once for all directions."""
-    check_time_step(time_step)
-    chunk = make_chunk(cfg, n_blocks, observer, boundary, frozen_dt=time_step == "frozen")
+    check_options(time_step, positions)
+    chunk = make_chunk(cfg, n_blocks, observer, boundary, frozen_dt=time_step == "frozen",
+                       frozen_positions=positions == "frozen")
 
     def run(carry: Carry, tan: Tangent, params: Params, dparams: Params):
         def f(state, accum, p):
@@ -188,9 +194,10 @@ def make_tangent_chunk(cfg, n_blocks: int, observer=None, boundary=None,
 
 @functools.lru_cache(maxsize=32)
 def compiled_tangent_chunk(cfg, n_blocks: int, observer, batched: bool, boundary=None,
-                           mode: str | None = None, time_step: str = "frozen"):
+                           mode: str | None = None, time_step: str = "frozen",
+                           positions: str = "followed"):
     """The jitted tangent chunk (mapped over a batch's members as `batch.over_members` says)."""
-    fn = make_tangent_chunk(cfg, n_blocks, observer, boundary, time_step)
+    fn = make_tangent_chunk(cfg, n_blocks, observer, boundary, time_step, positions)
     if batched:
         fn = over_members(fn, mode=mode)
     return jax.jit(fn)

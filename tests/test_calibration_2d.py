@@ -103,7 +103,9 @@ class _StandIn:
     calls = []
     memo = {}
 
-    def __init__(self, specs, settings, **kw):
+    H = 1e-4  # relative step of the stand-in's derivative (central differences of the column)
+
+    def __init__(self, specs, settings, tangent=False, **kw):
         type(self).calls.append([s.rd for s in specs])
         self.column = multifidelity.low_fidelity(settings, PROFILES)
         self.specs, self.wall, self.cpu = specs, 1.0, 1.0
@@ -112,16 +114,28 @@ class _StandIn:
         self.ok = np.ones((len(specs), m), bool)
         u = [self._u(i, PROFILES[0].z)[1] for i in range(len(specs))]
         self.bulk = np.array(u)[:, None] + self.offsets[None]
+        if tangent:  # the stand-in's exact dU/dR_d (its 2D flow is SCALE x the column's)
+            d = [self._du(i, PROFILES[0].z)[1] for i in range(len(specs))]
+            self.dbulk = np.repeat(np.array(d)[:, None], m, 1)
 
-    def _u(self, i, z):
+    def _u(self, i, z, rd=None):
         p = next(p for p in PROFILES if p.test_id == self.specs[i].test_id)
-        key = (p.test_id, self.specs[i].rd)
+        rd = self.specs[i].rd if rd is None else rd
+        key = (p.test_id, rd)
         if key not in self.memo:
-            ev = self.column.evaluate(np.array([self.specs[i].rd]), make_targets([p]),
+            ev = self.column.evaluate(np.array([rd]), make_targets([p]),
                                       losses.loss_weights("mae"))
             self.memo[key] = (ev.u_model[0, : len(p.z)], float(ev.metrics["U_model"][0]))
         u, bulk = self.memo[key]
         return self.SCALE * np.interp(z, p.z, u), self.SCALE * bulk
+
+    def _du(self, i, z):
+        r = self.specs[i].rd
+        (u1, b1), (u0, b0) = self._u(i, z, r * (1 + self.H)), self._u(i, z, r * (1 - self.H))
+        return (u1 - u0) / (2 * self.H * r), (b1 - b0) / (2 * self.H * r)
+
+    def member_du_at(self, i, z):
+        return np.repeat(self._du(i, z)[0][None], len(self.offsets), 0)
 
     def member_u_at(self, i, z):
         return self._u(i, z)[0][None] + self.offsets[:, None]
@@ -166,6 +180,44 @@ def test_the_search_finds_the_stand_in_solvers_own_minimum_in_few_stages(monkeyp
         assert r.method == "multifidelity" and "2D stage(s)" in r.note
     # later stages run only the tests that have not stopped
     assert len(_StandIn.calls[0]) == 2 and all(len(c) <= 2 for c in _StandIn.calls)
+
+
+def test_the_gradient_method_takes_newton_steps_on_the_stand_ins_exact_derivative(monkeypatch):
+    """--method gradient through the same loop: Newton (in ln R_d) on the bulk loss's root with
+    the stand-in 2D flow's own dU/dR_d reaches the R_d where its U meets the data, and reports
+    the data's interval from the Jacobian (U_data's stated 1 % over |dU/dR_d|). The stand-in is
+    5 % slower than the column that starts the search (the real 2D flows: within 0.5 %), so it
+    takes three stages at rd_tol = 1 %."""
+    monkeypatch.setattr(multifidelity, "run_ensemble", _StandIn)
+    _StandIn.calls = []
+    res = multifidelity.search(PROFILES, SETTINGS, log=None, rd_tol=0.01, method="gradient")
+    for r, p in zip(res, PROFILES, strict=True):
+        assert r.method == "gradient" and "Newton step" in r.note
+        assert r.extra["stages"] <= 3
+        # the stand-in's U at the answer meets the data (U is ~ -20 / s x R_d: 1e-4 m/s is
+        # about 5e-6 m of R_d)
+        spec = ChannelSpec(depth=p.depth, slope=p.slope, rd=r.rd, test_id=p.test_id)
+        u_at = _StandIn([spec], SETTINGS)._u(0, p.z)[1]
+        assert u_at == pytest.approx(p.bulk_velocity, abs=2e-4)
+        d = r.extra["dU_dRd"]
+        assert d < 0  # a rougher bed is slower
+        half = 0.5 * (r.extra["R_d_data_hi"] - r.extra["R_d_data_lo"])
+        assert half == pytest.approx(2 * multifidelity.DATA_NOISE * p.bulk_velocity / abs(d),
+                                     rel=1e-9)
+        assert "not known" in r.extra["data_sigma_is"]
+        assert r.extra["R_d_lo"] <= r.extra["R_d_hi"]
+
+
+def test_the_data_interval_of_a_measured_profile_uses_its_residuals():
+    p = data.synthetic_profile(np.linspace(0.005, 0.04, 8), np.linspace(0.2, 0.4, 8),
+                               depth=0.04, slope=0.004)
+    u = np.asarray(p.u) + 0.01 * (-1.0) ** np.arange(8)  # residuals of 0.01 m/s
+    du = np.full(8, -10.0)
+    d = multifidelity.data_interval(p, "mae", 0.01, u, du, -10.0, 0.3)
+    sigma = np.sqrt(8 * 0.01**2 / 7)
+    assert d["data_sigma"] == pytest.approx(sigma)
+    assert d["R_d_data_hi"] - 0.01 == pytest.approx(2 * sigma / np.sqrt(8 * 100.0))
+    assert "residuals" in d["data_sigma_is"]
 
 
 def test_a_tiny_real_ensemble_checkpoints_reads_back_and_resumes_to_the_same_result(
@@ -221,7 +273,6 @@ def test_a_tiny_real_ensemble_checkpoints_reads_back_and_resumes_to_the_same_res
 @pytest.mark.parametrize("argv, message", [
     (["--members", "0"], "at least one realisation"),
     (["--time", "5", "--window", "6"], "shorter than the run"),
-    (["--method", "gradient"], "verified only up to"),
     (["--resume", "/nonexistent/folder"], "no interrupted 2D calibration there"),
     (["--length", "-1"], "positive multiple of the depth"),
     (["--columns", "6"], "at least 3 cutoffs"),
