@@ -42,12 +42,12 @@ def shipped_rd():
     return {t: calibrated_rd(t, dp=0.004, scheme="consistent") for t in case_ids()}
 
 
-def run(tests, start, duration, window, step, tag, options):
+def run(tests, start, duration, window, step, tag, options, members=1):
     from calibration.ensemble import EnsembleSettings, run_ensemble
     from jaxsph.runner import ChannelSpec
 
     rd = shipped_rd()
-    s = EnsembleSettings(duration=duration, window=window, members=1, noise=STARTS[start],
+    s = EnsembleSettings(duration=duration, window=window, members=members, noise=STARTS[start],
                          asymptote=False, buckets=1)
     specs = [ChannelSpec.from_case(t, rd=rd[t]) for t in tests]
     c0 = time.process_time()
@@ -61,12 +61,16 @@ def run(tests, start, duration, window, step, tag, options):
            "cpu_plain": c2 - c1, "options": options, "tests": {}}
     for i, sp in enumerate(specs):
         up, dn = 2 * i, 2 * i + 1
+        # each member's own difference (the same member seed on both sides): their spread is
+        # the differences' noise from the particle arrangement
+        fd_m = (plain.bulk[up] - plain.bulk[dn]) / (2 * step * sp.rd)
         t = np.asarray(tan.series[i]["t"])
         fd_series = (np.asarray(plain.series[up]["u"])[:, 0] - np.asarray(plain.series[dn]["u"])
                      [:, 0]) / (2 * step * sp.rd)
         out["tests"][sp.test_id] = {
-            "rd": sp.rd, "U": float(tan.bulk[i, 0]), "dU_tangent": float(tan.dbulk[i, 0]),
-            "dU_fd": float((plain.bulk[up, 0] - plain.bulk[dn, 0]) / (2 * step * sp.rd)),
+            "rd": sp.rd, "U": float(tan.bulk[i, 0]), "dU_tangent": float(np.mean(tan.dbulk[i])),
+            "dU_fd": float(np.mean(fd_m)), "dU_fd_members": fd_m.tolist(),
+            "dU_tangent_members": tan.dbulk[i].tolist(),
             "U_up": float(plain.bulk[up, 0]), "U_dn": float(plain.bulk[dn, 0]),
             "t": t.tolist(), "du_tangent": np.asarray(tan.dseries[i])[:, 0].tolist(),
             "t_fd": np.asarray(plain.series[up]["t"]).tolist(), "du_fd": fd_series.tolist(),
@@ -88,16 +92,18 @@ def run(tests, start, duration, window, step, tag, options):
 def cost_child(kind, duration):
     """One run in this process (for --cost): prints CPU-s of a warm run and the peak RSS."""
     from calibration.ensemble import EnsembleSettings, run_ensemble
+    from calibration.multifidelity import GRADIENT_TANGENT
     from jaxsph.runner import ChannelSpec
 
     rd = shipped_rd()["S002H60"]
     spec = [ChannelSpec.from_case("S002H60", rd=rd)]
     tangent = kind == "tangent"
     warm = EnsembleSettings(duration=3.0, window=2.5, members=1, asymptote=False)
-    run_ensemble(spec, warm, tangent=tangent, log=None)  # compiles (chunk 0.5 s: the same)
+    opts = GRADIENT_TANGENT if tangent else None
+    run_ensemble(spec, warm, tangent=tangent, tangent_options=opts, log=None)  # compiles
     s = EnsembleSettings(duration=duration, window=2.5, members=1, asymptote=False)
     c0, w0 = time.process_time(), time.perf_counter()
-    r = run_ensemble(spec, s, tangent=tangent, log=None)
+    r = run_ensemble(spec, s, tangent=tangent, tangent_options=opts, log=None)
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
     print(json.dumps({"kind": kind, "duration": duration, "cpu": cpu, "wall": wall,
                       "steps": int(r.steps[0, 0]),
@@ -127,20 +133,44 @@ def report():
              " the central difference of two runs at R_d (1 +- step), same start",
              f"{'run':28s} {'test':9s} {'R_d mm':>7s} {'tangent':>9s} {'central':>9s}"
              f" {'diff %':>7s}"]
-    fig, axes = plt.subplots(1, max(1, len(files)), figsize=(5.5 * max(1, len(files)), 4),
-                             squeeze=False)
-    for ax, name in zip(axes[0], files, strict=True):
+    cols = min(3, max(1, len(files)))
+    rows = -(-max(1, len(files)) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.5 * cols, 4 * rows), squeeze=False)
+    for ax in axes.flat[len(files):]:
+        ax.set_visible(False)
+    for ax, name in zip(axes.flat, files):  # noqa: B905 (more axes than files)
         with open(os.path.join(OUT, name)) as f:
             d = json.load(f)
         for k, (tid, r) in enumerate(d["tests"].items()):
-            lines.append(f"{name[:-5]:28s} {tid:9s} {1e3 * r['rd']:7.3f} {r['dU_tangent']:9.4f}"
-                         f" {r['dU_fd']:9.4f} {100 * (r['dU_tangent'] / r['dU_fd'] - 1):+7.2f}")
+            spread = ""
+            if len(r.get("dU_fd_members", [])) > 1:
+                fm = np.asarray(r["dU_fd_members"])
+                spread = (f"   members' differences {fm.min():.4f} .. {fm.max():.4f} (std"
+                          f" {100 * fm.std(ddof=1) / abs(fm.mean()):.2f} %, of their mean"
+                          f" {100 * fm.std(ddof=1) / np.sqrt(fm.size) / abs(fm.mean()):.2f} %)")
+            lines.append(f"{name[:-5]:28s} {tid:9s} {1e3 * r['rd']:7.3f} {r['dU_tangent']:9.4g}"
+                         f" {r['dU_fd']:9.4f} {100 * (r['dU_tangent'] / r['dU_fd'] - 1):+7.2f}"
+                         + spread)
             c = f"C{k}"
-            ax.plot(r["t"], r["du_tangent"], color=c, label=f"{tid} tangent")
-            ax.plot(r["t_fd"], r["du_fd"], color=c, ls=":", label=f"{tid} central difference")
-        ax.set_title(f"{d['start']} start ({d['noise']:g} d_p), {d['duration']:g} s")
+            grows = np.nanmax(np.abs(np.asarray(r["du_tangent"], float))) > 100
+            # the paths held: each test's curves over the mean of its central difference over
+            # the run's last window, so that a per-cent departure shows
+            t_fd, du_fd = np.asarray(r["t_fd"]), np.asarray(r["du_fd"])
+            ref = 1.0 if grows else abs(float(np.mean(du_fd[t_fd > t_fd[-1] - d["window"]])))
+            ax.plot(r["t"], np.asarray(r["du_tangent"], float) / ref, color=c,
+                    label=f"{tid} tangent")
+            ax.plot(t_fd, du_fd / ref, color=c, ls=":", label=f"{tid} central difference")
+        if max(abs(np.nan_to_num(np.asarray(r["du_tangent"], float))).max()
+               for r in d["tests"].values()) > 100:  # the paths followed: it grows
+            ax.set_yscale("symlog", linthresh=10)
+        opts = d.get("options") or {}
+        ax.set_title(f"{d['start']} start ({d['noise']:g} d_p), {d['duration']:g} s; paths"
+                     f" {opts.get('positions', 'followed')}"
+                     + (", tangent from 0" if opts.get("start") == "geometry" else ""),
+                     fontsize=9)
         ax.set_xlabel("t [s]")
-        ax.set_ylabel("d<u>/dR_d [1/s]")
+        ax.set_ylabel("d<u>/dR_d [1/s]" if ax.get_yscale() == "symlog" else
+                      "d<u>/dR_d / |central difference, last window|")
         ax.legend(fontsize=7)
         lines.append(f"   CPU-s: tangent runs {d['cpu_tangent']:.0f}, plain runs (2 per test)"
                      f" {d['cpu_plain']:.0f}")
@@ -168,10 +198,11 @@ def main():
     ap.add_argument("--window", type=float, default=5.0)
     ap.add_argument("--step", type=float, default=0.01, help="relative R_d step of the differences")
     ap.add_argument("--tag", default="run")
+    ap.add_argument("--members", type=int, default=1)
     ap.add_argument("--cost", action="store_true")
     ap.add_argument("--cost-child", nargs=2)
     ap.add_argument("--report", action="store_true")
-    ap.add_argument("--positions", default="frozen", choices=["followed", "frozen"])
+    ap.add_argument("--positions", default="frozen", choices=["followed", "frozen", "vertical"])
     ap.add_argument("--time-step", default="frozen", choices=["frozen", "traced"])
     ap.add_argument("--start-tangent", default="scene", choices=["scene", "geometry"],
                     help="geometry: the velocities' tangent starts at zero")
@@ -184,7 +215,8 @@ def main():
         return report()
     for st in a.starts:
         run(a.tests, st, a.time, a.window, a.step, a.tag,
-            {"positions": a.positions, "time_step": a.time_step, "start": a.start_tangent})
+            {"positions": a.positions, "time_step": a.time_step, "start": a.start_tangent},
+            a.members)
 
 
 if __name__ == "__main__":

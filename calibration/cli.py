@@ -3,7 +3,8 @@
     jaxsph calibrate                                   # all twelve tests, lattice column, sweep
     jaxsph calibrate --tests S004H40,S002H80 --model continuum --method gradient
     jaxsph calibrate --profile piv.csv --depth 0.05 --slope 0.004 --sphere-diameter 0.024
-    jaxsph calibrate --model sph --dp 0.004            # the 2D particle solver (hours on a CPU)
+    jaxsph calibrate --model sph --dp 0.004            # the 2D particle solver (minutes)
+    jaxsph calibrate --model sph --method gradient     # ... by Newton on its own dU/dR_d
     jaxsph calibrate --model sph --resume calibration_out   # continue an interrupted one
 
 Writes DIR/calibration.csv (one row per test or profile), DIR/fit.json (the power laws and the
@@ -13,7 +14,10 @@ the figures (PNG), and prints a table. With --model sph (calibration/multifideli
 adds R_d_lo, R_d_hi (the ensemble's interval), R_d_run, U_spread, members, sim_time and stages;
 DIR/profiles_2d.csv holds the 2D row profiles (z above the datum, z_bed above the zero-velocity
 plane, u, du/dz, shear stress), DIR/column_vs_2d.png the
-column's R_d beside the 2D R_d, and DIR/2d/ the checkpoints of the 2D stages.
+column's R_d beside the 2D R_d, and DIR/2d/ the checkpoints of the 2D stages. With --method
+gradient the CSV also has dU_dRd (the 2D runs' forward-mode derivative, `jaxsph.tangents`) and
+the data's interval R_d_data_lo .. R_d_data_hi (+- 2 sigma from the Jacobian; data_sigma and
+data_sigma_is say which noise: a reconstruction's own error is unknown, so a stated 1 % of U).
 Exit codes: 0 success, 2 bad input (a message, no traceback).
 """
 

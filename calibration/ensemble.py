@@ -679,7 +679,7 @@ def bucket_directions(group, specs, s: EnsembleSettings, sound_speed: float,
         sp = specs[i]
         h = tangents.DIRECTION_STEP * max(abs(float(sp.rd)), 1e-12)
         starts = {r: _column_start(dataclasses.replace(sp, rd=r), s, sphere_diameter)
-                  for r in (float(sp.rd) + h, float(sp.rd) - h)}
+                  for r in (float(sp.rd) + h, float(sp.rd) - h, float(sp.rd))}
         for k in range(s.members):
             def build(rd, dtype, k=k, sp=sp, starts=starts):
                 return _member_scene(dataclasses.replace(sp, rd=rd), k, s, lmax, hmax,

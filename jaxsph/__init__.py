@@ -5,10 +5,11 @@ Public API (what `calibration/` and users import):
     datum:     Datum (where a stated depth and a profile's z are referred), datum.bulk_velocity
     state:     State, Tags, Params, Config, make_params, FLUID, BED, INFLOW, OUTFLOW
     running:   simulate, check_stable, Result, UnstableRunError, Observer, make_step, make_chunk
+    tangents:  forward-mode derivatives of a run (`simulate(..., tangent=tangents.directions(...))`)
     physics:   shape_function, mixing_length, eddy_viscosity, kernels
 """
 
-from jaxsph import datum, kernels, status
+from jaxsph import datum, kernels, status, tangents
 from jaxsph.datum import Datum
 from jaxsph.integrate import Carry, Observer, init_carry, make_chunk, make_step
 from jaxsph.neighbors import NeighborList
@@ -43,5 +44,5 @@ __all__ = [
     "datum", "drag_acceleration", "eddy_viscosity", "grow", "init_carry", "kernels", "make_chunk",
     "make_params", "make_step", "mixing_length", "poiseuille", "row_count", "shape_function",
     "shepard_density",
-    "simulate", "slab", "status",
+    "simulate", "slab", "status", "tangents",
 ]

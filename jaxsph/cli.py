@@ -116,9 +116,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--fidelity auto: largest acceptable relative error of the depth-mean"
                         " velocity against the finest 2D result (default 0.05)")
     c.add_argument("--method", default=None, choices=["sweep", "gradient", "multifidelity"],
-                   help="vectorised sweep with refinement, gradient descent, or (--model sph)"
-                        " the multi-fidelity search that corrects the lattice column with a few"
-                        " 2D stages (default: sweep; multifidelity with --model sph)")
+                   help="vectorised sweep with refinement, gradient descent (with --model sph:"
+                        " Newton steps on the 2D runs' own forward-mode dU/dR_d), or (--model"
+                        " sph) the multi-fidelity search that corrects the lattice column with a"
+                        " few 2D stages (default: sweep; multifidelity with --model sph)")
     c.add_argument("--loss", default=None, choices=["mae", "bulk"],
                    help="velocity MAE against the profile, or the bulk-velocity error (default:"
                         " what was measured: bulk for the flume tests, whose only measured"

@@ -53,9 +53,12 @@ def cfl_time_step(state: State, tags: Tags, rates: Rates, params: Params, cfg: C
     return cfg.cfl * jnp.minimum(dt, h * h / numax)
 
 
-def _moved(dpos, frozen: bool):
-    """A particle displacement; with frozen positions it passes no derivative, so that the
-    positions' tangent stays the scene's (`make_step`)."""
+def _moved(dpos, frozen):
+    """A particle displacement [N, 2]; with frozen positions (True) it passes no derivative, so
+    that the positions' tangent stays the scene's (`make_step`); with "x" only its streamwise
+    part is held."""
+    if frozen == "x":
+        return jnp.stack([lax.stop_gradient(dpos[:, 0]), dpos[:, 1]], -1)
     return lax.stop_gradient(dpos) if frozen else dpos
 
 
@@ -109,7 +112,7 @@ def unstable_flags(state: State, tags: Tags, cfg: Config):
 
 
 def make_step(cfg: Config, bed_slots: int = 0, frozen_dt: bool = False,
-              frozen_positions: bool = False):
+              frozen_positions: bool | str = False):
     """Returns step(state, tags, nbrs, params, t_left, last) -> (state, dt, rates).
 
     bed_slots: the bed particles are in the first bed_slots slots (the chunk's cell order with
@@ -121,8 +124,8 @@ def make_step(cfg: Config, bed_slots: int = 0, frozen_dt: bool = False,
     frozen_positions: the particles' displacements (advection and shifting) pass no
     derivative: the positions' tangent stays what the run started with (the scene's own, e.g.
     a crest datum's rows moving with R_d), and the tangent is that of the velocities and
-    densities on the particles' own paths (`jaxsph.tangents`, where it is measured why).
-    Values are unchanged.
+    densities on the particles' own paths (`jaxsph.tangents`, where it is measured why); "x":
+    only the streamwise displacements are held. Values are unchanged.
 
     cfg.integrator == "predictor-corrector" (the spec's scheme; `last` is unused): one Monaghan
     (1989) step, two evaluations of the rates,
@@ -198,7 +201,7 @@ class Observer(NamedTuple):
 
 
 def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: bool = False,
-               frozen_dt: bool = False, frozen_positions: bool = False):
+               frozen_dt: bool = False, frozen_positions: bool | str = False):
     """Returns chunk(carry, params) -> carry: n_blocks * shepard_every steps, one jit-able body.
 
     Args:

@@ -46,7 +46,8 @@ from jaxsph.integrate import Carry, make_chunk
 from jaxsph.state import Params, State
 
 TIME_STEPS = ("frozen", "traced")
-POSITIONS = ("followed", "frozen")
+POSITIONS = ("followed", "frozen", "vertical")
+_FROZEN = {"followed": False, "frozen": True, "vertical": "x"}
 DIRECTION_STEP = 1e-3  # relative step of the scene builder's central differences
 
 
@@ -73,7 +74,8 @@ class Directions(NamedTuple):
 
 def directions(build: Callable[..., Any], values: dict, *, step: float = DIRECTION_STEP,
                dtype=None) -> Directions:
-    """d(scene)/d(theta) for each named parameter, by central differences of the builder.
+    """d(scene)/d(theta) for each named parameter, by central differences of the builder (or
+    one-sided ones beside a jump of its rows).
 
     Args:
       build: keyword arguments -> Scene (e.g. `lambda **kw: channel(**{**base, **kw})`); called
@@ -83,28 +85,38 @@ def directions(build: Callable[..., Any], values: dict, *, step: float = DIRECTI
       step: relative step of the differences.
       dtype: the run's float dtype (default: JAX's default float).
 
-    Raises ValueError if a step changes the scene's particle rows, tags or capacity (a depth
-    on a half-integer of d_p: no derivative at fixed rows exists there; move theta or d_p).
+    Where one side of the step changes the scene's particle rows (a depth within the step of a
+    half-integer of d_p, where the rows jump), the difference is taken one-sided, on the side
+    that keeps the rows of the scene at theta; ValueError if both sides change them.
     """
     if not values:
         raise ValueError("directions() needs at least one parameter, e.g. {'rd': 0.01}")
     dtype = dtype or jnp.zeros(()).dtype
     rows_s, rows_p = [], []
+
+    def same(a, b):
+        return (a.n_particles == b.n_particles and a.state.pos.shape == b.state.pos.shape
+                and np.array_equal(np.asarray(a.tags.kind), np.asarray(b.tags.kind)))
+
     with jax.enable_x64(True):
         for name, v in values.items():
             h = step * max(abs(float(v)), 1e-12)
+            mid = build(**{name: float(v)}, dtype=jnp.float64)
             up = build(**{name: float(v) + h}, dtype=jnp.float64)
             dn = build(**{name: float(v) - h}, dtype=jnp.float64)
-            if (up.n_particles != dn.n_particles or up.state.pos.shape != dn.state.pos.shape
-                    or not np.array_equal(np.asarray(up.tags.kind), np.asarray(dn.tags.kind))):
+            span = 2.0 * h
+            if not same(up, mid) and not same(dn, mid):
                 raise ValueError(
-                    f"{name} = {v} +- {h:.3g} changes the scene's particles (rows or capacity):"
-                    " a depth on a half-integer of d_p has no derivative at fixed rows; move"
-                    f" {name} or d_p a little")
+                    f"{name} = {v} +- {h:.3g} changes the scene's particles (rows or capacity) on"
+                    f" both sides; take a smaller step than {step:g}")
+            if not same(up, mid):
+                up, span = mid, h
+            elif not same(dn, mid):
+                dn, span = mid, h
             active = np.asarray(up.tags.active)[..., None]
 
-            def diff(a, b, act=active, h=h):
-                d = (np.asarray(a, np.float64) - np.asarray(b, np.float64)) / (2.0 * h)
+            def diff(a, b, act=active, span=span):
+                d = (np.asarray(a, np.float64) - np.asarray(b, np.float64)) / span
                 if d.ndim and d.shape[: act.ndim - 1] == act.shape[:-1]:  # per-particle
                     d = np.where(act.reshape(act.shape[:-1] + (1,) * (d.ndim - act.ndim + 1)),
                                  d, 0.0)
@@ -174,7 +186,7 @@ def make_tangent_chunk(cfg, n_blocks: int, observer=None, boundary=None,
     of k). The primal is computed once for all directions."""
     check_options(time_step, positions)
     chunk = make_chunk(cfg, n_blocks, observer, boundary, frozen_dt=time_step == "frozen",
-                       frozen_positions=positions == "frozen")
+                       frozen_positions=_FROZEN[positions])
 
     def run(carry: Carry, tan: Tangent, params: Params, dparams: Params):
         def f(state, accum, p):

@@ -341,3 +341,44 @@ def test_profiles_2d_csv_gives_z_above_the_profiles_datum_and_above_the_bed(tmp_
     assert [float(r["z"]) for r in rows] == [-0.004, 0.004]
     assert [float(r["z_bed"]) for r in rows] == [0.002, 0.010]
     assert [float(r["u"]) for r in rows] == [0.1, 0.2]
+
+
+@pytest.mark.slow  # (about a minute: one compiled tangent program of the tiny ensemble)
+def test_a_tangent_ensemble_resumes_from_its_checkpoint_to_the_same_derivative(
+        tmp_path, monkeypatch):
+    """The tangent rides in the bucket's checkpoint: a run interrupted after its fourth chunk
+    and resumed ends with the same dU/dR_d and accumulator tangents, to the bit."""
+    s = EnsembleSettings(dp=0.004, duration=0.2, window=0.1, members=2, columns=10,
+                         chunk=0.02, checkpoint_every=0.0)
+    spec = [ChannelSpec(depth=0.04, slope=0.004, rd=0.006, test_id="S004H40")]
+    opts = multifidelity.GRADIENT_TANGENT
+    a = ensemble.run_ensemble(spec, s, workdir=str(tmp_path / "a"), log=None, tangent=True,
+                              tangent_options=opts)
+    assert np.all(np.isfinite(a.dbulk)) and np.all(a.dbulk < 0)
+    real = ensemble.simulate
+
+    def interrupted(*args, callback=None, **kw):
+        n = [0]
+
+        def cb(info):
+            callback(info)
+            n[0] += 1
+            if n[0] == 4:
+                raise KeyboardInterrupt
+
+        return real(*args, callback=cb, **kw)
+
+    monkeypatch.setattr(ensemble, "simulate", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        ensemble.run_ensemble(spec, s, workdir=str(tmp_path / "b"), log=None, tangent=True,
+                              tangent_options=opts)
+    monkeypatch.setattr(ensemble, "simulate", real)
+    c = ensemble.run_ensemble(spec, s, workdir=str(tmp_path / "b"), log=None, tangent=True,
+                              tangent_options=opts)
+    np.testing.assert_array_equal(a.bulk, c.bulk)
+    np.testing.assert_array_equal(a.dbulk, c.dbulk)
+    for k in a.daccum[0]:
+        np.testing.assert_array_equal(a.daccum[0][k], c.daccum[0][k])
+    np.testing.assert_array_equal(a.dseries[0], c.dseries[0])
+    with pytest.raises(ValueError, match="other inputs"):  # a plain run cannot take it up
+        ensemble.run_ensemble(spec, s, workdir=str(tmp_path / "b"), log=None)

@@ -40,3 +40,4 @@ def test_the_notebooks_2d_section_calibrates_a_test_with_the_particle_solver(tmp
     line = next(t for t in text.splitlines() if t.startswith("2D particle solver"))
     mae = float(line.split("MAE_u = ")[1].split()[0])
     assert mae < 0.02  # m/s: a calibrated 2D profile, not a failed run (U is about 0.30)
+    assert "2D gradient method: R_d = " in text and "the data's interval" in text

@@ -3,6 +3,7 @@ through each scheme option against central differences, and a resumed tangent ru
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -67,11 +68,19 @@ def test_directions_of_a_crest_datum_scene():
     assert np.all(np.asarray(d.state.pos)[0, :, 0] == 0.0)  # x does not depend on R_d
 
 
-def test_directions_refuse_a_change_of_rows():
-    # D = 0.04 + R_d on a half-integer of d_p (12.5 rows): a step either way changes the rows
+def test_directions_beside_a_jump_of_the_rows_are_one_sided():
+    # D = 0.04 + R_d on a half-integer of d_p (12.5 rows: 13, the tie rounds up): a step down
+    # loses a row, so the difference is taken upwards; a step of more than a row either way
+    # has no side left
     build = _builder({})
-    with pytest.raises(ValueError, match="rows or capacity"):
-        tangents.directions(build, {"rd": 0.01}, step=0.01)
+    d = tangents.directions(build, {"rd": 0.01}, step=0.01, dtype=jnp.float64)
+    assert float(d.params.depth[0]) == pytest.approx(1.0, rel=1e-9)
+    with jax.enable_x64(True):
+        a, b = build(rd=0.0101, dtype=jnp.float64), build(rd=0.01, dtype=jnp.float64)
+    fwd = (np.asarray(a.state.pos) - np.asarray(b.state.pos)) / 1e-4
+    np.testing.assert_allclose(np.asarray(d.state.pos)[0], fwd, rtol=1e-6, atol=1e-9)
+    with pytest.raises(ValueError, match="both sides"):
+        tangents.directions(build, {"rd": 0.01}, step=0.5)
 
 
 @pytest.mark.parametrize("name", list(CONFIGS))
