@@ -164,10 +164,12 @@ def report():
                for r in d["tests"].values()) > 100:  # the paths followed: it grows
             ax.set_yscale("symlog", linthresh=10)
         opts = d.get("options") or {}
-        ax.set_title(f"{d['start']} start ({d['noise']:g} d_p), {d['duration']:g} s; paths"
-                     f" {opts.get('positions', 'followed')}"
-                     + (", tangent from 0" if opts.get("start") == "geometry" else ""),
-                     fontsize=9)
+        n_members = len(next(iter(d["tests"].values())).get("dU_fd_members", [0]))
+        ax.set_title(f"{name[:-5]}: {d['start']} start ({d['noise']:g} d_p), {d['duration']:g} s;"
+                     f" paths {opts.get('positions', 'followed')}"
+                     + (", tangent from 0" if opts.get("start") == "geometry" else "")
+                     + (", dt traced" if opts.get("time_step") == "traced" else "")
+                     + (f", {n_members} members" if n_members > 1 else ""), fontsize=8)
         ax.set_xlabel("t [s]")
         ax.set_ylabel("d<u>/dR_d [1/s]" if ax.get_yscale() == "symlog" else
                       "d<u>/dR_d / |central difference, last window|")

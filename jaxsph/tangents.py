@@ -198,6 +198,10 @@ def make_tangent_chunk(cfg, n_blocks: int, observer=None, boundary=None,
                                           has_aux=True)
             return out, Tangent(dst, dacc)
 
+        if jnp.shape(dparams.rd)[0] == 1:  # one direction: no batching (a smaller program)
+            first = functools.partial(jax.tree.map, lambda a: a[0])
+            out, t = one(first(tan.state), first(tan.accum), first(dparams))
+            return out, jax.tree.map(lambda a: a[None], t)
         return jax.vmap(one, in_axes=(0, 0, 0), out_axes=(None, 0))(tan.state, tan.accum,
                                                                    dparams)
 

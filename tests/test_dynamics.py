@@ -120,6 +120,8 @@ def test_laminar_poiseuille_flow_reaches_the_parabola(integrator, scheme):
     assert np.abs(np.asarray(res.state.vel)[fl, 1]).max() < 1e-3 * exact.max()
 
 
+@pytest.mark.slow  # (18 s; a measured magnitude, not a code path: the SPS rates it evaluates
+# run in every 2D test; the default run must stay under 10 minutes)
 def test_isotropic_sps_part_is_negligible_against_the_shear_stress():
     """Eq. 6 as printed, k = 2 nu_t div u, stays tiny in a nearly incompressible shear flow."""
     scene = jaxsph.channel(**SMALL, velocity=lambda z: 0.25 + 2.0 * z)

@@ -20,18 +20,26 @@ BASE = dict(depth=0.04, slope=0.004, dp=0.004, length=0.04, jitter=0.1,
 RD = 0.011
 OBS = ProfileObserver(n_bins=6)
 # every scheme option in two configurations (the default's and the other value of each), each
-# one compiled tangent program; the differences run the same program (its primal part). The
-# first follows the particles' paths (the exact tangent), the second holds them (the
-# calibration's tangent, `jaxsph.tangents`), where the differences agree to the paths' share
+# one compiled tangent program; the differences run the same program (its primal part). The k17
+# one follows the particles' paths (the exact tangent); the consistent one (slow; its steps are
+# checked exactly in the default run below) holds them (the calibration's tangent,
+# `jaxsph.tangents`), where the differences agree to the paths' share
 CONFIGS = {
-    "consistent-leapfrog-cfl": dict(scheme="consistent", integrator="leapfrog", cfl=1.0,
-                                    sound_speed=6.0, normal_gravity=0.25),
-    "k17-pc-smagorinsky-fixed-dt-frozen-paths": dict(
+    "consistent-leapfrog-cfl": pytest.param(
+        dict(scheme="consistent", integrator="leapfrog", cfl=1.0, sound_speed=6.0,
+             normal_gravity=0.25),
+        marks=pytest.mark.slow),  # (95 s, most of it compiling; the default run checks the
+    # consistent scheme's steps below, `test_tangent_through_the_consistent_schemes_steps`)
+    "k17-pc-smagorinsky-fixed-dt": dict(
         scheme="k17", integrator="predictor-corrector", turbulence="smagorinsky", dt=2e-4,
         reorder=False),
 }
-POSITIONS = {"consistent-leapfrog-cfl": "followed",
-             "k17-pc-smagorinsky-fixed-dt-frozen-paths": "frozen"}
+POSITIONS = {"consistent-leapfrog-cfl": "frozen", "k17-pc-smagorinsky-fixed-dt": "followed"}
+
+
+def _config(name):
+    c = CONFIGS[name]
+    return c if isinstance(c, dict) else c.values[0]
 
 
 def _builder(cfg):
@@ -46,10 +54,56 @@ def _mean_u(state, tags):
     return float(np.asarray(state.vel)[fluid, 0].mean())
 
 
+def test_tangent_through_the_consistent_schemes_steps():
+    """The consistent scheme's options (corrected gradients, surface ghosts mirrored about the
+    traced depth, delta-SPH, shifting with its cap, the extrapolated bed and no-slip wall, the
+    Laplacian SPS form, the 2-point drag), the leapfrog and its traced CFL step: jax.jvp of 10
+    steps on one neighbour list against central differences of the same steps at R_d +- 1e-6 m
+    (scenes rebuilt: the crest datum's depth moves every row). A smaller program than a chunk's,
+    so the default run can afford it."""
+    from jax import lax
+
+    from jaxsph.ghosts import build as build_list
+    from jaxsph.integrate import make_step
+    from jaxsph.physics.rates import compute_rates
+
+    build = _builder(_config("consistent-leapfrog-cfl"))
+    sc = build()
+    cfg, tags = sc.cfg, sc.tags
+    nbrs = build_list(sc.state.pos, tags, sc.params, cfg)
+    step = make_step(cfg)
+    fluid = np.asarray((tags.kind == FLUID) & tags.active)
+
+    @jax.jit
+    def run(state, params):
+        def body(c, _):
+            st, last = c
+            new, _, rates = step(st, tags, nbrs, params, jnp.asarray(1.0), last)
+            return (new, rates), None
+
+        (st, _), _ = lax.scan(body, (state, compute_rates(state, tags, nbrs, params, cfg)),
+                              None, length=10)
+        return st
+
+    d = tangents.directions(build, {"rd": RD}, dtype=jnp.float64)
+    first = lambda t: jax.tree.map(lambda a: a[0], t)  # noqa: E731
+    out, tan = jax.jvp(run, (sc.state, sc.params), (first(d.state), first(d.params)))
+    eps = 1e-6
+    up, dn = (run(build(RD + sg * eps).state, build(RD + sg * eps).params) for sg in (1, -1))
+    for field in ("vel", "rho", "pos"):
+        fd = (np.asarray(getattr(up, field)) - np.asarray(getattr(dn, field))) / (2 * eps)
+        t = np.asarray(getattr(tan, field))
+        scale = np.abs(fd[fluid]).max()
+        assert scale > 0, field
+        np.testing.assert_allclose(t[fluid], fd[fluid], atol=1e-4 * scale, err_msg=field)
+    mean = float(np.asarray(tan.vel)[fluid, 0].mean())
+    assert abs(mean) > 0.05  # R_d matters, through the drag and the depth
+
+
 def test_directions_of_a_crest_datum_scene():
     """d(scene)/dR_d at fixed rows: the crest datum deepens the model by dR_d, every row moves in
     proportion to its height, each particle's mass by rho_0 dx / n_rows."""
-    build = _builder(CONFIGS["consistent-leapfrog-cfl"])
+    build = _builder(_config("consistent-leapfrog-cfl"))
     sc = build()
     d = tangents.directions(build, {"rd": RD}, dtype=jnp.float64)
     assert d.names == ("rd",)
@@ -83,12 +137,13 @@ def test_directions_beside_a_jump_of_the_rows_are_one_sided():
         tangents.directions(build, {"rd": 0.01}, step=0.5)
 
 
-@pytest.mark.parametrize("name", list(CONFIGS))
+@pytest.mark.parametrize("name", [k if isinstance(v, dict) else pytest.param(k, marks=v.marks)
+                                  for k, v in CONFIGS.items()])
 def test_tangent_matches_central_differences(name):
     """The tangent of 60 steps (two chunks) against central differences of the same runs at
     R_d +- 1e-6 m (scenes rebuilt, so the crest datum's depth moves too), for the mean velocity
     and the observer's binned sums; time_step "traced" where the CFL step varies."""
-    cfg = CONFIGS[name]
+    cfg = _config(name)
     build = _builder(cfg)
     time_step = "traced" if cfg.get("dt") is None else "frozen"
     positions = POSITIONS[name]
@@ -132,7 +187,7 @@ def test_tangent_matches_central_differences(name):
 def test_resumed_tangent_run_is_bit_identical(tmp_path):
     """A tangent run stopped after one chunk, its carry and tangent written to a checkpoint and
     read back, ends where the uninterrupted run ends, to the bit."""
-    cfg = CONFIGS["consistent-leapfrog-cfl"]
+    cfg = _config("k17-pc-smagorinsky-fixed-dt")  # (the program of the test above)
     build = _builder(cfg)
     sc = build()
     dirs = tangents.directions(build, {"rd": RD}, dtype=jnp.float64)
@@ -143,9 +198,9 @@ def test_resumed_tangent_run_is_bit_identical(tmp_path):
             kept.update(carry=info["carry"], tangent=info["tangent"], time=info["time"],
                         steps=info["steps"], flags=info["flags"], cfg=info["cfg"])
 
-    full = simulate(sc, duration=0.04, observer=OBS, blocks_per_chunk=1, tangent=dirs,
-                    time_step="traced", callback=keep)
-    assert float(kept["time"]) < 0.04  # the run took more than one chunk
+    full = simulate(sc, duration=0.012, observer=OBS, blocks_per_chunk=1, tangent=dirs,
+                    callback=keep)
+    assert float(kept["time"]) < 0.012  # the run took more than one chunk
     path = str(tmp_path / "ck.h5")
     io.write_checkpoint(path, carry=kept["carry"], time=kept["time"], steps=kept["steps"],
                         flags=kept["flags"], cfg=kept["cfg"], inputs={}, series={},
@@ -155,9 +210,8 @@ def test_resumed_tangent_run_is_bit_identical(tmp_path):
     tan = io.tangent_from_dict(ck["tangent"], jnp.float64)
     sc2 = dataclasses.replace(sc, cfg=sc.cfg.replace(**{k: ck["config"][k] for k in (
         "cell_capacity", "max_neighbors", "rebuild_every", "skin")}))
-    rest = simulate(sc2, duration=0.04, observer=OBS, blocks_per_chunk=1, tangent=dirs,
-                    tangent_carry=tan, carry=carry, time_offset=float(ck["time"]), t_end=0.04,
-                    time_step="traced")
+    rest = simulate(sc2, duration=0.012, observer=OBS, blocks_per_chunk=1, tangent=dirs,
+                    tangent_carry=tan, carry=carry, time_offset=float(ck["time"]), t_end=0.012)
     for a, b in zip(full.tangent.state, rest.tangent.state, strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     for k in full.tangent.accum:
