@@ -20,6 +20,23 @@ from jaxsph.runner import ChannelSpec
 SETTINGS = EnsembleSettings(dp=0.004, duration=30.0, window=5.0, members=3)
 
 
+def _interrupted_after(simulate, chunks: int):
+    """`simulate` that raises KeyboardInterrupt after its `chunks`-th chunk (its checkpoint
+    written): an interrupted run."""
+    def interrupted(*args, callback=None, **kw):
+        n = [0]
+
+        def cb(info):
+            callback(info)
+            n[0] += 1
+            if n[0] == chunks:
+                raise KeyboardInterrupt
+
+        return simulate(*args, callback=cb, **kw)
+
+    return interrupted
+
+
 def _padded(sizes, groups):
     return sum(max(sizes[i] for i in g) * len(g) for g in groups)
 
@@ -247,19 +264,7 @@ def test_a_tiny_real_ensemble_checkpoints_reads_back_and_resumes_to_the_same_res
 
     # interrupted after a checkpoint (one after every chunk), then resumed: the same result
     s_ck = EnsembleSettings(**{**s.__dict__, "checkpoint_every": 0.0})
-
-    def interrupted(*args, callback=None, **kw):
-        n = [0]
-
-        def cb(info):
-            callback(info)
-            n[0] += 1
-            if n[0] == 4:
-                raise KeyboardInterrupt
-
-        return real(*args, callback=cb, **kw)
-
-    monkeypatch.setattr(ensemble, "simulate", interrupted)
+    monkeypatch.setattr(ensemble, "simulate", _interrupted_after(real, 4))
     with pytest.raises(KeyboardInterrupt):
         ensemble.run_ensemble(spec, s_ck, workdir=str(tmp_path / "cut"), log=None)
     monkeypatch.setattr(ensemble, "simulate", real)
@@ -356,19 +361,7 @@ def test_a_tangent_ensemble_resumes_from_its_checkpoint_to_the_same_derivative(
                               tangent_options=opts)
     assert np.all(np.isfinite(a.dbulk)) and np.all(a.dbulk < 0)
     real = ensemble.simulate
-
-    def interrupted(*args, callback=None, **kw):
-        n = [0]
-
-        def cb(info):
-            callback(info)
-            n[0] += 1
-            if n[0] == 4:
-                raise KeyboardInterrupt
-
-        return real(*args, callback=cb, **kw)
-
-    monkeypatch.setattr(ensemble, "simulate", interrupted)
+    monkeypatch.setattr(ensemble, "simulate", _interrupted_after(real, 4))
     with pytest.raises(KeyboardInterrupt):
         ensemble.run_ensemble(spec, s, workdir=str(tmp_path / "b"), log=None, tangent=True,
                               tangent_options=opts)
