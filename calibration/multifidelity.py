@@ -27,6 +27,13 @@ run's estimated asymptote and at that estimate +- its error (`ensemble.asymptote
 that had not settled widens the interval by as much). It measures how much the answer depends
 on the particle arrangement and the run's length, not the uncertainty of the reference data.
 
+**The gradient method** (`method="gradient"`, `jaxsph calibrate --model sph --method gradient`)
+is the same loop with step 3 replaced: each stage's runs carry their forward-mode derivative
+(`jaxsph.tangents`, the particles' paths held: `GRADIENT_TANGENT`), and R_(k+1) is the Newton
+step in ln R_d on the 2D flow itself (`newton_minima`); the Jacobian also gives the data's
+interval (`data_interval`). Measured on the twelve tests at 4 mm: one stage each, within 0.27 %
+of the search's R_d (docs/results.md, "Exact derivatives of the 2D steady flow").
+
 **The sweep** runs the 2D ensemble at fixed multiples of the column's R_0 (one stage of tests x
 R values) and takes the vertex of the parabola through the best point and its neighbours; it is
 the plain method the search is compared with (`benchmarks/calibrate_2d.py`).
@@ -224,9 +231,10 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
            max_stages: int = 4, rd_tol: float = 0.02, workdir: str | None = None, log=print,
            rd0=None, method: str = "multifidelity", tangent_options: dict | None = None):
     """Calibrates every profile with the 2D solver by the multi-fidelity search (module
-    docstring). Returns a list of `fit.Calibration` (method "multifidelity") whose `extra` holds
-    R_d_lo, R_d_hi, R_d_run, U_spread, members, sim_time and stages, and whose history holds every
-    stage's R, 2D metrics and corrected-model prediction.
+    docstring). Returns a list of `fit.Calibration` (its method: "multifidelity" or "gradient")
+    whose `extra` holds R_d_lo, R_d_hi, R_d_run, U_spread, members, sim_time and stages (and, for
+    the gradient method, dU_dRd and the data's interval), and whose history holds every stage's
+    R, 2D metrics and predicted next R.
 
     Args:
       profiles: `calibration.data.Profile` list (their sphere diameters must agree).

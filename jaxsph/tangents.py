@@ -140,7 +140,7 @@ def stack_directions(dirs) -> Directions:
 
     def pad(a):
         a = jnp.asarray(a)
-        if a.ndim >= 2 and a.shape[1] != n and a.ndim >= 2:
+        if a.ndim >= 2 and a.shape[1] != n:
             widths = [(0, 0)] * a.ndim
             widths[1] = (0, n - a.shape[1])
             a = jnp.pad(a, widths)
