@@ -204,8 +204,10 @@ def main():
     ap.add_argument("--cost", action="store_true")
     ap.add_argument("--cost-child", nargs=2)
     ap.add_argument("--report", action="store_true")
-    ap.add_argument("--positions", default="frozen", choices=["followed", "frozen", "vertical"])
-    ap.add_argument("--time-step", default="frozen", choices=["frozen", "traced"])
+    from jaxsph.tangents import POSITIONS, TIME_STEPS
+
+    ap.add_argument("--positions", default="frozen", choices=list(POSITIONS))
+    ap.add_argument("--time-step", default="frozen", choices=list(TIME_STEPS))
     ap.add_argument("--start-tangent", default="scene", choices=["scene", "geometry"],
                     help="geometry: the velocities' tangent starts at zero")
     a = ap.parse_args()

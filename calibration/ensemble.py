@@ -837,10 +837,9 @@ def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, lab
 
 
 def _mean_velocity_tangent(tan, tags) -> np.ndarray:
-    """[members] d(mean fluid velocity)/dR_d of a batch's tangent (its first direction)."""
-    fluid = np.asarray((tags.kind == FLUID) & tags.active)
-    dvel = np.asarray(tan.state.vel)[:, 0, :, 0]
-    return np.sum(np.where(fluid, dvel, 0.0), -1) / np.sum(fluid, -1)
+    """[members] d(mean fluid velocity)/dR_d of a batch's tangent (its first direction): the
+    mean is linear, so it is `depth_mean_velocity` of the tangent's velocities."""
+    return np.asarray(depth_mean_velocity(tan.state._replace(vel=tan.state.vel[:, 0]), tags))
 
 
 def _save(path, carry, t, steps, flags, cfg, inputs, log, tangent=None):
