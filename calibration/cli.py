@@ -469,13 +469,10 @@ def _calibrate_2d(args, profiles, notes) -> int:
         model="continuum", dp=0.002, turbulence=args.turbulence,
         max_depth=column_depth(profiles))), profiles, loss=args.loss)
     try:
-        if args.method == "sweep":
-            results = multifidelity.sweep2d(profiles, settings, loss=args.loss, workdir=workdir,
-                                            log=log, rd0=rd0)
-        else:  # multifidelity or gradient: one loop, two ways to take the next R
-            results = multifidelity.search(profiles, settings, loss=args.loss,
-                                           max_stages=args.max_stages, workdir=workdir,
-                                           log=log, rd0=rd0, method=args.method)
+        # one path for every 2D method (multifidelity.calibrate)
+        results = multifidelity.calibrate(profiles, settings, method=args.method,
+                                          loss=args.loss, max_stages=args.max_stages,
+                                          workdir=workdir, log=log, rd0=rd0)
     except KeyboardInterrupt:
         print(f"\ninterrupted; continue with the same options and --resume {out}",
               file=sys.stderr)

@@ -1,7 +1,16 @@
-"""Calibrating R_d with the 2D particle solver: a multi-fidelity search, and a plain 2D sweep.
+"""Calibrating R_d with the 2D particle solver: a multi-fidelity search, a gradient method on
+the 2D flow's own derivative, and a plain 2D sweep, all through one path (`calibrate`).
 
-    results = search(profiles, EnsembleSettings(dp=0.004), workdir="out")   # a few 2D stages
+    results = calibrate(profiles, EnsembleSettings(dp=0.004), workdir="out")  # a few 2D stages
+    results = calibrate(profiles, EnsembleSettings(dp=0.004), method="gradient")
     results = sweep2d(profiles, EnsembleSettings(dp=0.004), factors=(0.6, 0.8, 1, 1.25, 1.5))
+
+**One path.** Every method shares `calibrate`: the targets (the profiles with their datum and
+loss), the start (the column's own calibration), the stages of 2D runs (one ensemble a stage
+over every test still open, with tangents where the method needs them), the evaluation of each
+run against its target (the same metrics for every method), the stopping rule, the history and
+the record. A method only says which runs a test needs first and what its runs make of the next
+R (`CorrectedColumn`, `Newton`, `Sweep`: each a `start` and a `step`).
 
 **The search (Choice).** The cheap model is the consistent scheme's own 1D reduction, the
 mirrored SPH lattice column at the same d_p (`ColumnConfig(model="lattice",
@@ -34,9 +43,9 @@ step in ln R_d on the 2D flow itself (`newton_minima`); the Jacobian also gives 
 interval (`data_interval`). Measured on the twelve tests at 4 mm: one stage each, within 0.27 %
 of the search's R_d (docs/results.md, "Exact derivatives of the 2D steady flow").
 
-**The sweep** runs the 2D ensemble at fixed multiples of the column's R_0 (one stage of tests x
-R values) and takes the vertex of the parabola through the best point and its neighbours; it is
-the plain method the search is compared with (`benchmarks/calibrate_2d.py`).
+**The sweep** (`method="sweep"`) runs the 2D ensemble at fixed multiples of the column's R_0
+(one stage of tests x R values) and takes the vertex of the parabola through the best point and
+its neighbours; it is the plain method the search is compared with (`benchmarks/calibrate_2d.py`).
 """
 
 from __future__ import annotations
@@ -62,7 +71,7 @@ from jaxsph.columns import ColumnConfig
 from jaxsph.runner import ChannelSpec, column_depth_bucket
 
 GRID = 97  # R values of the dense column grid of step 3
-METHODS = ("multifidelity", "gradient")
+METHODS = ("multifidelity", "gradient", "sweep")
 # The gradient method's tangents (`jaxsph.tangents`): the particles' displacements pass no
 # derivative. Measured (benchmarks/tangent_convergence.py, docs/results.md "Exact derivatives"):
 # the exact tangent grows exponentially through the particles' paths (S003H80 from -20 to
@@ -227,18 +236,130 @@ def _stage_metrics(stage, i, profile, weights):
     return m, u2, summ
 
 
-def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str | None = None,
-           max_stages: int = 4, rd_tol: float = 0.02, workdir: str | None = None, log=print,
-           rd0=None, method: str = "multifidelity", tangent_options: dict | None = None):
-    """Calibrates every profile with the 2D solver by the multi-fidelity search (module
-    docstring). Returns a list of `fit.Calibration` (its method: "multifidelity" or "gradient")
-    whose `extra` holds R_d_lo, R_d_hi, R_d_run, U_spread, members, sim_time and stages (and, for
-    the gradient method, dU_dRd and the data's interval), and whose history holds every stage's
-    R, 2D metrics and predicted next R.
+@dataclasses.dataclass
+class Step:
+    """What a 2D method makes of one test's runs at a stage (`calibrate`).
+
+    r_next: the method's next R (its answer if the test stops here) [m].
+    lo, hi: the members' interval on it (NaN where the method has none).
+    row: which of the test's runs at this stage is the one reported (its profile and metrics).
+    final: the method's own reason to stop here (None: the shared stopping rule decides).
+    record: further per-stage values for the history and calibration.csv (the gradient
+      method's Jacobian and data interval).
+    """
+
+    r_next: float
+    lo: float = np.nan
+    hi: float = np.nan
+    row: int = 0
+    final: str | None = None
+    record: dict = dataclasses.field(default_factory=dict)
+
+
+class CorrectedColumn:
+    """The multi-fidelity step (module docstring): one 2D run per test and stage, the next R the
+    minimum of the column corrected by the 2D runs so far."""
+
+    name, tangent, tangent_options = "multifidelity", False, None
+    lead = "multi-fidelity search, {k} 2D stage(s): R_d is the corrected column's minimum"
+    what = "the corrected column's minimum"
+
+    def start(self, profiles, rd0, column, loss):
+        self.column, self.loss = column, loss
+        self.corr = [Corrected([], [], []) for _ in profiles]
+        return [[float(r)] for r in rd0]
+
+    def step(self, i, p, stage, rows, points, rd):
+        (m, u2, _), r = points[0], rd[0]
+        r_next, r_members = _corrected_step(self.column, self.corr[i], stage, rows[0], p,
+                                            self.loss, r, losses.loss_weights(self.loss), m, u2)
+        return Step(r_next, float(min(r_members)), float(max(r_members)))
+
+
+class Newton:
+    """The gradient method's step (module docstring): one 2D run with tangents per test and
+    stage, the next R the Newton step on the 2D flow itself (`newton_minima`)."""
+
+    name, tangent = "gradient", True
+    lead = ("gradient method, {k} 2D stage(s) with forward-mode tangents: R_d is the Newton"
+            " step from the last 2D run")
+    what = "the 2D runs' Newton step"
+
+    def __init__(self, tangent_options: dict | None = None):
+        self.tangent_options = GRADIENT_TANGENT if tangent_options is None else tangent_options
+
+    def start(self, profiles, rd0, column, loss):
+        self.loss = loss
+        return [[float(r)] for r in rd0]
+
+    def step(self, i, p, stage, rows, points, rd):
+        r_next, r_members, jac = newton_minima(stage, rows[0], p, self.loss, rd[0])
+        return Step(r_next, float(min(r_members)), float(max(r_members)), record=jac)
+
+
+class Sweep:
+    """The plain 2D sweep: one stage of runs at fixed multiples of the column's R_0 per test,
+    the answer the parabola vertex (the V's apex for the bulk loss) through the best run and its
+    neighbours, or the best run; the run reported is the best one. No members' interval."""
+
+    name, tangent, tangent_options = "sweep", False, None
+    lead = "plain 2D sweep over {n} values of R_d"
+    what = "the sweep's minimum"
+
+    def __init__(self, factors=(0.6, 0.8, 1.0, 1.25, 1.5)):
+        self.factors = np.sort(np.asarray(factors, float))
+
+    def start(self, profiles, rd0, column, loss):
+        self.loss = loss
+        return [list(np.minimum(r * self.factors, rd_upper(p)))
+                for p, r in zip(profiles, rd0, strict=True)]
+
+    def step(self, i, p, stage, rows, points, rd):
+        obj = np.array([pt[0]["objective"] if pt[2]["members_ok"] else np.nan for pt in points])
+        b = int(np.nanargmin(obj))
+        r_best, vertex = fit.refined_minimum(rd, obj, v_shaped=self.loss == "bulk")
+        return Step(float(r_best), row=b,
+                    final=("the parabola vertex through the best run and its neighbours (not"
+                           " itself run)" if vertex else "the best run of the sweep"))
+
+
+def _method(method, tangent_options=None, factors=None):
+    if not isinstance(method, str):
+        return method
+    if method not in METHODS:
+        raise ValueError(f"unknown 2D method {method!r}; expected one of {', '.join(METHODS)}")
+    if method == "gradient":
+        return Newton(tangent_options)
+    if method == "sweep":
+        return Sweep() if factors is None else Sweep(factors)
+    return CorrectedColumn()
+
+
+def calibrate(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, method="multifidelity",
+              loss: str | None = None, max_stages: int = 4, rd_tol: float = 0.02,
+              workdir: str | None = None, log=print, rd0=None, tangent_options: dict | None = None,
+              factors=None):
+    """Calibrates every profile with the 2D solver: the one path of every 2D method.
+
+    The targets are the profiles (with their datum and loss); each stage builds the 2D runs that
+    the tests still need (one per test, or a sweep's several), runs them as one ensemble
+    (`run_ensemble`, with forward-mode tangents where the method needs them), evaluates every
+    run against its target (`_stage_metrics`: the same metrics for every method), hands each
+    test's runs to its method for the next R (`Step`), and stops a test when the method says so
+    or when the next R moves by at most rd_tol R or lies inside the members' interval. The
+    record (`fit.Calibration`, its history, OUT/search.json) is the same for every method.
+
+    Returns a list of `fit.Calibration` (method: "multifidelity", "gradient" or "sweep") whose
+    `extra` holds R_d_lo, R_d_hi, R_d_run, U_spread, members, sim_time, member_steps and stages
+    (and, for the gradient method, dU_dRd and the data's interval), and whose history holds
+    every run's R, metrics and stage, and every stage's predicted next R and interval.
 
     Args:
       profiles: `calibration.data.Profile` list (their sphere diameters must agree).
       settings: the 2D runs (EnsembleSettings).
+      method: "multifidelity" (the next R from the corrected column), "gradient" (from the 2D
+        runs' own derivative) or "sweep" (one stage at factors x R_0), or an object with the
+        methods' interface (`CorrectedColumn`, `Newton`, `Sweep`).
       loss: "mae" or "bulk" (losses.loss_weights); None: `losses.default_loss`.
       max_stages: 2D stages at most per test.
       rd_tol: a test stops when the next R would move by less than rd_tol R (or lies inside
@@ -247,16 +368,10 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
         folder and inputs resumes (finished stages are read back, not rerun).
       log: progress lines (None: silent).
       rd0: start values [m] per profile (default: the column's own calibration).
-      method: "multifidelity" (the next R from the corrected column) or "gradient" (from the
-        2D runs' own derivative, `newton_minima`); both share this loop, its stopping rule and
-        its outputs.
       tangent_options: the tangent runs' options (`ensemble.run_ensemble`; method gradient).
+      factors: the sweep's multiples of R_0 (method sweep).
     """
-    if method not in METHODS:
-        raise ValueError(f"unknown 2D method {method!r}; expected one of {', '.join(METHODS)}")
-    gradient = method == "gradient"
-    if gradient and tangent_options is None:
-        tangent_options = GRADIENT_TANGENT
+    meth = _method(method, tangent_options, factors)
     settings.check()
     say = log or (lambda *a: None)
     ds = {p.sphere_diameter for p in profiles}
@@ -269,88 +384,85 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
     weights = losses.loss_weights(loss)
     t0 = time.perf_counter()
     if rd0 is None:
-        col = fit.sweep(column, profiles, loss=loss)
-        rd = np.array([c.rd for c in col])
+        rd0 = [c.rd for c in fit.sweep(column, profiles, loss=loss)]
         say("start: the mirrored lattice column's own calibration, R_d = "
-            + ", ".join(f"{p.test_id} {1e3 * r:.2f} mm" for p, r in zip(profiles, rd,
+            + ", ".join(f"{p.test_id} {1e3 * r:.2f} mm" for p, r in zip(profiles, rd0,
                                                                         strict=True)))
-    else:
-        rd = np.asarray(rd0, float)
     nt = len(profiles)
-    corr = [Corrected([], [], []) for _ in range(nt)]
-    hist = [{"rd": [], "objective": [], "U_model": [], "U_spread": [], "predicted": [],
-             "lo": [], "hi": [], "members_ok": [], **({"dU_dRd": []} if gradient else {})}
-            for _ in range(nt)]
-    jacobian = [None] * nt
-    done = np.zeros(nt, bool)
+    pending = meth.start(profiles, np.asarray(rd0, float), column, loss)
+    hist = [{"rd": [], "objective": [], "U_model": [], "U_spread": [], "members_ok": [],
+             "stage": [], "predicted": [], "lo": [], "hi": []} for _ in range(nt)]
+    record = [{} for _ in range(nt)]
     answer = [None] * nt
     wall_2d, cpu_2d, sim = 0.0, 0.0, np.zeros(nt)
     steps = np.zeros(nt, np.int64)  # member-steps of each test's 2D runs
     for k in range(max_stages):
-        todo = np.flatnonzero(~done)
-        if not todo.size:
+        todo = [i for i in range(nt) if answer[i] is None]
+        if not todo:
             break
-        sub = [profiles[i] for i in todo]
-        wd = None if workdir is None else os.path.join(workdir, f"stage_{k + 1}")
-        stage = run_ensemble(_specs(sub, rd[todo]), settings,
-                             sphere_diameter=sub[0].sphere_diameter, workdir=wd, log=log,
-                             label=f"stage {k + 1}", tangent=gradient,
-                             tangent_options=tangent_options)
+        pairs = [(i, r) for i in todo for r in pending[i]]
+        wd = None if workdir is None else os.path.join(
+            workdir, "sweep" if meth.name == "sweep" else f"stage_{k + 1}")
+        stage = run_ensemble(_specs([profiles[i] for i, _ in pairs], [r for _, r in pairs]),
+                             settings, sphere_diameter=profiles[todo[0]].sphere_diameter,
+                             workdir=wd, log=log,
+                             label="sweep" if meth.name == "sweep" else f"stage {k + 1}",
+                             tangent=meth.tangent, tangent_options=meth.tangent_options)
         wall_2d += stage.wall
         cpu_2d += stage.cpu
-        for j, i in enumerate(todo):
-            p = profiles[i]
-            m, u2, summ = _stage_metrics(stage, j, p, weights)
-            sim[i] += settings.duration * settings.members
+        for i in todo:
+            p, h = profiles[i], hist[i]
+            rows = [j for j, (ii, _) in enumerate(pairs) if ii == i]
+            rd = np.array([pairs[j][1] for j in rows])
+            points = [_stage_metrics(stage, j, p, weights) for j in rows]
+            sim[i] += settings.duration * settings.members * len(rows)
             if getattr(stage, "steps", None) is not None:
-                steps[i] += int(np.sum(stage.steps[j]))
-            for mm, st in enumerate(summ["status"]):
-                if not st.startswith("ok"):
-                    say(f"stage {k + 1}: {p.test_id} member {mm + 1} excluded: {st}")
-            if summ["members_ok"] == 0:
-                done[i] = True
-                answer[i] = (rd[i], m, u2, summ, stage, j,
+                steps[i] += int(sum(np.sum(stage.steps[j]) for j in rows))
+            for r, (m, _, summ) in zip(rd, points, strict=True):
+                for key, v in (("rd", float(r)), ("objective", m["objective"]),
+                               ("U_model", summ["U"]), ("U_spread", summ["U_spread"]),
+                               ("members_ok", summ["members_ok"]), ("stage", k + 1)):
+                    h[key].append(v)
+                for mm, st in enumerate(summ["status"]):
+                    if not st.startswith("ok"):
+                        say(f"stage {k + 1}: {p.test_id} at R_d = {1e3 * r:.3f} mm member"
+                            f" {mm + 1} excluded: {st}")
+            if all(pt[2]["members_ok"] == 0 for pt in points):
+                m, u2, summ = points[0]
+                answer[i] = (float(rd[0]), m, u2, summ, stage, rows[0],
                              f"every member failed at stage {k + 1}: {summ['status']}",
-                             (np.nan, np.nan), float(rd[i]))
+                             (np.nan, np.nan), float(rd[0]))
                 continue
-            if gradient:
-                r_next, r_members, jacobian[i] = newton_minima(stage, j, p, loss, rd[i])
-                hist[i]["dU_dRd"].append(jacobian[i]["dU_dRd"])
-            else:
-                r_next, r_members = _corrected_step(column, corr[i], stage, j, p, loss, rd[i],
-                                                    weights, m, u2)
-            lo, hi = float(min(r_members)), float(max(r_members))
-            h = hist[i]
-            for key, v in (("rd", float(rd[i])), ("objective", m["objective"]),
-                           ("U_model", summ["U"]), ("U_spread", summ["U_spread"]),
-                           ("predicted", r_next), ("lo", lo), ("hi", hi),
-                           ("members_ok", summ["members_ok"])):
-                h[key].append(v)
-            what = ("the 2D runs' Newton step" if gradient else "the corrected column's minimum")
-            say(f"stage {k + 1}: {p.test_id} R_d = {1e3 * rd[i]:.3f} mm: 2D U = {summ['U']:.4f}"
+            st = meth.step(i, p, stage, rows, points, rd)
+            for key, v in (("predicted", st.r_next), ("lo", st.lo), ("hi", st.hi),
+                           *st.record.items()):
+                if np.ndim(v) == 0 and not isinstance(v, str):
+                    h.setdefault(key, []).append(float(v))
+            record[i] = st.record
+            r_run = float(rd[st.row])
+            m, u2, summ = points[st.row]
+            say(f"stage {k + 1}: {p.test_id} R_d = {1e3 * r_run:.3f} mm: 2D U = {summ['U']:.4f}"
                 f" +- {summ['U_spread']:.4f} m/s (data {p.bulk_velocity:.4f}), MAE"
-                f" {m['mae_u']:.4f} m/s" + (f", dU/dR_d = {jacobian[i]['dU_dRd']:.3f} 1/s"
-                                            if gradient else "")
-                + f"; {what} at {1e3 * r_next:.3f} mm"
-                f" (members {1e3 * lo:.3f} .. {1e3 * hi:.3f})")
-            move = abs(r_next - rd[i])
-            inside = lo - 1e-12 <= rd[i] <= hi + 1e-12
-            if move <= rd_tol * rd[i] or inside or k == max_stages - 1:
-                done[i] = True
-                why = ("the members' own minima bracket the R_d run" if inside else
-                       f"it moved by {100 * move / rd[i]:.2f} % <= {100 * rd_tol:g} %"
-                       if move <= rd_tol * rd[i] else
+                f" {m['mae_u']:.4f} m/s" + (f", dU/dR_d = {st.record['dU_dRd']:.3f} 1/s"
+                                            if "dU_dRd" in st.record else "")
+                + f"; {meth.what} at {1e3 * st.r_next:.3f} mm"
+                + (f" (members {1e3 * st.lo:.3f} .. {1e3 * st.hi:.3f})"
+                   if np.isfinite(st.lo) else ""))
+            move = abs(st.r_next - r_run)
+            inside = st.lo - 1e-12 <= r_run <= st.hi + 1e-12
+            if st.final or move <= rd_tol * r_run or inside or k == max_stages - 1:
+                why = (st.final if st.final else
+                       "the members' own minima bracket the R_d run" if inside else
+                       f"it moved by {100 * move / r_run:.2f} % <= {100 * rd_tol:g} %"
+                       if move <= rd_tol * r_run else
                        f"stopped after max_stages = {max_stages}, still moving by"
-                       f" {100 * move / rd[i]:.2f} %")
-                lead = (f"gradient method, {k + 1} 2D stage(s) with forward-mode tangents: R_d"
-                        " is the Newton step from the last 2D run" if gradient else
-                        f"multi-fidelity search, {k + 1} 2D stage(s): R_d is the corrected"
-                        " column's minimum next to the last 2D run")
-                answer[i] = (r_next, m, u2, summ, stage, j,
-                             f"{lead} (at {1e3 * rd[i]:.3f} mm, whose profile and metrics are"
-                             f" reported); {why}", (lo, hi), float(rd[i]))
+                       f" {100 * move / r_run:.2f} %")
+                lead = meth.lead.format(k=k + 1, n=len(rows))
+                answer[i] = (st.r_next, m, u2, summ, stage, rows[st.row],
+                             f"{lead} (reported: the run at {1e3 * r_run:.3f} mm, its profile"
+                             f" and metrics); {why}", (st.lo, st.hi), r_run)
             else:
-                rd[i] = r_next
+                pending[i] = [st.r_next]
         if workdir is not None:
             _write_record(workdir, profiles, hist)
     seconds = (time.perf_counter() - t0) / nt
@@ -360,19 +472,32 @@ def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str
         extra = {"R_d_lo": lo, "R_d_hi": hi, "R_d_run": r_run,
                  "U_spread": summ["U_spread"], **_run_extra(summ),
                  "members": summ["members_ok"], "sim_time": float(sim[i]),
-                 "member_steps": int(steps[i]),
-                 "stages": len(hist[i]["rd"]), "cpu_2d": cpu_2d, "wall_2d": wall_2d}
-        if gradient and jacobian[i] is not None:
-            jac = jacobian[i]
-            extra.update({"dU_dRd": jac["dU_dRd"], "R_d_data_lo": jac["R_d_data_lo"],
-                          "R_d_data_hi": jac["R_d_data_hi"], "data_sigma": jac["data_sigma"],
-                          "data_sigma_is": jac["data_sigma_is"]})
-        out.append(fit.Calibration(profile=p, rd=float(r), model="sph", method=method,
+                 "member_steps": int(steps[i]), "stages": int(max(hist[i]["stage"])),
+                 "cpu_2d": cpu_2d, "wall_2d": wall_2d}
+        extra.update({key: record[i][key] for key in ("dU_dRd", "R_d_data_lo", "R_d_data_hi",
+                                                      "data_sigma", "data_sigma_is")
+                      if key in record[i]})
+        out.append(fit.Calibration(profile=p, rd=float(r), model="sph", method=meth.name,
                                    loss=loss, metrics=m, u_model=u2, seconds=seconds,
                                    ok=summ["members_ok"] > 0, note=note,
                                    history={k: np.asarray(v) for k, v in hist[i].items()},
                                    extra=extra, profile_2d=stage.profile(j)))
     return out
+
+
+def search(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, method="multifidelity",
+           **kw):
+    """The multi-fidelity search (method "multifidelity") or the gradient method ("gradient"):
+    `calibrate` with that method (its arguments)."""
+    if method == "sweep":
+        raise ValueError("search() runs method multifidelity or gradient; the sweep is sweep2d()")
+    return calibrate(profiles, settings, method=method, **kw)
+
+
+def sweep2d(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *,
+            factors=(0.6, 0.8, 1.0, 1.25, 1.5), **kw):
+    """The plain 2D sweep (`Sweep`): `calibrate` with method "sweep" at R = factors x R_0."""
+    return calibrate(profiles, settings, method=Sweep(factors), **kw)
 
 
 def _corrected_step(column, corr: Corrected, stage, j, p, loss, r, weights, m, u2):
@@ -413,50 +538,3 @@ def _write_record(workdir, profiles, hist):
            for p, h in zip(profiles, hist, strict=True)}
     with open(os.path.join(workdir, "search.json"), "w") as f:
         json.dump(rec, f, indent=1)
-
-
-def sweep2d(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, loss: str | None = None,
-            factors=(0.6, 0.8, 1.0, 1.25, 1.5), workdir: str | None = None, log=print,
-            rd0=None):
-    """The plain 2D sweep: the ensemble at R = factor x R_0 for every factor (one stage of tests x
-    factors), answer the parabola vertex through the best point and its neighbours (or the best
-    point). Returns `fit.Calibration`s (method "sweep") with the same extra fields as `search`."""
-    settings.check()
-    column = low_fidelity(settings, profiles)
-    column.check(profiles)
-    loss = loss or losses.default_loss(profiles)
-    weights = losses.loss_weights(loss)
-    t0 = time.perf_counter()
-    rd = (np.array([c.rd for c in fit.sweep(column, profiles, loss=loss)]) if rd0 is None
-          else np.asarray(rd0, float))
-    f = np.asarray(factors, float)
-    rep = [p for p in profiles for _ in f]
-    rds = np.concatenate([np.minimum(r * f, rd_upper(p)) for p, r in zip(profiles, rd,
-                                                                           strict=True)])
-    stage = run_ensemble(_specs(rep, rds), settings, sphere_diameter=profiles[0].sphere_diameter,
-                         workdir=None if workdir is None else os.path.join(workdir, "sweep"),
-                         log=log, label="sweep")
-    out = []
-    for i, p in enumerate(profiles):
-        rows = range(i * len(f), (i + 1) * len(f))
-        res = [_stage_metrics(stage, j, p, weights) for j in rows]
-        obj = np.array([r[0]["objective"] for r in res])
-        x = rds[list(rows)]
-        b = int(np.nanargmin(obj))
-        r_best, vertex = fit.refined_minimum(x, obj, v_shaped=loss == "bulk")
-        note = ("parabola vertex of the 2D sweep (not itself run)" if vertex else
-                "best point of the 2D sweep")
-        m, u2, summ = res[b]
-        extra = {"R_d_lo": np.nan, "R_d_hi": np.nan, "U_spread": summ["U_spread"],
-                 **_run_extra(summ),
-                 "members": summ["members_ok"], "sim_time": settings.duration
-                 * settings.members * len(f), "stages": 1, "cpu_2d": stage.cpu,
-                 "wall_2d": stage.wall}
-        out.append(fit.Calibration(
-            profile=p, rd=r_best, model="sph", method="sweep", loss=loss, metrics=m,
-            u_model=u2, seconds=(time.perf_counter() - t0) / len(profiles),
-            ok=summ["members_ok"] > 0, note=note,
-            history={"rd": x, "objective": obj,
-                     "U_model": np.array([r[2]["U"] for r in res])},
-            extra=extra, profile_2d=stage.profile(rows[b])))
-    return out

@@ -173,30 +173,53 @@ class _StandIn:
 PROFILES = [data.reconstruction("S004H40"), data.reconstruction("S002H60")]
 
 
+def _stand_in_minimum(p):
+    """The stand-in's own minimum for profile p, by brute force on a fine grid (in batches of
+    the column's bucket of 97, so that its compiled program serves them)."""
+    column = multifidelity.low_fidelity(SETTINGS, PROFILES)
+    w = losses.loss_weights(losses.default_loss(PROFILES))  # (reconstructions: the bulk loss)
+    grid = np.geomspace(0.002, 0.024, 4 * multifidelity.GRID)
+    t = make_targets([p], repeats=multifidelity.GRID)
+    obj = []
+    for part in grid.reshape(4, -1):
+        ev = column.evaluate(part, t, w)
+        m = member_metrics(t, _StandIn.SCALE * ev.u_model, _StandIn.SCALE * ev.metrics["U_model"])
+        obj.append(np.asarray(losses.objective(m, w)))
+    return grid[int(np.argmin(np.concatenate(obj)))]
+
+
 def test_the_search_finds_the_stand_in_solvers_own_minimum_in_few_stages(monkeypatch):
     monkeypatch.setattr(multifidelity, "run_ensemble", _StandIn)
     _StandIn.calls = []
     res = multifidelity.search(PROFILES, SETTINGS, log=None, rd_tol=0.01)
-    column = multifidelity.low_fidelity(SETTINGS, PROFILES)
-    w = losses.loss_weights(losses.default_loss(PROFILES))  # (reconstructions: the bulk loss)
     for r, p in zip(res, PROFILES, strict=True):
-        # the stand-in's own minimum, by brute force on a fine grid
-        # (in batches of the column's bucket of 97, so that its compiled program serves them)
-        grid = np.geomspace(0.002, 0.024, 4 * multifidelity.GRID)
-        t = make_targets([p], repeats=multifidelity.GRID)
-        obj = []
-        for part in grid.reshape(4, -1):
-            ev = column.evaluate(part, t, w)
-            m = member_metrics(t, _StandIn.SCALE * ev.u_model,
-                               _StandIn.SCALE * ev.metrics["U_model"])
-            obj.append(np.asarray(losses.objective(m, w)))
-        best = grid[int(np.argmin(np.concatenate(obj)))]
-        assert r.rd == pytest.approx(best, rel=0.015)  # grid step 0.6 %, rd_tol 1 %
+        assert r.rd == pytest.approx(_stand_in_minimum(p), rel=0.015)  # grid 0.6 %, rd_tol 1 %
         assert r.extra["stages"] <= 3
         assert r.extra["R_d_lo"] <= r.extra["R_d_hi"]
         assert r.method == "multifidelity" and "2D stage(s)" in r.note
     # later stages run only the tests that have not stopped
     assert len(_StandIn.calls[0]) == 2 and all(len(c) <= 2 for c in _StandIn.calls)
+
+
+def test_the_sweep_goes_through_the_same_path_in_one_stage(monkeypatch):
+    """The plain 2D sweep is `calibrate`'s third method: one ensemble of every test x factor,
+    the same history and record as the search (each run's R, objective and stage), the answer
+    the V's apex of the bulk loss through the best run and its neighbours. The stand-in's U is
+    nearly linear in ln R_d over a 10 % step, so the apex lands within 1 % of its minimum."""
+    monkeypatch.setattr(multifidelity, "run_ensemble", _StandIn)
+    _StandIn.calls = []
+    factors = (0.7, 0.8, 0.9, 1.0, 1.1)
+    res = multifidelity.sweep2d(PROFILES, SETTINGS, log=None, factors=factors)
+    assert len(_StandIn.calls) == 1 and len(_StandIn.calls[0]) == 2 * len(factors)
+    for r, p in zip(res, PROFILES, strict=True):
+        assert r.method == "sweep" and r.extra["stages"] == 1
+        assert list(r.history["stage"]) == [1] * len(factors)
+        assert r.rd == pytest.approx(_stand_in_minimum(p), rel=0.01)
+        # the reported run is the best of the sweep
+        assert r.extra["R_d_run"] == r.history["rd"][int(np.argmin(r.history["objective"]))]
+        assert r.history["predicted"][0] == r.rd
+    with pytest.raises(ValueError, match="unknown 2D method"):
+        multifidelity.calibrate(PROFILES, SETTINGS, method="secant", log=None)
 
 
 def test_the_gradient_method_takes_newton_steps_on_the_stand_ins_exact_derivative(monkeypatch):
@@ -223,6 +246,28 @@ def test_the_gradient_method_takes_newton_steps_on_the_stand_ins_exact_derivativ
                                      rel=1e-9)
         assert "not known" in r.extra["data_sigma_is"]
         assert r.extra["R_d_lo"] <= r.extra["R_d_hi"]
+
+
+@pytest.mark.parametrize("method", multifidelity.METHODS)
+def test_the_command_line_runs_every_2d_method_through_the_one_path(monkeypatch, tmp_path,
+                                                                   method):
+    """`jaxsph calibrate --model sph --method M` for each method (the stand-in 2D solver):
+    calibration.csv holds every test, its method, its 2D run and its interval columns."""
+    import csv
+
+    monkeypatch.setattr(multifidelity, "run_ensemble", _StandIn)
+    out = tmp_path / method
+    code = main(["calibrate", "--model", "sph", "--tests", "S004H40,S002H60", "--method", method,
+                 "--no-resolution", "--out", str(out), "--quiet"])
+    assert code == 0
+    with open(out / "calibration.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["test_id"] for r in rows] == ["S004H40", "S002H60"]
+    for r in rows:
+        assert r["method"] == method and float(r["R_d_run"]) > 0
+        assert (float(r["R_d_lo"]) <= float(r["R_d_hi"])) == (method != "sweep")
+        assert ("R_d_data_lo" in r and r["R_d_data_lo"] not in ("", "nan")) == (
+            method == "gradient")
 
 
 def test_the_data_interval_of_a_measured_profile_uses_its_residuals():
