@@ -350,17 +350,13 @@ def annotate(args, profiles, results, res, *, dp, scheme, near_bed, other, carry
     the answer is a lattice-like model at dp, whose d_p -> 0 correction is the ladder's ratio
     (lattice, 2D); else (the continuum) its interval is taken against the limit itself."""
     from calibration import fit, resolution
-    from calibration.models import ColumnModel, column_depth
-    from jaxsph.columns import ColumnConfig
 
     flipped = resolution.other_datum(profiles)
     if other is not None:
         rd_other = np.array([r.rd for r in other(flipped)])
         how = "calibrated with the same model"
     else:  # the 2D answer times the lattice column's ratio between the datums at its d_p
-        lat = ColumnModel(ColumnConfig(model="lattice", dp=dp, turbulence=args.turbulence,
-                                       scheme=scheme, max_depth=column_depth(flipped),
-                                       **near_bed))
+        lat = res.column(dp)  # (the ladder's compiled program)
         lat_other = np.array([r.rd for r in fit.sweep(lat, flipped, loss=args.loss)])
         rd_other = np.array([r.rd * o / res.at(i, dp) for i, (r, o) in
                              enumerate(zip(results, lat_other, strict=True))])

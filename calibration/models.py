@@ -30,7 +30,14 @@ import numpy as np
 
 from calibration import losses
 from jaxsph import make_params, row_count
-from jaxsph.columns import ColumnConfig, depth_mean_velocity, interpolate, steady_profile
+from jaxsph.columns import (
+    ColumnConfig,
+    depth_mean_velocity,
+    interpolate,
+    split_profile,
+    steady_profile,
+)
+from jaxsph.columns.common import split_static
 from jaxsph.datum import integral_below
 
 MIN_ROWS = 10  # the particle solver's fewest rows over the depth (jaxsph.scenes.MIN_ROWS)
@@ -186,8 +193,10 @@ def member_metrics(t: Targets, u_model, u_bulk_model):
 
 
 @functools.partial(jax.jit, static_argnames="cfg")
-def _column_batch(rd, targets: Targets, weights, cfg: ColumnConfig):
-    """vmap over members of value_and_grad of the objective through the steady column."""
+def _column_batch(rd, targets: Targets, weights, dp, drag_on, cfg: ColumnConfig):
+    """vmap over members of value_and_grad of the objective through the steady column; d_p and
+    the drag switch traced, cfg the compiled part (`columns.common.split_static`), so that
+    columns differing only in d_p (a resolution ladder with one row count) share one program."""
 
     def one(rd, t):
         def obj(rd):
@@ -195,7 +204,7 @@ def _column_batch(rd, targets: Targets, weights, cfg: ColumnConfig):
             params = make_params(rd=rd, slope=t.slope, depth=depth, length=4.0 * depth,
                                  mass=1.0, sphere_diameter=t.sphere_diameter,
                                  dtype=t.depth.dtype)
-            prof = steady_profile(params, cfg)
+            prof = split_profile(params, dp, drag_on, cfg)
             u_model = interpolate(prof, t.z + t.shift(rd))
             bulk = t.model_bulk(rd, depth_mean_velocity(prof), prof.z, prof.u, u_model)
             m = member_metrics(t, u_model, bulk)
@@ -252,8 +261,9 @@ class ColumnModel:
         b = len(rd)
         rd_p, t_p = pad_batch(rd, targets, self.bucket)
         dtype = targets.depth.dtype
-        out = _column_batch(jnp.asarray(rd_p, dtype), t_p, jnp.asarray(weights, dtype),
-                            self.cfg)
+        static, dp, drag_on = split_static(self.cfg, dtype)
+        out = _column_batch(jnp.asarray(rd_p, dtype), t_p, jnp.asarray(weights, dtype), dp,
+                            drag_on, static)
         value, g, m, u_model, ok = jax.tree.map(np.asarray, out)
         ok = ok & np.isfinite(value)
         ev = Evaluation(objective=np.where(ok, value, np.inf), grad=np.where(ok, g, np.nan),

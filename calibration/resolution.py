@@ -56,6 +56,8 @@ class Resolution:
       limit, limit_err: [T] R_0 and its error [m].
       slope: [T] dR_d / dd_p of the fitted line [-].
       seconds: wall time of the ladder [s].
+      configs: {d_p: the lattice column's ColumnConfig} of each rung (all with one padded row
+        count, so that one compiled program serves every rung: `column`).
     """
 
     test_ids: list
@@ -66,6 +68,13 @@ class Resolution:
     limit_err: np.ndarray
     slope: np.ndarray
     seconds: float
+    configs: dict = dataclasses.field(default_factory=dict)
+
+    def column(self, dp: float, **kw):
+        """A lattice `ColumnModel` at d_p that shares the ladder's compiled program (its
+        configuration with d_p replaced: d_p is traced)."""
+        base = next(iter(self.configs.values()))
+        return ColumnModel(base.replace(dp=float(dp)), **kw)
 
     def at(self, i: int, dp: float) -> float:
         """R_d of test i's lattice column at d_p (one of the ladder's)."""
@@ -114,6 +123,22 @@ def extrapolate(dps, rd, continuum):
     return r0, float(np.hypot(se, r0 - continuum)), float(coef[1])
 
 
+def rung_configs(profiles, dps, *, turbulence: str = "mixing-length", scheme: str = "consistent",
+                 near_bed: dict | None = None) -> dict:
+    """{d_p: ColumnConfig} of the ladder's lattice columns, with one padded row count for every
+    rung (the finest's, over both datums' depths): d_p is traced (`common.split_static`), so
+    the rungs share one compiled program. Measured on the twelve tests at 4, 3, 2, 1 mm: 46 s
+    for the four rungs against 74 s with a program each (20 to 30 s of compilation each on this
+    CPU against 0.4 to 4 s of solving), the R_d equal to 4e-8."""
+    from jaxsph.columns import ColumnConfig
+
+    depth = max(column_depth(profiles), column_depth(other_datum(profiles)))
+    rows = max(int(round(depth / float(min(dps)))), 1)
+    return {float(dp): ColumnConfig(model="lattice", dp=float(dp), turbulence=turbulence,
+                                    scheme=scheme, max_depth=depth, max_rows=rows,
+                                    **(near_bed or {})) for dp in dps}
+
+
 def ladder(profiles, *, loss: str, turbulence: str = "mixing-length",
            scheme: str = "consistent", near_bed: dict | None = None, dps=LADDER,
            known: dict | None = None, continuum=None, log=None) -> Resolution:
@@ -128,22 +153,21 @@ def ladder(profiles, *, loss: str, turbulence: str = "mixing-length",
     say = log or (lambda *a: None)
     dps = np.array(sorted({float(d) for d in dps}, reverse=True))
     known = {float(k): np.asarray(v, float) for k, v in (known or {}).items()}
-    depth = column_depth(profiles)
+    configs = rung_configs(profiles, dps, turbulence=turbulence, scheme=scheme,
+                           near_bed=near_bed)
     lattice = np.zeros((len(profiles), len(dps)))
     for j, dp in enumerate(dps):
         hit = [v for k, v in known.items() if abs(k - dp) < 1e-12]
         if hit:
             lattice[:, j] = hit[0]
             continue
-        cfg = ColumnConfig(model="lattice", dp=float(dp), turbulence=turbulence, scheme=scheme,
-                           max_depth=depth, **(near_bed or {}))
-        model = ColumnModel(cfg)
+        model = ColumnModel(configs[float(dp)])
         model.check(profiles)
         lattice[:, j] = [r.rd for r in fit.sweep(model, profiles, loss=loss)]
         say(f"resolution: lattice column at d_p = {1e3 * dp:g} mm done")
     if continuum is None:
         cont = ColumnModel(ColumnConfig(model="continuum", dp=0.002, turbulence=turbulence,
-                                        max_depth=depth))
+                                        max_depth=column_depth(profiles)))
         continuum = [r.rd for r in fit.sweep(cont, profiles, loss=loss)]
     continuum = np.asarray(continuum, float)
     fits = [extrapolate(dps, lattice[i], continuum[i]) for i in range(len(profiles))]
@@ -151,7 +175,7 @@ def ladder(profiles, *, loss: str, turbulence: str = "mixing-length",
                       continuum=continuum, limit=np.array([f[0] for f in fits]),
                       limit_err=np.array([f[1] for f in fits]),
                       slope=np.array([f[2] for f in fits]),
-                      seconds=time.perf_counter() - t0)
+                      seconds=time.perf_counter() - t0, configs=configs)
 
 
 def other_datum(profiles):

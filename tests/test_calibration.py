@@ -380,6 +380,21 @@ def test_a_profile_referred_to_a_plane_below_the_crests_calibrates_through_the_c
     assert "6 mm below the sphere crests" in settings["datum_meaning"]
 
 
+def test_the_ladders_rungs_share_one_compiled_column_program():
+    """The lattice columns of the ladder differ only in d_p, which is traced: their compiled
+    parts (`split_static`) are equal, so jit serves every rung with one program, and the padded
+    rows hold the deepest test at the finest d_p in either datum."""
+    from calibration import resolution
+    from jaxsph.columns.common import split_static
+
+    profiles = data.reconstructions()
+    cfgs = resolution.rung_configs(profiles, resolution.LADDER)
+    statics = {split_static(c, np.float32)[0] for c in cfgs.values()}
+    assert len(cfgs) == len(resolution.LADDER) and len(statics) == 1
+    deepest = max(column_depth(profiles), column_depth(resolution.other_datum(profiles)))
+    assert all(c.rows >= deepest / min(resolution.LADDER) - 0.5 for c in cfgs.values())
+
+
 def test_the_limit_dp_to_zero_is_the_lines_intercept_and_its_error_includes_the_continuum():
     from calibration.resolution import Resolution, extrapolate
 

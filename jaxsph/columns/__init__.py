@@ -25,6 +25,7 @@ from collections.abc import Callable
 import jax
 import numpy as np
 
+from jaxsph.columns import continuum, lattice
 from jaxsph.columns.common import (
     MODELS,
     ColumnConfig,
@@ -39,7 +40,8 @@ from jaxsph.state import Params, row_count
 
 __all__ = [
     "MODELS", "ColumnConfig", "ColumnProfile", "continuum_column", "depth_mean_velocity",
-    "interpolate", "lattice_column", "lattice_moments", "profile_for_scene", "steady_profile",
+    "interpolate", "lattice_column", "lattice_moments", "profile_for_scene", "split_profile",
+    "steady_profile",
 ]
 
 _SCALAR_NDIM = Params(*([0] * 11), 1)  # ndim of one member's fields (body_force is [2])
@@ -105,6 +107,18 @@ def steady_profile(params: Params, cfg: ColumnConfig) -> ColumnProfile:
     if axes is None:
         return solve(params, cfg)
     return jax.vmap(lambda p: solve(p, cfg), in_axes=(axes,))(params)
+
+
+def split_profile(params: Params, dp, drag_on, static: ColumnConfig) -> ColumnProfile:
+    """`steady_profile` of one parameter set with d_p and the drag switch traced and `static`
+    the compiled part of the configuration (`common.split_static`): for callers that jit over
+    it themselves, so that configurations differing only in d_p share their program. No eager
+    checks (the caller checks its inputs)."""
+    if static.model == "continuum":
+        return continuum.compiled(params, dp, drag_on, static)
+    if static.model == "lattice":
+        return lattice.compiled(params, dp, drag_on, static)
+    raise ValueError(f"unknown column model {static.model!r}; expected one of {MODELS}")
 
 
 def profile_for_scene(params: Params, cfg: ColumnConfig) -> Callable[[np.ndarray], np.ndarray]:
