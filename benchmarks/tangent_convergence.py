@@ -42,13 +42,13 @@ def shipped_rd():
     return {t: calibrated_rd(t, dp=0.004, scheme="consistent") for t in case_ids()}
 
 
-def run(tests, start, duration, window, step, tag, options, members=1):
+def run(tests, start, duration, window, step, tag, options, members=1, chunk=0.5):
     from calibration.ensemble import EnsembleSettings, run_ensemble
     from jaxsph.runner import ChannelSpec
 
     rd = shipped_rd()
     s = EnsembleSettings(duration=duration, window=window, members=members, noise=STARTS[start],
-                         asymptote=False, buckets=1)
+                         asymptote=False, buckets=1, chunk=chunk)
     specs = [ChannelSpec.from_case(t, rd=rd[t]) for t in tests]
     c0 = time.process_time()
     tan = run_ensemble(specs, s, tangent=True, label=f"tangent {start}", tangent_options=options)
@@ -208,6 +208,10 @@ def main():
 
     ap.add_argument("--positions", default="frozen", choices=list(POSITIONS))
     ap.add_argument("--time-step", default="frozen", choices=list(TIME_STEPS))
+    ap.add_argument("--relax-time", type=float, default=None,
+                    help="--positions relaxed: its time scale [s] (default tangents.RELAX_TIME)")
+    ap.add_argument("--chunk", type=float, default=0.5,
+                    help="simulated seconds between host checks, of both sides")
     ap.add_argument("--start-tangent", default="scene", choices=["scene", "geometry"],
                     help="geometry: the velocities' tangent starts at zero")
     a = ap.parse_args()
@@ -219,8 +223,9 @@ def main():
         return report()
     for st in a.starts:
         run(a.tests, st, a.time, a.window, a.step, a.tag,
-            {"positions": a.positions, "time_step": a.time_step, "start": a.start_tangent},
-            a.members)
+            {"positions": a.positions, "time_step": a.time_step, "start": a.start_tangent,
+             **({"relax_time": a.relax_time} if a.relax_time else {})},
+            a.members, a.chunk)
 
 
 if __name__ == "__main__":

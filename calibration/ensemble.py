@@ -72,7 +72,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import FLUID, io, row_count, status
+from jaxsph import FLUID, io, row_count, status, tangents
 from jaxsph.batch import stack
 from jaxsph.datum import bulk_velocity
 from jaxsph.diagnostics import depth_mean_velocity
@@ -81,6 +81,9 @@ from jaxsph.scenes import channel, check_columns, periodic_length
 from jaxsph.simulate import simulate
 
 STEADY_TOL = 0.02  # the spec's steady test: successive window means within 2 %
+# a relaxed tangent's chunks (`jaxsph.tangents.relax`) at most this fraction of its relax_time:
+# 0.1 s at the default 0.25 s, as measured (benchmarks/tangent_convergence.py)
+RELAX_CHUNK = 0.4
 
 # Sound speed rule (module docstring): c_0 = max(SOUND_SPEED_FLOOR, MACH_FACTOR u_max), at the
 # hydrostatic compression of COMPRESSION_SOUND_SPEED
@@ -822,6 +825,8 @@ def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, lab
 
     dt_est = s.cfl * 1.2 * s.dp / (batch.cfg.sound_speed + 1.0)
     chunk = min(s.chunk, s.window / 5)  # at least five points of U(t) in each window
+    if tangent and options.get("positions") == "relaxed":  # (relaxed between chunks)
+        chunk = min(chunk, RELAX_CHUNK * options.get("relax_time", tangents.RELAX_TIME))
     blocks = max(1, int(round(chunk / dt_est / batch.cfg.shepard_every)))
     res = simulate(batch, duration=s.duration, observer=observer, callback=on_chunk,
                    carry=carry, time_offset=t0, t_end=s.duration, blocks_per_chunk=blocks,

@@ -137,6 +137,7 @@ def simulate(
     tangent_carry=None,
     time_step: str = "frozen",
     positions: str = "followed",
+    relax_time: float | None = None,
 ) -> Result:
     """Advances a scene (or a batch) by `duration` seconds of simulated time.
 
@@ -161,8 +162,11 @@ def simulate(
         callback's dict has it as "tangent".
       tangent_carry: resume the tangent from this `Tangent` (with `carry`, from a checkpoint).
       time_step: "frozen" (the CFL step passes no derivative) or "traced" (`jaxsph.tangents`).
-      positions: "followed" (the exact tangent) or "frozen" (the particles' displacements pass
-        no derivative; `jaxsph.tangents`).
+      positions: "followed" (the exact tangent), "frozen" (the particles' displacements pass
+        no derivative), "vertical" (their streamwise part passes none) or "relaxed" (followed
+        within each chunk, the positions' tangent relaxed towards the scene's between chunks:
+        `jaxsph.tangents.relax`; keep the chunks short against relax_time).
+      relax_time: the relaxed tangent's time scale [s] (None: `tangents.RELAX_TIME`).
     """
     if duration <= 0:
         raise ValueError(f"duration = {duration} s must be positive")
@@ -184,6 +188,11 @@ def simulate(
         tan = tangent_carry if tangent_carry is not None else tangents.start(carry, tangent,
                                                                               batched)
         dparams = tangent.params
+    relaxing = tan is not None and positions == "relaxed"
+    pos_scene = tangent.state.pos if relaxing else None  # what the relaxed tangent relaxes to
+    relax_time = tangents.RELAX_TIME if relax_time is None else float(relax_time)
+    if relaxing and not relax_time > 0:
+        raise ValueError(f"relax_time = {relax_time} s must be positive")
     mesh = sharding.batch_mesh(shard) if batched else None
     target = sharding.padded_size(size, mesh)
     if mesh is not None:
@@ -192,6 +201,8 @@ def simulate(
         if tan is not None:
             tan = sharding.shard(sharding.pad_batch(tan, size, target), mesh)
             dparams = sharding.shard(sharding.pad_batch(dparams, size, target), mesh)
+            if relaxing:
+                pos_scene = sharding.shard(sharding.pad_batch(pos_scene, size, target), mesh)
         time_offset = np.broadcast_to(np.asarray(time_offset, float), (size,))
         time_offset = np.concatenate([time_offset, np.repeat(time_offset[:1], target - size)])
         if t_end is not None:
@@ -247,6 +258,9 @@ def simulate(
                 carry = pad_slots(carry, cfg.capacity, grown.capacity, batched)
                 if tan is not None:
                     tan = tangents.pad_tangent(tan, cfg.capacity, grown.capacity, batched)
+                if relaxing:
+                    pos_scene = tangents.pad_tangent(pos_scene, cfg.capacity, grown.capacity,
+                                                     batched)
             cfg = grown
             continue  # rerun the same chunk from its start with the larger configuration
         elapsed = np.asarray(new.elapsed, np.float64)
@@ -261,6 +275,8 @@ def simulate(
         carry = new
         if tan is not None:
             tan = new_tan
+            if relaxing:
+                tan = tangents.relax(tan, pos_scene, elapsed, relax_time)
         clean += 1
         if cfg.rebuild_every < base_rebuild and clean >= wait:
             larger = [d for d in range(cfg.rebuild_every + 1, base_rebuild + 1)

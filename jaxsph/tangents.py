@@ -46,8 +46,12 @@ from jaxsph.integrate import Carry, make_chunk
 from jaxsph.state import Params, State
 
 TIME_STEPS = ("frozen", "traced")
-POSITIONS = ("followed", "frozen", "vertical")
-_FROZEN = {"followed": False, "frozen": True, "vertical": "x"}
+POSITIONS = ("followed", "frozen", "vertical", "relaxed")
+_FROZEN = {"followed": False, "frozen": True, "vertical": "x", "relaxed": False}
+# the relaxed tangent's time scale [s] (`relax`): below the particles' paths' Lyapunov time
+# (the exact tangent's growth, benchmarks/tangent_convergence.py: e-folding about 0.4 s for
+# S003H80 and 0.7 s for S002H60 at 4 mm), so that it stays bounded
+RELAX_TIME = 0.25
 DIRECTION_STEP = 1e-3  # relative step of the scene builder's central differences
 
 
@@ -169,6 +173,24 @@ def start(carry: Carry, dirs: Directions, batched: bool) -> Tangent:
     return Tangent(state=dirs.state, accum=acc)
 
 
+def relax(tan: Tangent, target, elapsed, relax_time: float) -> Tangent:
+    """The "relaxed" tangent's step between chunks: the positions' tangent moved back towards
+    the scene's (target, `Directions.state.pos`) by exp(-elapsed / relax_time), elapsed the
+    chunk's simulated time per member [s]; the velocities', densities' and accumulator's
+    tangents are left as the chunk made them.
+
+    Why: the exact tangent grows exponentially through the particles' paths (chaotic: the
+    followed tangent of S003H80 reaches 1e22 1/s in 20 s), and holding the paths ("frozen")
+    leaves out the arrangement's own response to the parameter (0.3 to 2.5 % of dU/dR_d). The
+    relaxed tangent keeps each path's response over about relax_time, shorter than the paths'
+    Lyapunov time, and so stays bounded (benchmarks/tangent_convergence.py --positions relaxed,
+    docs/results.md "Exact derivatives")."""
+    f = np.exp(-np.asarray(elapsed, np.float64) / relax_time)
+    pos = tan.state.pos
+    f = jnp.asarray(f.reshape(f.shape + (1,) * (pos.ndim - f.ndim)), pos.dtype)
+    return tan._replace(state=tan.state._replace(pos=target + f * (pos - target)))
+
+
 def check_options(time_step: str, positions: str) -> None:
     """Raises ValueError for an unknown tangent option."""
     if time_step not in TIME_STEPS:
@@ -219,8 +241,9 @@ def compiled_tangent_chunk(cfg, n_blocks: int, observer, batched: bool, boundary
     return jax.jit(fn)
 
 
-def pad_tangent(tan: Tangent, old: int, new: int, batched: bool) -> Tangent:
-    """The tangent with `new - old` zero slots appended (after a capacity regrowth)."""
+def pad_tangent(tan, old: int, new: int, batched: bool):
+    """The tangent (or any tree of its arrays) with `new - old` zero slots appended (after a
+    capacity regrowth)."""
     axis = 2 if batched else 1
 
     def pad(a):
@@ -230,4 +253,6 @@ def pad_tangent(tan: Tangent, old: int, new: int, batched: bool) -> Tangent:
         widths[axis] = (0, new - old)
         return jnp.pad(a, widths)
 
+    if not isinstance(tan, Tangent):
+        return jax.tree.map(pad, tan)
     return Tangent(state=jax.tree.map(pad, tan.state), accum=jax.tree.map(pad, tan.accum))

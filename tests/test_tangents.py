@@ -220,6 +220,42 @@ def test_resumed_tangent_run_is_bit_identical(tmp_path):
     np.testing.assert_array_equal(np.asarray(full.state.vel), np.asarray(rest.state.vel))
 
 
+def test_the_relaxed_tangent_relaxes_the_positions_between_chunks():
+    """positions="relaxed": each chunk is the exact tangent (the followed run's program), and
+    between chunks the positions' tangent moves back towards the scene's by exp(-t / tau); the
+    velocities' tangent is the chunk's. A very long tau is the followed tangent."""
+    cfg = _config("k17-pc-smagorinsky-fixed-dt")  # (the program of the tests above)
+    build = _builder(cfg)
+    sc = build()
+    dirs = tangents.directions(build, {"rd": RD}, dtype=jnp.float64)
+    first = {}
+
+    def run(positions, **kw):
+        seen = []
+        r = simulate(sc, duration=0.012, observer=OBS, blocks_per_chunk=1, tangent=dirs,
+                     positions=positions, callback=lambda i: seen.append(i), **kw)
+        first[positions, kw.get("relax_time")] = seen[0]
+        return r
+
+    followed = run("followed")
+    tau = 0.002
+    run("relaxed", relax_time=tau)
+    same = run("relaxed", relax_time=1e9)
+    f, r = first["followed", None], first["relaxed", tau]
+    t1 = float(f["time"])
+    pos0 = np.asarray(dirs.state.pos)
+    moved = np.asarray(f["tangent"].state.pos) - pos0
+    assert np.abs(moved).max() > 0  # the paths' tangent moved in the first chunk
+    np.testing.assert_allclose(np.asarray(r["tangent"].state.pos) - pos0,
+                               np.exp(-t1 / tau) * moved, rtol=1e-9, atol=1e-15)
+    np.testing.assert_array_equal(np.asarray(r["tangent"].state.vel),
+                                  np.asarray(f["tangent"].state.vel))
+    np.testing.assert_allclose(np.asarray(same.tangent.state.vel),
+                               np.asarray(followed.tangent.state.vel), rtol=1e-6, atol=1e-12)
+    with pytest.raises(ValueError, match="relax_time"):
+        simulate(sc, duration=0.001, tangent=dirs, positions="relaxed", relax_time=0.0)
+
+
 def test_time_step_option_is_checked():
     sc = _builder({})()
     d = tangents.directions(_builder({}), {"rd": RD}, dtype=jnp.float64)
