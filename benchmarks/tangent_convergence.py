@@ -167,6 +167,8 @@ def report():
         n_members = len(next(iter(d["tests"].values())).get("dU_fd_members", [0]))
         ax.set_title(f"{name[:-5]}: {d['start']} start ({d['noise']:g} d_p), {d['duration']:g} s;"
                      f" paths {opts.get('positions', 'followed')}"
+                     + (f" (tau {opts.get('relax_time', 0.25):g} s)"
+                        if opts.get("positions") == "relaxed" else "")
                      + (", tangent from 0" if opts.get("start") == "geometry" else "")
                      + (", dt traced" if opts.get("time_step") == "traced" else "")
                      + (f", {n_members} members" if n_members > 1 else ""), fontsize=8)

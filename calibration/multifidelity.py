@@ -76,7 +76,10 @@ METHODS = ("multifidelity", "gradient", "sweep")
 # derivative. Measured (benchmarks/tangent_convergence.py, docs/results.md "Exact derivatives"):
 # the exact tangent grows exponentially through the particles' paths (S003H80 from -20 to
 # 1e22 1/s in 20 s, S002H60 to 1e11 in 30 s: the arrangement is chaotic), while with the paths
-# held it stays within 1 % of the central difference of two runs at R_d (1 +- 1 %).
+# held it is stable and within 0.3 to 2.5 % of the central difference of two runs at R_d
+# (1 +- 1 %); relaxed over 0.25 s ("relaxed") it is closer (five of six within 1 %) but would
+# diverge where a test's paths separate faster than that: a Newton step needs the held paths'
+# safety more than the last per cent of its slope.
 GRADIENT_TANGENT = {"positions": "frozen", "time_step": "frozen"}
 # the stated noise of a reference whose own error is unknown (a reconstruction's measured U, or
 # its assumed profile's points), as a fraction of its U, for the data's interval on R_d

@@ -25,6 +25,15 @@ steps. A traced step also differentiates where each step lands in time, which in
 is noise: its tangent is the state's time derivative times d(t_n)/d(theta), and t_n is a sum
 over every step taken. "traced" keeps it, for comparison (benchmarks/tangent_convergence.py).
 
+**The particles' paths (Choice, per use).** `positions="followed"` (default) is the exact tangent
+of the discrete run; over a long run it grows exponentially, because the paths are chaotic
+(benchmarks/tangent_convergence.py: S003H80 to 1e22 1/s in 20 s). "frozen" holds them (the
+displacements pass no derivative): stable, and 0.3 to 2.5 % below the central difference of the
+steady flow's dU/dR_d at 4 mm; the gradient calibration's choice. "relaxed" follows them within
+each chunk and relaxes the positions' tangent towards the scene's between chunks over
+`RELAX_TIME` (`relax`): five of six cases within 1 % of the central difference, bounded while
+RELAX_TIME stays below the paths' Lyapunov time (docs/results.md, "Exact derivatives").
+
 What a tangent cannot see: the neighbour lists, the cell order, the surface ghosts' selection and
 the profile bins are integer choices, held fixed within each step (their kernels go to zero
 smoothly at the cutoff, so nothing jumps there); a particle that changes bin carries its own
