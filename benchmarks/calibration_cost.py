@@ -76,6 +76,14 @@ def run(args):
     # the bed-normal gravity: --compression 0 is full gravity (the record's)
     over["compression_sound_speed"] = (None if args.compression == 0 else args.compression)
     settings = EnsembleSettings(dp=0.004, **{"duration": 30.0, "window": 5.0, **over})
+    if args.warm:  # compile first (a 1 s run of the same buckets), so that the timing is the
+        # runs' own work: member-steps per CPU-second without the fixed cost of compilation
+        import dataclasses
+
+        short = dataclasses.replace(settings, duration=1.0, window=0.5)
+        run_ensemble(multifidelity._specs(profiles, rd), short,
+                     sphere_diameter=profiles[0].sphere_diameter, label=args.name + " warm-up",
+                     log=None)
     wall, cpu = time.perf_counter(), time.process_time()
     stage = run_ensemble(multifidelity._specs(profiles, rd), settings,
                          sphere_diameter=profiles[0].sphere_diameter,
@@ -103,7 +111,7 @@ def run(args):
               f" {100 * rows[-1]['dU_rel']:+.3f} %), R_d moves"
               f" {100 * rows[-1]['dR_rel']:+.3f} %", flush=True)
     out = {"name": args.name, "settings": over, "tests": tests, "wall": wall, "cpu": cpu,
-           "rows": rows}
+           "warm": bool(args.warm), "rows": rows}
     os.makedirs(OUT, exist_ok=True)
     with open(os.path.join(OUT, f"{args.name}.json"), "w") as f:
         json.dump(out, f, indent=1)
@@ -192,6 +200,8 @@ def main(argv=None):
     ap.add_argument("--compression", type=float, default=0.0,
                     help="EnsembleSettings.compression_sound_speed (0: None, full gravity)")
     ap.add_argument("--workdir", default=None)
+    ap.add_argument("--warm", action="store_true",
+                    help="time the stage after a 1 s run that compiles its programs")
     ap.add_argument("--report", action="store_true")
     args = ap.parse_args(argv)
     if args.report:
