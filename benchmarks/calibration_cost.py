@@ -76,11 +76,14 @@ def run(args):
     # the bed-normal gravity: --compression 0 is full gravity (the record's)
     over["compression_sound_speed"] = (None if args.compression == 0 else args.compression)
     settings = EnsembleSettings(dp=0.004, **{"duration": 30.0, "window": 5.0, **over})
-    if args.warm:  # compile first (a 1 s run of the same buckets), so that the timing is the
-        # runs' own work: member-steps per CPU-second without the fixed cost of compilation
+    if args.warm:  # compile first (a 3 s run of the same buckets and chunks: the chunk is
+        # min(settings.chunk, window / 5), so the window stays >= 5 chunks), so that the timing
+        # is the runs' own work: member-steps per CPU-second without compilation
         import dataclasses
 
-        short = dataclasses.replace(settings, duration=1.0, window=0.5)
+        short = dataclasses.replace(settings, duration=3.0,
+                                    window=min(settings.window, 2.5))
+        assert min(short.chunk, short.window / 5) == min(settings.chunk, settings.window / 5)
         run_ensemble(multifidelity._specs(profiles, rd), short,
                      sphere_diameter=profiles[0].sphere_diameter, label=args.name + " warm-up",
                      log=None)
@@ -201,7 +204,7 @@ def main(argv=None):
                     help="EnsembleSettings.compression_sound_speed (0: None, full gravity)")
     ap.add_argument("--workdir", default=None)
     ap.add_argument("--warm", action="store_true",
-                    help="time the stage after a 1 s run that compiles its programs")
+                    help="time the stage after a 3 s run that compiles its programs")
     ap.add_argument("--report", action="store_true")
     args = ap.parse_args(argv)
     if args.report:
