@@ -193,6 +193,9 @@ def simulate(
     relax_time = tangents.RELAX_TIME if relax_time is None else float(relax_time)
     if relaxing and not relax_time > 0:
         raise ValueError(f"relax_time = {relax_time} s must be positive")
+    if relaxing and pos_scene.shape[-2] < tan.state.pos.shape[-2]:  # (resumed after a regrowth)
+        pos_scene = tangents.pad_tangent(pos_scene, pos_scene.shape[-2], tan.state.pos.shape[-2],
+                                         batched)
     mesh = sharding.batch_mesh(shard) if batched else None
     target = sharding.padded_size(size, mesh)
     if mesh is not None:
