@@ -259,18 +259,33 @@ class Step:
     record: dict = dataclasses.field(default_factory=dict)
 
 
-class CorrectedColumn:
+class _Method:
+    """What every 2D method shares (`calibrate`): no tangents, one run per test and stage from
+    R_0, stages named by their number."""
+
+    tangent, tangent_options = False, None
+
+    def start(self, profiles, rd0, column, loss):
+        """The runs each test needs first: [[R, ...] per test]."""
+        self.column, self.loss = column, loss
+        return [[float(r)] for r in rd0]
+
+    def label(self, k: int) -> str:
+        """The name of stage k (0-based): its log label and its checkpoint folder."""
+        return f"stage {k + 1}"
+
+
+class CorrectedColumn(_Method):
     """The multi-fidelity step (module docstring): one 2D run per test and stage, the next R the
     minimum of the column corrected by the 2D runs so far."""
 
-    name, tangent, tangent_options = "multifidelity", False, None
+    name = "multifidelity"
     lead = "multi-fidelity search, {k} 2D stage(s): R_d is the corrected column's minimum"
     what = "the corrected column's minimum"
 
     def start(self, profiles, rd0, column, loss):
-        self.column, self.loss = column, loss
         self.corr = [Corrected([], [], []) for _ in profiles]
-        return [[float(r)] for r in rd0]
+        return super().start(profiles, rd0, column, loss)
 
     def step(self, i, p, stage, rows, points, rd):
         (m, u2, _), r = points[0], rd[0]
@@ -279,7 +294,7 @@ class CorrectedColumn:
         return Step(r_next, float(min(r_members)), float(max(r_members)))
 
 
-class Newton:
+class Newton(_Method):
     """The gradient method's step (module docstring): one 2D run with tangents per test and
     stage, the next R the Newton step on the 2D flow itself (`newton_minima`)."""
 
@@ -291,21 +306,17 @@ class Newton:
     def __init__(self, tangent_options: dict | None = None):
         self.tangent_options = GRADIENT_TANGENT if tangent_options is None else tangent_options
 
-    def start(self, profiles, rd0, column, loss):
-        self.loss = loss
-        return [[float(r)] for r in rd0]
-
     def step(self, i, p, stage, rows, points, rd):
         r_next, r_members, jac = newton_minima(stage, rows[0], p, self.loss, rd[0])
         return Step(r_next, float(min(r_members)), float(max(r_members)), record=jac)
 
 
-class Sweep:
+class Sweep(_Method):
     """The plain 2D sweep: one stage of runs at fixed multiples of the column's R_0 per test,
     the answer the parabola vertex (the V's apex for the bulk loss) through the best run and its
     neighbours, or the best run; the run reported is the best one. No members' interval."""
 
-    name, tangent, tangent_options = "sweep", False, None
+    name = "sweep"
     lead = "plain 2D sweep over {n} values of R_d"
     what = "the sweep's minimum"
 
@@ -313,9 +324,12 @@ class Sweep:
         self.factors = np.sort(np.asarray(factors, float))
 
     def start(self, profiles, rd0, column, loss):
-        self.loss = loss
+        super().start(profiles, rd0, column, loss)
         return [list(np.minimum(r * self.factors, rd_upper(p)))
                 for p, r in zip(profiles, rd0, strict=True)]
+
+    def label(self, k: int) -> str:
+        return "sweep"
 
     def step(self, i, p, stage, rows, points, rd):
         obj = np.array([pt[0]["objective"] if pt[2]["members_ok"] else np.nan for pt in points])
@@ -362,7 +376,7 @@ def calibrate(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, method
       settings: the 2D runs (EnsembleSettings).
       method: "multifidelity" (the next R from the corrected column), "gradient" (from the 2D
         runs' own derivative) or "sweep" (one stage at factors x R_0), or an object with the
-        methods' interface (`CorrectedColumn`, `Newton`, `Sweep`).
+        methods' interface (a `_Method`: `CorrectedColumn`, `Newton`, `Sweep`).
       loss: "mae" or "bulk" (losses.loss_weights); None: `losses.default_loss`.
       max_stages: 2D stages at most per test.
       rd_tol: a test stops when the next R would move by less than rd_tol R (or lies inside
@@ -404,13 +418,12 @@ def calibrate(profiles, settings: EnsembleSettings = DEFAULT_SETTINGS, *, method
         if not todo:
             break
         pairs = [(i, r) for i in todo for r in pending[i]]
-        wd = None if workdir is None else os.path.join(
-            workdir, "sweep" if meth.name == "sweep" else f"stage_{k + 1}")
+        label = meth.label(k)
+        wd = None if workdir is None else os.path.join(workdir, label.replace(" ", "_"))
         stage = run_ensemble(_specs([profiles[i] for i, _ in pairs], [r for _, r in pairs]),
                              settings, sphere_diameter=profiles[todo[0]].sphere_diameter,
-                             workdir=wd, log=log,
-                             label="sweep" if meth.name == "sweep" else f"stage {k + 1}",
-                             tangent=meth.tangent, tangent_options=meth.tangent_options)
+                             workdir=wd, log=log, label=label, tangent=meth.tangent,
+                             tangent_options=meth.tangent_options)
         wall_2d += stage.wall
         cpu_2d += stage.cpu
         for i in todo:

@@ -241,8 +241,7 @@ def simulate(
                 carry, params)
         else:
             new, new_tan = tangents.compiled_tangent_chunk(
-                cfg, blocks_per_chunk, observer, batched, boundary, mode, time_step,
-                "followed" if relaxing else positions)(  # (relaxed: the followed chunk)
+                cfg, blocks_per_chunk, observer, batched, boundary, mode, time_step, positions)(
                 carry, tan, params, dparams)
         flags = np.asarray(new.flags)
         cap = int(np.bitwise_or.reduce(flags.ravel() & status.CAPACITY)) if flags.size else 0

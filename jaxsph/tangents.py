@@ -239,11 +239,20 @@ def make_tangent_chunk(cfg, n_blocks: int, observer=None, boundary=None,
     return run
 
 
-@functools.lru_cache(maxsize=32)
 def compiled_tangent_chunk(cfg, n_blocks: int, observer, batched: bool, boundary=None,
                            mode: str | None = None, time_step: str = "frozen",
                            positions: str = "followed"):
-    """The jitted tangent chunk (mapped over a batch's members as `batch.over_members` says)."""
+    """The jitted tangent chunk (mapped over a batch's members as `batch.over_members` says).
+    A relaxed tangent's chunk is the followed one (it relaxes between chunks), and shares its
+    compiled program."""
+    check_options(time_step, positions)
+    return _compiled_tangent_chunk(cfg, n_blocks, observer, batched, boundary, mode, time_step,
+                                   "followed" if positions == "relaxed" else positions)
+
+
+@functools.lru_cache(maxsize=32)
+def _compiled_tangent_chunk(cfg, n_blocks, observer, batched, boundary, mode, time_step,
+                            positions):
     fn = make_tangent_chunk(cfg, n_blocks, observer, boundary, time_step, positions)
     if batched:
         fn = over_members(fn, mode=mode)
