@@ -1,9 +1,10 @@
 """Time integration: the predictor-corrector step, compiled chunks of steps, and the host loop.
 
-Structure of one compiled chunk (all static, so it vmaps without any data-dependent control flow):
-    chunk = n_blocks x block,  block = (shepard_every / rebuild_every) x sub-block,
-    sub-block = rebuild the neighbour list, then rebuild_every predictor-corrector steps;
-    the last sub-block of each block ends with the Shepard filter (every 30 steps).
+Structure of one compiled chunk (its lengths static, so it vmaps without data-dependent control
+flow):
+    chunk = n_blocks x block,  block = shepard_every steps, the neighbour list rebuilt before
+    every rebuild_every-th of them (an argument of the chunk, not of the program), and the
+    Shepard filter at the block's end (every 30 steps).
 
 Time is carried as the time left to the end of the run at the chunk's start (`t_left`, set by the
 host, which keeps absolute time in float64) and the time elapsed within the chunk: a float32 clock
@@ -202,10 +203,17 @@ class Observer(NamedTuple):
 
 def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: bool = False,
                frozen_dt: bool = False, frozen_positions: bool | str = False):
-    """Returns chunk(carry, params) -> carry: n_blocks * shepard_every steps, one jit-able body.
+    """Returns chunk(carry, params, rebuild_every=None) -> carry: n_blocks * shepard_every steps,
+    one jit-able body.
+
+    The list's rebuild interval is an argument, not part of the program: `rebuild_every` (an
+    int32 scalar, a divisor of cfg.shepard_every; None: cfg.rebuild_every) may be traced, so that
+    the host can change it between chunks without compiling again (`simulate.compiled_chunk`).
+    Each step asks whether its list is due (a branch on the scan's own counter and the interval,
+    the same for every member of a batch, so it stays a branch under vmap).
 
     Args:
-      cfg: static configuration.
+      cfg: static configuration (cfg.rebuild_every is only the default interval).
       n_blocks: blocks of cfg.shepard_every steps per chunk.
       observer: diagnostics hook (see `Observer`), or None.
       boundary: open-boundary hook, or None for periodic ends: a hashable object with
@@ -215,16 +223,16 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
         need them before the next rebuild). With the leapfrog, a buffer particle that becomes
         fluid carries a^n = 0 into its first step (buffer particles have no rates): a first half
         kick of zero, once per particle, where the predictor-corrector starts it afresh.
-      remat: wrap each sub-block (one list rebuild and its steps) in `jax.checkpoint`, so that a
-        reverse-mode gradient through the chunk stores one carry per sub-block instead of every
-        intermediate of every step (memory O(sub-blocks), one extra forward pass).
+      remat: wrap each block (and, inside it, each step) in `jax.checkpoint`, so that a
+        reverse-mode gradient through the chunk stores one carry per block and, while a block is
+        differentiated, one per step, instead of every intermediate of every step (two extra
+        forward passes).
       frozen_dt, frozen_positions: the time step, the particles' displacements pass no
         derivative (`make_step`).
 
     Not jitted here, so that callers can vmap it first; see `simulate.compiled_chunk`.
     """
-    m = cfg.rebuild_every
-    subs = cfg.shepard_every // m
+    block_steps = cfg.shepard_every
 
     leapfrog = cfg.integrator == "leapfrog"
     reorder = cfg.reorder and boundary is None
@@ -232,74 +240,82 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
     step = make_step(cfg, bed_slots=cfg.bed_slots if bed_first else 0, frozen_dt=frozen_dt,
                      frozen_positions=frozen_positions)
 
-    def one_step(nbrs, params):
-        def body(cl, _):
-            c, last = cl
-            tags = c.tags
-            alive = (c.flags & status.UNSTABLE) == 0
-            t_left = jnp.where(alive, c.t_left - c.elapsed, 0.0)
-            new, dt, rates = step(c.state, tags, nbrs, params, t_left, last)
-            new_tags, bflags, placed = tags, jnp.zeros((), jnp.int32), c.placed
-            if boundary is not None:
-                new, new_tags, bflags, moved = boundary.apply(new, tags, params, dt)
-                placed = placed | moved
-            bad = unstable_flags(new, new_tags, cfg)
-            failed_now = alive & (bad != 0)
-            new = jax.tree.map(lambda a, b: jnp.where(failed_now, a, b), c.state, new)
-            new_tags = jax.tree.map(lambda a, b: jnp.where(failed_now, a, b), tags, new_tags)
-            if leapfrog:  # the rates of the state carried on (the last good one if this failed)
-                last = jax.tree.map(lambda a, b: jnp.where(failed_now, a, b), last, rates)
-            dt = jnp.where(failed_now, 0.0, dt)
-            accum = c.accum
-            if observer is not None:
-                accum = observer.update(accum, new, new_tags, params, rates, dt, t_left)
-            return (c._replace(
-                state=new,
-                tags=new_tags,
-                placed=placed,
-                elapsed=c.elapsed + dt,
-                flags=c.flags | jnp.where(failed_now, bad, 0) | bflags,
-                steps=c.steps + (dt > 0).astype(jnp.int32),
-                fail_elapsed=jnp.where(failed_now, c.elapsed, c.fail_elapsed),
-                accum=accum,
-            ), last), None
+    def one_step(c, last, nbrs, params):
+        tags = c.tags
+        alive = (c.flags & status.UNSTABLE) == 0
+        t_left = jnp.where(alive, c.t_left - c.elapsed, 0.0)
+        new, dt, rates = step(c.state, tags, nbrs, params, t_left, last)
+        new_tags, bflags, placed = tags, jnp.zeros((), jnp.int32), c.placed
+        if boundary is not None:
+            new, new_tags, bflags, moved = boundary.apply(new, tags, params, dt)
+            placed = placed | moved
+        bad = unstable_flags(new, new_tags, cfg)
+        failed_now = alive & (bad != 0)
+        new = jax.tree.map(lambda a, b: jnp.where(failed_now, a, b), c.state, new)
+        new_tags = jax.tree.map(lambda a, b: jnp.where(failed_now, a, b), tags, new_tags)
+        if leapfrog:  # the rates of the state carried on (the last good one if this failed)
+            last = jax.tree.map(lambda a, b: jnp.where(failed_now, a, b), last, rates)
+        dt = jnp.where(failed_now, 0.0, dt)
+        accum = c.accum
+        if observer is not None:
+            accum = observer.update(accum, new, new_tags, params, rates, dt, t_left)
+        return c._replace(
+            state=new,
+            tags=new_tags,
+            placed=placed,
+            elapsed=c.elapsed + dt,
+            flags=c.flags | jnp.where(failed_now, bad, 0) | bflags,
+            steps=c.steps + (dt > 0).astype(jnp.int32),
+            fail_elapsed=jnp.where(failed_now, c.elapsed, c.fail_elapsed),
+            accum=accum,
+        ), last
 
-        return body
-
-    def sub_block(cl, sub_index, params):
-        c, last, perm = cl
-        if reorder:  # cell order for this sub-block's list; perm[i]: the original slot of i
+    def new_list(c, last, perm, params):
+        """The particles in cell order (with cfg.reorder) and their neighbour list; its sizes and
+        overflow flags go into the carry."""
+        if reorder:  # cell order for this list; perm[i]: the original slot of i
             bed = (c.tags.kind == BED) & c.tags.active if bed_first else None
             order = neighbors.cell_order(c.state.pos, c.tags.active, params.length, cfg, bed)
             c, last = _permuted(c, order), _take(last, order)
             perm = perm[order]
         nbrs = ghosts.build(c.state.pos, c.tags, params, cfg)
-        c = c._replace(placed=jnp.zeros_like(c.placed))
-        (c, last), _ = lax.scan(one_step(nbrs, params), (c, last), None, length=m)
+        c = c._replace(placed=jnp.zeros_like(c.placed), flags=c.flags | nbrs.flags,
+                       max_count=jnp.maximum(c.max_count, nbrs.max_count),
+                       max_cell=jnp.maximum(c.max_cell, nbrs.max_cell))
+        return c, last, perm, nbrs
+
+    def end_list(c, nbrs, params):
+        """The skin check of a list at the end of its life: did it miss a pair?"""
         keep = c.tags.active & ~c.placed
-        flags = c.flags | nbrs.flags | ghosts.skin_flag(c.state.pos, keep, nbrs, params, cfg)
-        # Shepard filter with this (still valid) list at the end of each block. The branch index
-        # is the scan's own counter, the same for every member of a vmapped batch, so the cond
-        # stays a branch under vmap and the filter costs one density sum per block, not per
-        # sub-block.
-        alive = (c.flags & status.UNSTABLE) == 0
+        return c._replace(flags=c.flags | ghosts.skin_flag(c.state.pos, keep, nbrs, params, cfg))
 
-        def shepard(state):
-            rho_f = shepard_density(state, c.tags, nbrs, params, cfg)
-            return jnp.where(alive, rho_f, state.rho)
+    def block(cl, params, every):
+        """shepard_every steps: a new list every `every` steps, then the Shepard filter."""
+        c, last, perm = cl
+        c, last, perm, nbrs = new_list(c, last, perm, params)
 
-        if cfg.consistent:  # density diffusion takes the filter's place
-            rho = c.state.rho
-        else:
-            rho = lax.cond(sub_index == subs - 1, shepard, lambda state: state.rho, c.state)
-        return c._replace(
-            state=c.state._replace(rho=rho),
-            flags=flags,
-            max_count=jnp.maximum(c.max_count, nbrs.max_count),
-            max_cell=jnp.maximum(c.max_cell, nbrs.max_cell),
-        ), last, perm
+        def body(cl, j):
+            def renew(cl):
+                c, last, perm, nbrs = cl
+                return new_list(end_list(c, nbrs, params), last, perm, params)
 
-    block_fn = jax.checkpoint(sub_block) if remat else sub_block
+            cl = lax.cond((j > 0) & (j % every == 0), renew, lambda cl: cl, cl)
+            c, last, perm, nbrs = cl
+            c, last = one_step(c, last, nbrs, params)
+            return (c, last, perm, nbrs), None
+
+        body_fn = jax.checkpoint(body) if remat else body
+        (c, last, perm, nbrs), _ = lax.scan(body_fn, (c, last, perm, nbrs),
+                                            jnp.arange(block_steps, dtype=jnp.int32))
+        c = end_list(c, nbrs, params)
+        # Shepard filter with this (still valid) list at the end of each block
+        if not cfg.consistent:  # (the consistent scheme's density diffusion takes its place)
+            alive = (c.flags & status.UNSTABLE) == 0
+            rho_f = shepard_density(c.state, c.tags, nbrs, params, cfg)
+            c = c._replace(state=c.state._replace(rho=jnp.where(alive, rho_f, c.state.rho)))
+        return c, last, perm
+
+    block_fn = jax.checkpoint(block) if remat else block
 
     def first_rates(c: Carry, params):
         """The leapfrog's F^n at the chunk's start (one extra evaluation per chunk, so that the
@@ -309,9 +325,12 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
         nbrs = ghosts.build(c.state.pos, c.tags, params, cfg)
         return compute_rates(c.state, c.tags, nbrs, params, cfg)
 
-    def chunk(c: Carry, params: Params) -> Carry:
-        def body(cl, k):
-            return block_fn(cl, k % subs, params), None
+    def chunk(c: Carry, params: Params, rebuild_every=None) -> Carry:
+        every = cfg.rebuild_every if rebuild_every is None else rebuild_every
+        every = jnp.asarray(every, jnp.int32)
+
+        def body(cl, _):
+            return block_fn(cl, params, every), None
 
         zero_i = jnp.zeros((), jnp.int32)
         c = c._replace(
@@ -321,13 +340,30 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
         if reorder:
             _check_reorderable(c.accum, n)
         perm = jnp.arange(n, dtype=jnp.int32) if reorder else None
-        (c, _, perm), _ = lax.scan(body, (c, first_rates(c, params), perm),
-                                   jnp.arange(n_blocks * subs))
+        (c, _, perm), _ = lax.scan(body, (c, first_rates(c, params), perm), None,
+                                   length=n_blocks)
         if reorder:  # back to the original order: slot perm[i] gets particle i
             c = _permuted(c, jnp.zeros_like(perm).at[perm].set(jnp.arange(n, dtype=jnp.int32)))
         return c
 
     return chunk
+
+
+class BoundChunk(NamedTuple):
+    """A compiled chunk program with its rebuild interval bound: call it like the chunk without
+    the interval (`program` is the jitted function, shared by every interval)."""
+
+    program: Any
+    rebuild_every: Any
+
+    def __call__(self, *args):
+        return self.program(*args, self.rebuild_every)
+
+
+def static_config(cfg: Config) -> Config:
+    """cfg with the fields that are arguments of a compiled chunk, not part of it, set to one
+    value (rebuild_every: `integrate.make_chunk`), for caching compiled programs."""
+    return cfg.replace(rebuild_every=cfg.shepard_every)
 
 
 def _take(tree, order):

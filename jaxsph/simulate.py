@@ -22,7 +22,7 @@ import numpy as np
 
 from jaxsph import sharding, status, tangents
 from jaxsph.batch import over_members
-from jaxsph.integrate import Carry, Observer, init_carry, make_chunk
+from jaxsph.integrate import BoundChunk, Carry, Observer, init_carry, make_chunk, static_config
 from jaxsph.state import Config, Params, State, Tags
 
 
@@ -56,14 +56,20 @@ class Result(NamedTuple):
     tangent: Any = None  # jaxsph.tangents.Tangent of a run with tangent=..., else None
 
 
-@functools.lru_cache(maxsize=64)
 def compiled_chunk(cfg: Config, n_blocks: int, observer, batched: bool, boundary=None,
                    mode: str | None = None):
     """The jitted (and, for a batch, mapped over its members: `batch.over_members`, with
-    `mode`) chunk; cached per static configuration."""
+    `mode`) chunk(carry, params) at cfg.rebuild_every. Configurations that differ only in
+    rebuild_every share one compiled program: the interval is the chunk's argument."""
+    program = _compiled_chunk(static_config(cfg), n_blocks, observer, batched, boundary, mode)
+    return BoundChunk(program, np.int32(cfg.rebuild_every))
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled_chunk(cfg: Config, n_blocks: int, observer, batched: bool, boundary, mode):
     fn = make_chunk(cfg, n_blocks, observer, boundary)
     if batched:
-        fn = over_members(fn, mode=mode)
+        fn = over_members(fn, in_axes=(0, 0, None), mode=mode)
     return jax.jit(fn, donate_argnums=())
 
 

@@ -51,7 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph.batch import over_members
-from jaxsph.integrate import Carry, make_chunk
+from jaxsph.integrate import BoundChunk, Carry, make_chunk, static_config
 from jaxsph.state import Params, State
 
 TIME_STEPS = ("frozen", "traced")
@@ -219,9 +219,9 @@ def make_tangent_chunk(cfg, n_blocks: int, observer=None, boundary=None,
     chunk = make_chunk(cfg, n_blocks, observer, boundary, frozen_dt=time_step == "frozen",
                        frozen_positions=_FROZEN[positions])
 
-    def run(carry: Carry, tan: Tangent, params: Params, dparams: Params):
+    def run(carry: Carry, tan: Tangent, params: Params, dparams: Params, rebuild_every=None):
         def f(state, accum, p):
-            out = chunk(carry._replace(state=state, accum=accum), p)
+            out = chunk(carry._replace(state=state, accum=accum), p, rebuild_every)
             return (out.state, out.accum), out
 
         def one(ts, ta, dp):
@@ -242,12 +242,15 @@ def make_tangent_chunk(cfg, n_blocks: int, observer=None, boundary=None,
 def compiled_tangent_chunk(cfg, n_blocks: int, observer, batched: bool, boundary=None,
                            mode: str | None = None, time_step: str = "frozen",
                            positions: str = "followed"):
-    """The jitted tangent chunk (mapped over a batch's members as `batch.over_members` says).
-    A relaxed tangent's chunk is the followed one (it relaxes between chunks), and shares its
-    compiled program."""
+    """The jitted tangent chunk (mapped over a batch's members as `batch.over_members` says) at
+    cfg.rebuild_every; like `simulate.compiled_chunk`, one program serves every rebuild
+    interval. A relaxed tangent's chunk is the followed one (it relaxes between chunks), and
+    shares its compiled program."""
     check_options(time_step, positions)
-    return _compiled_tangent_chunk(cfg, n_blocks, observer, batched, boundary, mode, time_step,
-                                   "followed" if positions == "relaxed" else positions)
+    program = _compiled_tangent_chunk(static_config(cfg), n_blocks, observer, batched, boundary,
+                                      mode, time_step,
+                                      "followed" if positions == "relaxed" else positions)
+    return BoundChunk(program, np.int32(cfg.rebuild_every))
 
 
 @functools.lru_cache(maxsize=32)
@@ -255,7 +258,7 @@ def _compiled_tangent_chunk(cfg, n_blocks, observer, batched, boundary, mode, ti
                             positions):
     fn = make_tangent_chunk(cfg, n_blocks, observer, boundary, time_step, positions)
     if batched:
-        fn = over_members(fn, mode=mode)
+        fn = over_members(fn, in_axes=(0, 0, 0, 0, None), mode=mode)
     return jax.jit(fn)
 
 

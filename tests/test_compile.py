@@ -56,11 +56,33 @@ def test_changing_rd_slope_or_depth_does_not_recompile():
     b = jaxsph.channel(**{**SMALL, "depth": 0.044, "rd": 0.006, "slope": 0.003}, **kw)
     assert a.cfg == b.cfg
     fn = compiled_chunk(a.cfg, 1, None, False)
-    before = fn._cache_size()
+    before = fn.program._cache_size()
     for scene in (a, b):
         for params in (scene.params, scene.params._replace(rd=scene.params.rd * 0.5),
                        scene.params._replace(slope=scene.params.slope * 2)):
             out = fn(init_carry(scene.state, scene.tags, params, 1e-3), params)
             jax.block_until_ready(out)
-    assert fn._cache_size() - before <= 1  # at most the first call compiles
-    assert fn._cache_size() == 1
+    assert fn.program._cache_size() - before <= 1  # at most the first call compiles
+    assert fn.program._cache_size() == 1
+
+
+def test_changing_the_rebuild_interval_does_not_recompile_and_changes_only_the_lists():
+    # the host changes rebuild_every between chunks (a skin exceeded, a calmer flow): one
+    # program serves every interval, and the interval is really used
+    from jaxsph import status
+
+    scene = jaxsph.channel(**SMALL, velocity=lambda z: 1.0 * z / 0.04)  # a strong shear
+    runs = {}
+    for every in (30, 5, 1):
+        fn = compiled_chunk(scene.cfg.replace(rebuild_every=every), 1, None, False)
+        carry = init_carry(scene.state, scene.tags, scene.params, 1.0)
+        runs[every] = jax.block_until_ready(fn(carry, scene.params))
+        assert fn.program._cache_size() == 1
+    assert compiled_chunk(scene.cfg, 1, None, False).program is fn.program
+    # one list for 30 steps misses pairs in this shear (about 2 mm of spread against the
+    # 0.6 mm half-skin); a list every 5 steps or every step does not, and the two runs differ
+    # only in when their lists were built: the same pairs within 2h
+    assert runs[30].flags & status.SKIN_EXCEEDED
+    for every in (5, 1):
+        assert runs[every].flags == 0 and runs[every].steps == 30
+    np.testing.assert_allclose(runs[5].state.vel, runs[1].state.vel, rtol=0, atol=1e-6)
