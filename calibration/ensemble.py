@@ -98,6 +98,14 @@ ASYMPTOTE_SKIP = 1.0  # [s] the start's fast (acoustic) transient, left out of t
 TAU_MAX = 30.0
 _TAUS = np.geomspace(0.5, TAU_MAX, 4001)
 
+# The neighbour search's sizes a bucket starts with (Config: particles one grid column may give a
+# particle; neighbours a particle may list). Config's defaults (20, 24) fit the lattice the
+# members start from, but not the arrangement their flow takes within the first second: every
+# bucket of the twelve tests at 4 mm grew to 28-29 and 29 (then compiling its chunk again). A
+# bucket starts with these, or with what an earlier bucket of its ensemble grew to; growth
+# still guards against more.
+START_SIZES = {"cell_capacity": 30, "max_neighbors": 30}
+
 
 def normal_gravity_of(c0: float, settings) -> float:
     """The bed-normal gravity factor of runs at c_0 (`EnsembleSettings.compression_sound_speed`)."""
@@ -604,9 +612,11 @@ def run_ensemble(specs, settings: EnsembleSettings = DEFAULT_SETTINGS, *,
     say(f"{label}: {nspec} channels x {members} members in {len(groups)} buckets"
         f" ({', '.join(str(len(g) * members) for g in groups)} members; padding waste"
         f" {100 * waste:.1f} %), {s.duration:g} s each at d_p = {s.dp:g} m")
+    grown = dict(START_SIZES)  # what the buckets' lists have needed so far
     for b, group in enumerate(groups):
         out = _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, label,
-                          len(groups), tangent, tangent_options or {})
+                          len(groups), tangent, tangent_options or {}, grown)
+        grown = {k: max(v, out["sizes"][k]) for k, v in grown.items()}
         for j, i in enumerate(group):
             sl = slice(j * members, (j + 1) * members)
             acc = {k: np.asarray(v)[sl] for k, v in out["accum"].items()}
@@ -753,13 +763,17 @@ def member_bulk(spec: ChannelSpec, acc) -> float:
 
 
 def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, label, n_buckets,
-                tangent=False, tangent_options=None):
-    """One bucket's batch from its start or its checkpoint, to the end of the run."""
+                tangent=False, tangent_options=None, sizes=None):
+    """One bucket's batch from its start or its checkpoint, to the end of the run; `sizes`: the
+    neighbour search's sizes to start with (Config fields, at least; `START_SIZES`)."""
     inputs = _inputs(specs, s, sphere_diameter, group)
     if tangent:  # (only when on: checkpoints of plain runs keep their inputs)
         inputs["tangent"] = {"names": ["rd"], **(tangent_options or {})}
     path = None if workdir is None else os.path.join(workdir, f"bucket_{b}.h5")
     batch = bucket_batch(group, specs, s, sphere_diameter)
+    if sizes:
+        batch = dataclasses.replace(batch, cfg=batch.cfg.replace(
+            **{k: max(v, getattr(batch.cfg, k)) for k, v in sizes.items()}))
     size = batch.size
     c0 = batch.cfg.sound_speed
     options = dict(tangent_options or {})
@@ -797,7 +811,7 @@ def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, lab
         if np.all(t_done >= s.duration - 1e-9):
             say(f"{label}: bucket {b + 1}/{n_buckets} already finished in {path}")
             return _bucket_out(carry, ck["flags"], np.full(size, np.nan), log, ck["steps"],
-                               batch.cfg.sound_speed, tan0)
+                               batch.cfg, tan0)
         t0, steps0 = t_done, np.asarray(ck["steps"])
         say(f"{label}: bucket {b + 1}/{n_buckets} resumed at t = {float(np.min(t0)):.2f} s")
     last_ck, wall0 = [time.perf_counter()], time.perf_counter()
@@ -837,8 +851,8 @@ def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, lab
     if path is not None:
         _save(path, final, res.time, res.steps + steps0, res.flags, res.cfg, inputs, log,
               res.tangent)
-    return _bucket_out(final, res.flags, res.fail_time, log, res.steps + steps0,
-                       batch.cfg.sound_speed, res.tangent)
+    return _bucket_out(final, res.flags, res.fail_time, log, res.steps + steps0, res.cfg,
+                       res.tangent)
 
 
 def _mean_velocity_tangent(tan, tags) -> np.ndarray:
@@ -855,9 +869,10 @@ def _save(path, carry, t, steps, flags, cfg, inputs, log, tangent=None):
                         series={k: np.asarray(v) for k, v in log.items()})
 
 
-def _bucket_out(carry, flags, fail_time, log, steps, sound_speed, tangent=None):
+def _bucket_out(carry, flags, fail_time, log, steps, cfg, tangent=None):
     acc = carry.accum
-    out = {"steps": np.asarray(steps, np.int64), "sound_speed": float(sound_speed),
+    out = {"steps": np.asarray(steps, np.int64), "sound_speed": float(cfg.sound_speed),
+           "sizes": {k: int(getattr(cfg, k)) for k in START_SIZES},
            "accum": {k: np.asarray(v) for k, v in acc.items()},
            "flags": np.asarray(flags, np.int64), "fail_time": np.asarray(fail_time, float),
            "t": np.asarray(log["t"], float), "u": np.asarray(log["u"], float)}
