@@ -239,6 +239,10 @@ def rows_at(z_query, acc, nodes: bool = False):
     return (u, bulk, z_rows, u_rows) if nodes else (u, bulk)
 
 
+# rows_at compiled, for the host's accumulators (eagerly, each of its operations would compile)
+_rows_at = jax.jit(rows_at, static_argnames="nodes")
+
+
 def row_profile(acc) -> dict:
     """The rows that particles visited: z, u, du/dz [1/s], tau_xz / rho [m^2/s^2] (numpy)."""
     a = {k: np.asarray(v, np.float64) for k, v in acc.items()}
@@ -469,8 +473,8 @@ class EnsembleResult:
         spec = self.specs[i]
         z = jnp.asarray(spec.reference.model_z(np.asarray(z, float), spec.rd), jnp.float64)
         f = self._factor(i)
-        return np.stack([f[m] * np.asarray(rows_at(z, {k: jnp.asarray(v[m], jnp.float64)
-                                                       for k, v in acc.items()})[0])
+        return np.stack([f[m] * np.asarray(_rows_at(z, {k: jnp.asarray(v[m], jnp.float64)
+                                                        for k, v in acc.items()})[0])
                          for m in range(self.bulk.shape[1])])
 
     def member_du_at(self, i: int, z) -> np.ndarray:

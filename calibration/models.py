@@ -10,9 +10,10 @@ Every member is independent, so a batch of the twelve tests x a grid of R_d valu
 
 Column models: one jitted program, `jax.vmap` over members of `jax.value_and_grad` of the
 objective through `jaxsph.columns.steady_profile`; its gradient is the exact implicit gradient of
-the steady column. Batches are padded to a multiple of `bucket` members (copies of the last), so
-that a sweep, a refinement and a descent reuse one compiled program instead of compiling one per
-batch size (each compilation costs about ten seconds on a small CPU).
+the steady column. Batches are padded to a multiple of `bucket` members (copies of the last) and
+evaluated `bucket` members at a time, so that a sweep, a refinement and a descent, of one test or
+of twelve, reuse one compiled program instead of compiling one per batch size (each compilation
+costs about ten seconds on a small CPU).
 
 The 2D model (`SphModel`, sph.py) evaluates through `jaxsph.runner.run_channels`; its gradients
 come from a separate differentiated rollout (see sph.py).
@@ -133,14 +134,16 @@ def make_targets(profiles, repeats: int = 1, dtype=None) -> Targets:
               np.array([p.datum.gain for p in profiles]),
               np.array([p.datum.offset for p in profiles]), col("measured_bulk")]
     arrays = [np.repeat(a, repeats, axis=0) for a in arrays]
-    return Targets(*[jnp.asarray(a) if a.dtype == bool else jnp.asarray(a, dtype)
+    # (converted on the host: a device-side conversion compiles a program per shape)
+    return Targets(*[jnp.asarray(a if a.dtype == bool else a.astype(jnp.dtype(dtype)))
                      for a in arrays])
 
 
 def take(targets: Targets, index) -> Targets:
-    """Members `index` (host integer array) of a Targets batch."""
+    """Members `index` (host integer array) of a Targets batch (gathered on the host: a device
+    gather compiles a program per shape)."""
     index = np.asarray(index)
-    return Targets(*[a[index] for a in targets])
+    return Targets(*[jnp.asarray(np.asarray(a)[index]) for a in targets])
 
 
 def rd_upper(profile) -> float:
@@ -192,6 +195,21 @@ def member_metrics(t: Targets, u_model, u_bulk_model):
     return m
 
 
+@jax.jit
+def scored(t: Targets, u_model, u_bulk_model, weights):
+    """(member_metrics, losses.objective) of a batch of model profiles, in one compiled program
+    (on the host's arrays, eager jax.numpy would compile a small program for every operation
+    and shape: about 150 of them, 5 s, in a one-test 2D calibration)."""
+    m = member_metrics(t, u_model, u_bulk_model)
+    return m, losses.objective(m, weights)
+
+
+@jax.jit
+def comparable_bulk(t: Targets, u_above, u_model):
+    """`Targets.comparable_bulk`, compiled (for host arrays; see `scored`)."""
+    return t.comparable_bulk(u_above, u_model)
+
+
 @functools.partial(jax.jit, static_argnames="cfg")
 def _column_batch(rd, targets: Targets, weights, dp, drag_on, cfg: ColumnConfig):
     """vmap over members of value_and_grad of the objective through the steady column; d_p and
@@ -223,7 +241,8 @@ class ColumnModel:
 
     Attributes:
       cfg: the column's static `ColumnConfig` (its max_depth must hold the deepest test).
-      bucket: batches are padded to a multiple of this many members (one compiled program).
+      bucket: batches are padded to a multiple of this many members and evaluated in pieces of
+        this size (one compiled program for any batch).
       sweep_points: R_d values per test in each sweep stage.
     """
 
@@ -262,9 +281,14 @@ class ColumnModel:
         rd_p, t_p = pad_batch(rd, targets, self.bucket)
         dtype = targets.depth.dtype
         static, dp, drag_on = split_static(self.cfg, dtype)
-        out = _column_batch(jnp.asarray(rd_p, dtype), t_p, jnp.asarray(weights, dtype), dp,
-                            drag_on, static)
-        value, g, m, u_model, ok = jax.tree.map(np.asarray, out)
+        # in pieces of `bucket` members: one compiled size, whatever the batch
+        pieces = []
+        for start in range(0, len(rd_p), self.bucket):
+            index = np.arange(start, start + self.bucket)
+            pieces.append(jax.tree.map(np.asarray, _column_batch(
+                jnp.asarray(rd_p[index], dtype), take(t_p, index), jnp.asarray(weights, dtype),
+                dp, drag_on, static)))
+        value, g, m, u_model, ok = jax.tree.map(lambda *a: np.concatenate(a), *pieces)
         ok = ok & np.isfinite(value)
         ev = Evaluation(objective=np.where(ok, value, np.inf), grad=np.where(ok, g, np.nan),
                         metrics=m, u_model=u_model, ok=ok)

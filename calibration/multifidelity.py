@@ -62,10 +62,11 @@ from calibration import fit, losses
 from calibration.ensemble import DEFAULT_SETTINGS, EnsembleSettings, run_ensemble
 from calibration.models import (
     ColumnModel,
+    comparable_bulk,
     make_targets,
     max_model_depth,
-    member_metrics,
     rd_upper,
+    scored,
 )
 from jaxsph.columns import ColumnConfig
 from jaxsph.runner import ChannelSpec, column_depth_bucket
@@ -144,9 +145,9 @@ def corrected_minima(column, profile, corrections, loss: str, r_center: float) -
         du, db = corr.at(grid)
         u = ev.u_model.copy()
         u[:, :n] += du
-        m = member_metrics(t, jnp.asarray(u), jnp.asarray(ev.metrics["U_model"] + db))
-        obj = np.where(ev.ok, np.asarray(losses.objective(m, jnp.asarray(weights)), float),
-                       np.inf)
+        _, objective = scored(t, jnp.asarray(u), jnp.asarray(ev.metrics["U_model"] + db),
+                              jnp.asarray(weights))
+        obj = np.where(ev.ok, np.asarray(objective, float), np.inf)
         out.append(fit.refined_minimum(grid, obj, v_shaped=loss == "bulk")[0])
     return out
 
@@ -168,8 +169,8 @@ def newton_minima(stage, j, profile, loss: str, r: float) -> tuple[float, list, 
     t1 = make_targets([profile])
     members = stage.member_u_at(j, z)
     dmembers = stage.member_du_at(j, z)
-    bulk = np.asarray(t1.comparable_bulk(jnp.asarray(stage.bulk[j]), jnp.asarray(members)))
-    dbulk = np.asarray(t1.comparable_bulk(jnp.asarray(stage.dbulk[j]), jnp.asarray(dmembers)))
+    bulk = np.asarray(comparable_bulk(t1, jnp.asarray(stage.bulk[j]), jnp.asarray(members)))
+    dbulk = np.asarray(comparable_bulk(t1, jnp.asarray(stage.dbulk[j]), jnp.asarray(dmembers)))
     u_ref, b_ref = np.asarray(profile.u, float), float(np.asarray(t1.bulk)[0])
 
     def step(u, du, b, db):
@@ -231,9 +232,8 @@ def _stage_metrics(stage, i, profile, weights):
     u2 = stage.u_at(i, z)
     t = make_targets([profile])
     summ = stage.summary(i)
-    bulk = t.comparable_bulk(jnp.asarray([summ["U"]]), jnp.asarray(u2[None]))
-    m = member_metrics(t, jnp.asarray(u2[None]), bulk)
-    objective = losses.objective(m, jnp.asarray(weights))
+    bulk = comparable_bulk(t, jnp.asarray([summ["U"]]), jnp.asarray(u2[None]))
+    m, objective = scored(t, jnp.asarray(u2[None]), bulk, jnp.asarray(weights))
     m = {k: float(np.asarray(v)[0]) for k, v in m.items()}
     m["objective"] = float(np.asarray(objective)[0])
     return m, u2, summ
@@ -530,8 +530,8 @@ def _corrected_step(column, corr: Corrected, stage, j, p, loss, r, weights, m, u
     corr.du.append(u2 - uc)
     corr.dbulk.append(m["U_model"] - Uc)
     members = stage.member_u_at(j, p.z)
-    member_bulk = np.asarray(t1.comparable_bulk(jnp.asarray(stage.bulk[j]),
-                                                jnp.asarray(members)))
+    member_bulk = np.asarray(comparable_bulk(t1, jnp.asarray(stage.bulk[j]),
+                                             jnp.asarray(members)))
     err = getattr(stage, "asymptote_err", None)
     err = np.zeros(stage.bulk.shape[1]) if err is None else np.nan_to_num(err[j])
     per_member = [Corrected(corr.rd[:-1] + [float(r)],

@@ -83,8 +83,8 @@ def gradient_space_linear(dc) -> common.Linear:
     J = S M D^-1 with S the sum over the cells above a face, (S F)_f = sum_(i >= f) F_i, D the
     difference operator (D v)_f = (v_f - v_(f-1)) / dc_f (g = D u), and M = S^-1 J D the
     Jacobian of the cell balances w.r.t. the velocities, which is tridiagonal. So
-    J x = b <=> x = D M^-1 S^-1 b, and J^T x = b <=> x = S^-T M^-T D^T b with M^T = D^T J^T S^-T;
-    custom_linear_solve needs both (the transposed one for reverse mode).
+    J x = b <=> x = D M^-1 S^-1 b, and J^T x = b <=> x = S^-T M^-T D^T b with M^T = D^T J^T S^-T
+    (the transposed one for reverse mode: the bands of M^T are those of M transposed).
     """
     n, dtype = dc.shape[0], dc.dtype
 
@@ -104,7 +104,7 @@ def gradient_space_linear(dc) -> common.Linear:
     return common.Linear(
         assemble=lambda mv: common.tridiagonal_bands(lambda v: s_inv(mv(d_op(v))), n, dtype),
         solve=lambda bands, b: d_op(common.tridiagonal_solve(bands, s_inv(b))),
-        assemble_t=lambda vm: common.tridiagonal_bands(lambda v: d_op_t(vm(s_inv_t(v))), n, dtype),
+        transpose=common.tridiagonal_transpose,  # the bands of (S^-1 J D)^T
         solve_t=lambda bands, b: s_inv_t(common.tridiagonal_solve(bands, d_op_t(b))),
     )
 
@@ -135,7 +135,8 @@ def compiled(params: Params, dp, drag_on, cfg: ColumnConfig) -> ColumnProfile:
     coef = common.drag_coefficient(zc, params, cfg, dp, points=1)[0] * drag_on
     g0 = face_gradients(common.initial_guess(zc, params, cfg, dp), zc)
     g, res, iters = common.newton_root(
-        lambda v: residual(v, params, cfg, dp, coef), g0, gradient_space_linear(centre_spacing(zc)),
+        lambda v: residual(v, params, cfg, dp, coef), g0, gradient_space_linear,
+        (centre_spacing(zc),),
         tol=tol, max_iter=cfg.max_iter,
     )
     u = velocities(g, zc)

@@ -257,7 +257,8 @@ def compiled(params: Params, dp, drag_on, cfg: ColumnConfig) -> ColumnProfile:
     u0 = common.initial_guess(z, params, cfg, dp)  # constant above H: padded rows start at w = 0
     w0 = jnp.diff(u0, prepend=jnp.zeros(1, dtype))
     w, res, iters = common.newton_root(
-        lambda v: residual(v, params, cfg, dp, coef), w0, common.dense_linear(m, dtype),
+        lambda v: residual(v, params, cfg, dp, coef), w0,
+        functools.partial(common.dense_linear, m, jnp.dtype(dtype)),
         tol=tol, max_iter=cfg.max_iter,
     )
     u = jnp.cumsum(w)
