@@ -2,18 +2,20 @@
 
     model = ColumnModel(ColumnConfig(model="lattice", dp=0.002))   # or "continuum"
     model = SphModel(dp=0.004, spinup=0.1, average=0.05)          # the 2D particle solver
-    ev = model.evaluate(rd, targets, weights)   # one vmapped batch: objective, d objective / d R_d,
-                                                # metrics, model velocity at the data elevations
+    ev = model.evaluate(rd, targets, weights)   # one vmapped batch: objective, metrics, model
+                                                # velocity at the data elevations (gradient=True:
+                                                # and d objective / d R_d)
 
 `targets` (`Targets`) holds the reference profiles of the batch members, padded to one length.
 Every member is independent, so a batch of the twelve tests x a grid of R_d values is one call.
 
-Column models: one jitted program, `jax.vmap` over members of `jax.value_and_grad` of the
-objective through `jaxsph.columns.steady_profile`; its gradient is the exact implicit gradient of
+Column models: one jitted program, `jax.vmap` over members of the objective through
+`jaxsph.columns.steady_profile` (of `jax.value_and_grad` of it when a descent asks for the
+gradient: a second program); its gradient is the exact implicit gradient of
 the steady column. Batches are padded to a multiple of `bucket` members (copies of the last) and
-evaluated `bucket` members at a time, so that a sweep, a refinement and a descent, of one test or
-of twelve, reuse one compiled program instead of compiling one per batch size (each compilation
-costs about ten seconds on a small CPU).
+evaluated `bucket` members at a time, so that a sweep and its refinements (or a descent), of one
+test or of twelve, reuse one compiled program instead of compiling one per batch size (each
+compilation costs several seconds on a small CPU).
 
 The 2D model (`SphModel`, sph.py) evaluates through `jaxsph.runner.run_channels`; its gradients
 come from a separate differentiated rollout (see sph.py).
@@ -210,11 +212,14 @@ def comparable_bulk(t: Targets, u_above, u_model):
     return t.comparable_bulk(u_above, u_model)
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
-def _column_batch(rd, targets: Targets, weights, dp, drag_on, cfg: ColumnConfig):
-    """vmap over members of value_and_grad of the objective through the steady column; d_p and
-    the drag switch traced, cfg the compiled part (`columns.common.split_static`), so that
-    columns differing only in d_p (a resolution ladder with one row count) share one program."""
+@functools.partial(jax.jit, static_argnames=("cfg", "gradient"))
+def _column_batch(rd, targets: Targets, weights, dp, drag_on, cfg: ColumnConfig,
+                  gradient: bool = True):
+    """vmap over members of value_and_grad of the objective through the steady column (or, with
+    gradient=False, of the objective alone: a program compiled in a third of the time, about 3
+    s against 8 on this CPU); d_p and the drag switch traced, cfg the compiled part
+    (`columns.common.split_static`), so that columns differing only in d_p (a resolution ladder
+    with one row count) share one program."""
 
     def one(rd, t):
         def obj(rd):
@@ -229,6 +234,9 @@ def _column_batch(rd, targets: Targets, weights, dp, drag_on, cfg: ColumnConfig)
             m["H_model"] = depth
             return losses.objective(m, weights), (m, u_model, prof.converged)
 
+        if not gradient:
+            value, (m, u_model, ok) = obj(rd)
+            return value, jnp.full_like(value, jnp.nan), m, u_model, ok
         (value, (m, u_model, ok)), g = jax.value_and_grad(obj, has_aux=True)(rd)
         return value, g, m, u_model, ok
 
@@ -270,12 +278,12 @@ class ColumnModel:
                                  f" {self.cfg.rows} held; raise ColumnConfig.max_depth to >="
                                  f" {deepest:.4g}")
 
-    def evaluate(self, rd, targets: Targets, weights, gradient: bool = True) -> Evaluation:
-        """Objective, gradient and metrics of B members at R_d = rd [B] (one vmapped call).
+    def evaluate(self, rd, targets: Targets, weights, gradient: bool = False) -> Evaluation:
+        """Objective and metrics of B members at R_d = rd [B] (vmapped calls of `bucket`
+        members), and with gradient=True d objective / d R_d (else NaN).
 
-        The gradient is always computed (it costs one transposed linear solve per member, and
-        one program then serves the sweep and the descent); `gradient` is accepted for the
-        common interface.
+        The gradient's program is its own (a sweep and a grid need none, and their program
+        compiles in a third of the time); a descent asks for it.
         """
         b = len(rd)
         rd_p, t_p = pad_batch(rd, targets, self.bucket)
@@ -287,7 +295,7 @@ class ColumnModel:
             index = np.arange(start, start + self.bucket)
             pieces.append(jax.tree.map(np.asarray, _column_batch(
                 jnp.asarray(rd_p[index], dtype), take(t_p, index), jnp.asarray(weights, dtype),
-                dp, drag_on, static)))
+                dp, drag_on, static, bool(gradient))))
         value, g, m, u_model, ok = jax.tree.map(lambda *a: np.concatenate(a), *pieces)
         ok = ok & np.isfinite(value)
         ev = Evaluation(objective=np.where(ok, value, np.inf), grad=np.where(ok, g, np.nan),

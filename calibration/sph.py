@@ -288,7 +288,8 @@ class SphModel:
         if gradient:
             ref = self.column(float(np.max(np.asarray(t.depth) + np.asarray(t.gain)
                                            * np.asarray(t.sphere_diameter))))
-            m["grad_column"] = jnp.asarray(ref.evaluate(np.asarray(rd, float), t, weights).grad)
+            m["grad_column"] = jnp.asarray(ref.evaluate(np.asarray(rd, float), t, weights,
+                                                       gradient=True).grad)
         else:
             g = np.full(len(rd), np.nan)
         return unpad(self._evaluation(value, g, m, u_model, flags), b)
