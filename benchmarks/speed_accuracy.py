@@ -6,6 +6,9 @@
     python benchmarks/speed_accuracy.py --levels 2d-periodic --tests S002H60 --dps 0.003,0.002 \
         --time 40 --window 5 --length 2 --integrator leapfrog --cfl 1 --append
     # then, one test at a time, --time 80 for every run that failed the steady test at 40 s
+    python benchmarks/speed_accuracy.py --levels 2d-periodic --dps 0.004 --time 8 --window 4 \
+        --columns 10 --calibration-runs --append --out benchmarks/results/speed_accuracy_consistent
+        # the 2D calibration's runs as a point (c_0 rule, 8 s corrected to their asymptote)
     python benchmarks/speed_accuracy.py --report          # chart + table from what was measured
 
 (The measured results in benchmarks/results were made this way, together with older 6 to 10 s
@@ -202,6 +205,43 @@ def _run_2d(level, specs, dp, duration, window, length_factor, integrator="predi
     return rows
 
 
+def _run_calibration_runs(specs, dp, duration, window, columns):
+    """The 2D runs as the 2D calibration makes them (`calibration.ensemble.run_ensemble`, its
+    default settings with one member: buckets, c_0 = max(6 m/s, 10 u_max) per bucket with the
+    bed-normal gravity scaled to keep c_0 = 16 m/s's compression, the column start, U corrected
+    to its fitted asymptote), so that the chart shows what the calibration's settings buy. U is
+    the same quantity as `_run_2d`'s: the mean velocity of all fluid particles over the last
+    window (here times the asymptote's correction)."""
+    import dataclasses
+
+    from calibration.ensemble import DEFAULT_SETTINGS, run_ensemble
+    from jaxsph import status
+
+    s = dataclasses.replace(DEFAULT_SETTINGS, dp=dp, duration=duration, window=window,
+                            members=1, columns=columns or DEFAULT_SETTINGS.columns)
+    t0 = time.perf_counter()
+    res = run_ensemble(specs, s, log=None)
+    wall = time.perf_counter() - t0
+    rows = []
+    for i, spec in enumerate(specs):
+        t, u = np.asarray(res.series[i]["t"], float), np.asarray(res.series[i]["u"])[:, 0]
+        ubar = window_mean(t, u, window) * (1.0 + float(np.nan_to_num(res.asymptote[i, 0])))
+        prof = res.profile(i)
+        mae, mae_rel = _accuracy(spec, prof["z"], prof["u"])
+        rows.append({"U_model": ubar, "mae": mae, "mae_rel": mae_rel,
+                     "steady": bool(res.ok[i, 0]), "status": status.describe(int(res.flags[i, 0])),
+                     "particles": int(res.particles[i]),
+                     "particle_steps": int(res.steps[i, 0]) * int(res.particles[i]),
+                     "wall_s": wall / len(specs), "sim_time": duration,
+                     "asymptote": float(res.asymptote[i, 0]),
+                     "asymptote_err": float(res.asymptote_err[i, 0]),
+                     "sound_speed": float(res.sound_speed[i]),
+                     "profile": {"z": prof["z"].tolist(), "u": prof["u"].tolist(),
+                                 "dudz": prof["dudz"].tolist(), "tau_xz": prof["tau"].tolist()},
+                     "series": [t.tolist(), u.tolist()]})
+    return rows
+
+
 def window_mean(t, u, window) -> float:
     """Mean of a run's depth-mean velocity series over its last `window` seconds."""
     t, u = np.asarray(t, float), np.asarray(u, float)
@@ -220,6 +260,11 @@ def child(args) -> None:
     cpu0 = _cpu_s()
     if level in ("continuum", "lattice"):
         rows = _run_columns(level, specs, dp, args.scheme)
+    elif args.calibration_runs:
+        if level != "2d-periodic" or args.scheme != "consistent":
+            raise SystemExit("--calibration-runs: the calibration's runs are 2d-periodic, with"
+                             " the consistent scheme")
+        rows = _run_calibration_runs(specs, dp, args.time, args.window, args.columns)
     else:
         rows = _run_2d(level, specs, dp, args.time, args.window, args.length, args.integrator,
                        args.cfl, sph_scheme=args.scheme, columns=args.columns)
@@ -242,7 +287,10 @@ def child(args) -> None:
 
 
 def scheme_name(args) -> str:
-    """'' for the spec's scheme (predictor-corrector, C = 0.25), else e.g. 'leapfrog C=1'."""
+    """'' for the spec's scheme (predictor-corrector, C = 0.25), else e.g. 'leapfrog C=1'; the
+    calibration's runs (`--calibration-runs`) are named for their settings."""
+    if getattr(args, "calibration_runs", False):
+        return "calibration runs (c0 rule, asymptote)"
     if args.integrator == "predictor-corrector" and args.cfl == 0.25:
         return ""
     return f"{args.integrator} C={args.cfl:g}"
@@ -283,6 +331,8 @@ def measure(args) -> None:
                        args.integrator, "--cfl", str(args.cfl), "--scheme", args.scheme]
                 if args.columns:
                     cmd += ["--columns", str(args.columns)]
+                if args.calibration_runs:
+                    cmd += ["--calibration-runs"]
                 print(f"[{datetime.datetime.now():%H:%M:%S}] {level} d_p = {dp} m,"
                       f" {len(tests)} test(s)", flush=True)
                 proc = subprocess.run(cmd, capture_output=True, text=True)
@@ -438,7 +488,8 @@ def stress_shares(test_id, prof, lo=0.2, hi=0.8, dp=None, sph_scheme="k17"):
         return float(np.mean(np.asarray(prof[key], float)[sel] / total))
 
     return {"sps_share": share("tau_xz"), "reynolds_share": share("reynolds_xz"),
-            "nu_t_mid": float(np.mean(np.asarray(prof["nu_t"], float)[sel]))}
+            "nu_t_mid": (float(np.mean(np.asarray(prof["nu_t"], float)[sel])) if "nu_t" in prof
+                         else float("nan"))}
 
 
 def resolution_table(rows, series):
@@ -754,6 +805,9 @@ def main(argv=None):
     ap.add_argument("--integrator", default="predictor-corrector",
                     help="2D: predictor-corrector (the spec's) or leapfrog")
     ap.add_argument("--cfl", type=float, default=0.25, help="2D: Courant number")
+    ap.add_argument("--calibration-runs", action="store_true",
+                    help="2D periodic: run as the 2D calibration's stages do (its default"
+                         " settings, one member; --integrator and --cfl are then its own)")
     ap.add_argument("--out", default="benchmarks/results")
     ap.add_argument("--append", action="store_true", help="add rows to the existing CSV")
     ap.add_argument("--report", action="store_true", help="chart and summarise the CSV")

@@ -17,7 +17,7 @@ import pytest
 
 from calibration import analysis, data, fit, losses
 from calibration.cli import COLUMNS, LATTICE_SCHEME
-from calibration.models import ColumnModel, Evaluation, column_depth, synthesise
+from calibration.models import ColumnModel, Evaluation, column_depth, make_targets, synthesise
 from calibration.sph import SphModel
 from jaxsph.cases import flume_cases
 from jaxsph.cli import main
@@ -187,6 +187,20 @@ def test_column_twin_is_recovered_by_sweep_and_by_gradient_descent(level):
     # the bulk loss recovers it too
     bulk = fit.descend(model, [twin], rd0=START_RD, loss="bulk")[0]
     assert bulk.rd == pytest.approx(TRUE_RD, rel=5e-3)  # measured: 1e-3
+
+
+def test_a_column_evaluates_its_objective_alone_unless_asked_for_the_gradient():
+    # (the programs the test above compiled: the sweep's, the descent's)
+    model = MODELS["lattice"]
+    p = data.reconstruction("S004H40")
+    w = losses.loss_weights("mae")
+    rd = np.array([0.0087, 0.0087 * (1 - 1e-5), 0.0087 * (1 + 1e-5)])
+    plain = model.evaluate(rd, make_targets([p], repeats=3), w)
+    full = model.evaluate(rd, make_targets([p], repeats=3), w, gradient=True)
+    np.testing.assert_allclose(plain.objective, full.objective, rtol=1e-12, atol=0)
+    assert np.all(np.isnan(plain.grad)) and np.all(np.isfinite(full.grad))
+    central = (full.objective[2] - full.objective[1]) / (2e-5 * 0.0087)
+    assert full.grad[0] == pytest.approx(central, rel=1e-4)
 
 
 @pytest.mark.slow  # (22 to 35 s; the default run must stay under 10 minutes)
