@@ -190,8 +190,12 @@ def _run_2d(level, specs, dp, duration, window, length_factor, integrator="predi
             np.atleast_2d(prof["count"])[i]
         sel = np.isfinite(u) & (cnt > 0) & (z <= s.depth)
         # U is the mean velocity of all fluid particles, Q / H, over the last window (the
-        # profile's bins stop at H and would leave out the fastest particles above it)
+        # profile's bins stop at H and would leave out the fastest particles above it); in the
+        # crest datum less the flow below the crests, over H (`jaxsph.datum.bulk_velocity`,
+        # what the measured U is: equal to the mean in the bed datum)
         ubar = window_mean(t_all[:, i], u_all[:, i], window)
+        full = np.isfinite(u) & (cnt > 0)
+        ubar, factor = _over_datum(s, ubar, z[full], u[full])
         mae, mae_rel = _accuracy(s, z[sel], u[sel])
         steady, _, _ = diagnostics.steady_state(t_all[:, i], u_all[:, i], window)
         prof_i = {k: np.atleast_2d(prof[k])[i][sel].tolist()
@@ -201,8 +205,19 @@ def _run_2d(level, specs, dp, duration, window, length_factor, integrator="predi
                      "status": status.describe(int(flags[i])), "particles": int(n_active[i]),
                      "particle_steps": int(steps[i]) * int(n_active[i]),
                      "wall_s": wall / len(specs), "sim_time": duration,
-                     "series": [t_all[:, i].tolist(), u_all[:, i].tolist()]})
+                     "series": [t_all[:, i].tolist(), (factor * u_all[:, i]).tolist()]})
     return rows
+
+
+def _over_datum(spec, mean_u, z, u):
+    """(U over H above the spec's datum, its ratio to the fluid's mean velocity mean_u). The
+    rows' U(t) series are stored times this ratio, so that `report`, which takes U from the
+    series, finds the same U (a constant factor leaves the steady test unchanged)."""
+    from jaxsph.datum import bulk_velocity
+
+    ub = float(bulk_velocity(mean_u, z=np.asarray(z, float), u=np.asarray(u, float),
+                             depth=spec.depth, rd=spec.rd, datum=spec.reference))
+    return ub, ub / mean_u
 
 
 def _run_calibration_runs(specs, dp, duration, window, columns):
@@ -210,8 +225,8 @@ def _run_calibration_runs(specs, dp, duration, window, columns):
     default settings with one member: buckets, c_0 = max(6 m/s, 10 u_max) per bucket with the
     bed-normal gravity scaled to keep c_0 = 16 m/s's compression, the column start, U corrected
     to its fitted asymptote), so that the chart shows what the calibration's settings buy. U is
-    the same quantity as `_run_2d`'s: the mean velocity of all fluid particles over the last
-    window (here times the asymptote's correction)."""
+    the same quantity as `_run_2d`'s: over H above the datum, the mean over the last window
+    (here corrected to the fitted asymptote: `EnsembleResult.bulk`)."""
     import dataclasses
 
     from calibration.ensemble import DEFAULT_SETTINGS, run_ensemble
@@ -225,7 +240,9 @@ def _run_calibration_runs(specs, dp, duration, window, columns):
     rows = []
     for i, spec in enumerate(specs):
         t, u = np.asarray(res.series[i]["t"], float), np.asarray(res.series[i]["u"])[:, 0]
-        ubar = window_mean(t, u, window) * (1.0 + float(np.nan_to_num(res.asymptote[i, 0])))
+        # U over H above the datum, corrected to its asymptote: the calibration's own U
+        ubar = float(res.bulk[i, 0])
+        factor = ubar / window_mean(t, u, window)  # (the series stored in that U, `_over_datum`)
         prof = res.profile(i)
         mae, mae_rel = _accuracy(spec, prof["z"], prof["u"])
         rows.append({"U_model": ubar, "mae": mae, "mae_rel": mae_rel,
@@ -238,7 +255,7 @@ def _run_calibration_runs(specs, dp, duration, window, columns):
                      "sound_speed": float(res.sound_speed[i]),
                      "profile": {"z": prof["z"].tolist(), "u": prof["u"].tolist(),
                                  "dudz": prof["dudz"].tolist(), "tau_xz": prof["tau"].tolist()},
-                     "series": [t.tolist(), u.tolist()]})
+                     "series": [t.tolist(), (factor * u).tolist()]})
     return rows
 
 
