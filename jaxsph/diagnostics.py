@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph.physics.turbulence import KAPPA
-from jaxsph.state import FLUID, GRAVITY
+from jaxsph.state import FLUID, GRAVITY, row_count
 
 STATIONS = (0.25, 0.5, 0.75)  # x / L of the uniformity check
 B_ROUGH = 8.5  # B_r of the rough-wall log law (Eq. 21)
@@ -28,15 +28,38 @@ B_ROUGH = 8.5  # B_r of the rough-wall log law (Eq. 21)
 class ProfileObserver:
     """Accumulates dt-weighted sums over the averaging window, binned in z.
 
+    Two binnings. Without `dp`, `n_bins` bins share the extent 0 <= z < z_extent * D of each
+    channel (D = params.depth, the model's depth), so a bin's width scales with D. With `dp`,
+    each channel's bins follow its own particle rows (`RowObserver`'s rule): width
+    dz = D / row_count(D, d_p), bin k centred on row k + 1 at z = (k + 1 - offset) dz, and
+    `n_bins` is only how many are held (enough for the deepest channel; a shallower one's top
+    bins stay empty). Row bins make a channel's profile independent of the other channels of
+    its batch, which bins sized for the batch do not (`jaxsph.runner.run_channels` uses them).
+
     Attributes:
-      n_bins: bins over 0 <= z < z_extent * H (static).
-      z_extent: extent of the bins in units of the depth H (static).
+      n_bins: bins held (static).
+      z_extent: extent of the bins in units of the depth D, without `dp` (static).
       window: the averaging window is the last `window` seconds of the run (data, not static).
+      dp: the particle spacing d_p [m] of row bins, or None (static).
+      offset: the rows' offset in row spacings (static): 0 (dummy wall) or 0.5 (no-slip wall).
     """
 
     n_bins: int = 20
     z_extent: float = 1.05
     window: float = dataclasses.field(default=float("inf"), compare=False, hash=False)
+    dp: float | None = None
+    offset: float = 0.0
+
+    def width(self, depth):
+        """The bins' width for a channel of model depth D [m] (host floats or arrays)."""
+        if self.dp is None:
+            return self.z_extent * depth / self.n_bins
+        return depth / row_count(depth, self.dp)
+
+    @property
+    def centre(self) -> float:
+        """Bin k's centre is (k + centre) widths above z = 0."""
+        return 0.5 if self.dp is None else 1.0 - self.offset
 
     def init(self, state, tags, params):
         dt = state.rho.dtype
@@ -54,8 +77,7 @@ class ProfileObserver:
         w = jnp.where(t_left <= acc["window"], dt, 0.0)
         fluid = (tags.kind == FLUID) & tags.active
         z = state.pos[:, 1]
-        width = self.z_extent * params.depth / self.n_bins
-        b = jnp.floor(z / width).astype(jnp.int32)
+        b = jnp.floor(z / self.width(params.depth) + 0.5 - self.centre).astype(jnp.int32)
         ok = fluid & (b >= 0) & (b < self.n_bins)
         b = jnp.where(ok, b, self.n_bins)
         wt = jnp.where(ok, w, 0.0)
@@ -95,8 +117,8 @@ def profiles(accum, params, observer: ProfileObserver | None = None) -> dict:
     obs = observer or ProfileObserver(n_bins=int(np.shape(accum["count"])[-1]))
     acc = {k: np.asarray(v, np.float64) for k, v in accum.items()}
     depth = np.asarray(params.depth, np.float64)
-    width = obs.z_extent * depth / obs.n_bins
-    centres = (np.arange(obs.n_bins) + 0.5) * np.asarray(width)[..., None]
+    width = np.reshape([obs.width(float(d)) for d in depth.ravel()], depth.shape)
+    centres = (np.arange(obs.n_bins) + obs.centre) * width[..., None]
     count = acc["count"]
     with np.errstate(invalid="ignore", divide="ignore"):
         out = {k: np.where(count > 0, acc[k] / count, np.nan)

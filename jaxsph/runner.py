@@ -19,7 +19,7 @@ from jaxsph.diagnostics import ProfileObserver
 from jaxsph.progress import Progress
 from jaxsph.scenes import channel, check_channel, check_columns, periodic_length
 from jaxsph.simulate import simulate
-from jaxsph.state import GRAVITY
+from jaxsph.state import GRAVITY, row_count
 
 INITS = ("rest", "log-law", "column")
 
@@ -203,7 +203,9 @@ def run_channels(
       cfg_kw: further Config options (sound_speed, cfl, dt, ...).
       out: HDF5 file to write (checkpoints go there too, every `checkpoint_every` wall seconds).
       resume: an earlier run's file to continue from.
-      n_bins: profile bins over 1.05 H (default: one per particle row of the shallowest channel).
+      n_bins: profile bins over 1.05 D of each channel (D its model depth); default: one bin per
+        particle row of each channel (`ProfileObserver`'s row bins), so that a channel's
+        profile and U_model do not depend on the other channels of its batch.
       steady_window: length of the successive windows of the 2 % steady-state test [s].
       length_over_h: periodic channel length L / H.
       columns: instead, the periodic channel length in particle columns, L = columns x d_p (a
@@ -213,8 +215,9 @@ def run_channels(
       dict with the final state, profiles, time series, summary per channel and the Result.
     """
     cfg_kw = dict(cfg_kw or {})
-    if n_bins is None:  # bins no thinner than a particle row of the shallowest channel
-        n_bins = max(5, int(1.05 * min(s.model_depth for s in specs) / dp))
+    rows = n_bins is None  # default: each channel's own particle rows, as deep as the deepest's
+    if rows:
+        n_bins = max(int(np.ceil(1.05 * row_count(s.model_depth, dp))) for s in specs)
     average_from = 0.5 * duration if average_from is None else average_from
     if not 0 <= average_from < duration:
         raise ValueError(f"the averaging window starts at {average_from} s, which is not inside"
@@ -225,6 +228,8 @@ def run_channels(
               "average_from": average_from, "sphere_diameter": sphere_diameter, "init": init,
               "turbulence": turbulence, "boundary": boundary, "cfg_kw": cfg_kw, "n_bins": n_bins,
               "dtype": str(jnp.dtype(dtype or jnp.zeros(()).dtype))}
+    if rows:  # (files of runs before row bins, whose n_bins meant bins over 1.05 D, differ)
+        inputs["bins"] = "rows"
     if length_over_h != 4.0:  # (only when set: files of runs before the option still resume)
         inputs["length_over_h"] = length_over_h
     if columns is not None:
@@ -233,7 +238,9 @@ def run_channels(
                           turbulence=turbulence, cfg_kw=cfg_kw, dtype=dtype, boundary=boundary,
                           length_over_h=length_over_h, columns=columns)
     scene = scenes[0] if len(scenes) == 1 else stack(scenes)
-    observer = ProfileObserver(n_bins=n_bins, window=duration - average_from)
+    observer = ProfileObserver(n_bins=n_bins, window=duration - average_from,
+                               **({"dp": dp, "offset": 0.5 if scene.cfg.noslip else 0.0}
+                                  if rows else {}))
 
     carry, t0, steps0 = None, 0.0, np.zeros(len(specs), np.int64) if len(specs) > 1 else 0
     series = {"time": [], "depth_mean_u": [], "max_density_dev": []}

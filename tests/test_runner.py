@@ -136,6 +136,22 @@ def test_resume_refuses_a_file_from_other_inputs(tmp_path):
         run_channels(spec, duration=0.004, out=str(tmp_path / "b.h5"), resume=out, **COARSE)
 
 
+def test_a_channels_summary_does_not_depend_on_the_other_channels_of_its_batch():
+    """The summary's U_model (the bulk over H above the datum, which reads the profile's bins
+    below the datum) of each channel of a batch equals its single run's: with bins sized for
+    the shallowest channel of the batch, S004H100 read 0.57737 in the twelve-test batch and
+    0.57482 alone. The slow twelve-test check of the same, at two channels (8 s)."""
+    specs = [ChannelSpec.from_case("S004H40"), ChannelSpec.from_case("S004H100")]
+    batch = run_channels(specs, duration=0.002, **COARSE)
+    for i, spec in enumerate(specs):
+        single = run_channels([spec], duration=0.002, **COARSE)["summaries"][0]
+        for key in ("U_model", "U_mean", "layer_share"):
+            assert batch["summaries"][i][key] == pytest.approx(single[key], rel=1e-10), key
+    z = batch["profiles"]["z"]  # each channel's bins are its own rows, not the batch's
+    assert z[0, 1] - z[0, 0] == pytest.approx(specs[0].model_depth / 13)
+    assert z[1, 1] - z[1, 0] == pytest.approx(specs[1].model_depth / 28)
+
+
 @pytest.mark.slow  # (22 to 35 s; the default run must stay under 10 minutes)
 def test_all_twelve_tests_in_one_batch_equal_separate_runs():
     from jaxsph.cases import flume_cases
