@@ -280,11 +280,13 @@ def test_film_holds_its_analytic_velocity_for_100_s(case):
 
 @pytest.mark.slow
 def test_turbulent_channel_holds_its_column_and_the_bed_carries_no_pressure_friction():
-    """S004H40 at 4 mm from the lattice column, 30 s (about 3 minutes): over the extrapolated
-    bed (the consistent default) U over the last 5 s stays within 3 % of the continuum column
-    and the pressure carries less than 2 % of the weight of the water at every depth, the bed
-    included. Measured: U / U_column = 1.003, pressure 0.000. Over the dynamic bed the same run
-    fell 7 % after 11 s, when the bed's pressure came to carry 0.2 to 0.3 of the weight."""
+    """Guards the consistent scheme's turbulent channel against its continuum column (35 s on
+    the 2-core CPU). S004H40 at 4 mm in the default crest datum, from the lattice column, 30 s:
+    over the extrapolated bed U over the last 5 s stays within 3 % of the continuum column of
+    the same model depth D = H + R_d (both means over all of D), and the pressure carries less
+    than 2 % of the weight of the water at every depth, the bed included. Measured: U / U_column
+    = 1.0053, pressure below 1e-4. Over the dynamic bed the same run fell 7 % after 11 s, when
+    the bed's pressure came to carry 0.2 to 0.3 of the weight."""
     from jaxsph import columns
     from jaxsph.cases import calibrated_rd
     from jaxsph.runner import ChannelSpec, initial_velocity
@@ -295,8 +297,11 @@ def test_turbulent_channel_holds_its_column_and_the_bed_carries_no_pressure_fric
                            turbulence="mixing-length")
     scene = jaxsph.channel(depth=spec.depth, slope=spec.slope, rd=spec.rd, dp=0.004,
                            length=2 * spec.depth, velocity=vel, integrator="leapfrog", cfl=1.0)
-    prm = make_params(rd=spec.rd, slope=spec.slope, depth=spec.depth, length=4 * spec.depth,
-                      mass=1.0, sphere_diameter=0.024)
+    # like with like: the column as deep as the scene (the model depth D = H + R_d of the crest
+    # datum), and both means over that whole depth
+    assert scene.params.depth == pytest.approx(spec.model_depth)
+    prm = make_params(rd=spec.rd, slope=spec.slope, depth=spec.model_depth,
+                      length=4 * spec.depth, mass=1.0, sphere_diameter=0.024)
     u_col = float(columns.depth_mean_velocity(columns.steady_profile(
         prm, columns.ColumnConfig(model="continuum", dp=0.004))))
     fl = _fluid(scene)
