@@ -19,28 +19,38 @@ minimise the same function of R_d:
    one `lax.scan`, averaging u and z per particle row (`RowObserver`); interpolate the rows'
    profile to the reference elevations and take the loss.
 
-Gradient (`evaluate(..., gradient=True)`): the same rollout, each chunk under `jax.checkpoint`,
-differentiated in reverse mode: the exact gradient of the loss with respect to R_d **holding the
-spun-up state fixed** (the spin-up is not differentiated). It is not the gradient of the steady
-state: in a rollout of a few hundred steps the extra drag has only begun to slow the flow, so the
-gradient is smaller than the steady-state one by roughly the ratio of the rollout to the flow's
-relaxation time (measured: about 1/300 at H = 0.04 m, d_p = 4 mm, 150 steps), and it is
-concentrated near the bed. Adam is invariant to
-the gradient's scale, so what matters is its sign. Each evaluation therefore also gives the lattice
-column's exact implicit gradient at the same R_d (`metrics["grad_column"]`), and
-`gradient_reliability` flags a test whose descent is not trustworthy (non-finite gradients, a run
-that became unstable, a first gradient whose sign disagrees with the column's, or a loss that did
-not decrease); `fit.descend` then falls back to the sweep for that test and says so.
+Gradient (`evaluate(..., gradient=True)`): the total derivative of that procedure with respect
+to R_d. R_d enters a member three ways: through `Params` (the drag zone, which every step reads),
+through the targets (in the crest datum the data's z and H sit R_d - offset above the
+zero-velocity plane) and through the scene it starts from (in the crest datum the model is
+D = H + R_d deep, so R_d moves every particle row, the masses, the densities and the surface; in
+both datums the column start's velocities depend on R_d). Reverse mode, each chunk under
+`jax.checkpoint`, gives d(loss)/d(R_d, Params, start state) of the loss's rollout, and the same
+program carries d(loss)/d(state) back through each spin-up rollout in turn; that is contracted
+with the scene's own d(Params, State)/dR_d (`directions`: central differences of the builder, as
+the forward-mode tangents take them, `jaxsph.tangents`). Measured (S004H40, 4 mm, crest datum,
+bulk loss, spinup and average 0.01 s, R_d = 12 mm): 7.70 against 8.00 for central differences of
+the objective at +-0.2 mm, 7.58 for the lattice column; bed datum 10.96, 11.41 and 10.81. Held
+fixed, as by the tangents: the CFL step (`integrate.make_step`'s frozen_dt), the neighbour lists
+and the row bins. Before, the scene was held (the gradient with respect to `Params` and the
+targets alone); in the crest datum that is the wrong sign (-3.21 where the column's is +3.77 at
+the twin test's start), since the targets' shift then raises U while the deeper model that
+undoes it is left out. Each evaluation also gives the lattice column's exact implicit gradient at
+the same R_d (`metrics["grad_column"]`), and `gradient_reliability` flags a test whose descent is
+not trustworthy (non-finite gradients, a run that became unstable, a first gradient whose sign
+disagrees with the column's, or a loss that did not decrease); `fit.descend` then falls back to
+the sweep for that test and says so.
 
 Horizon (`RELIABLE_ROLLOUT_STEPS`): a particle flow is chaotic, so through a long enough rollout
 the reverse-mode gradient stops being the slope of the loss (its tangent dynamics grow, and the
 loss stops being smooth at small eps), and no sign or descent check made along the way can tell.
 The rollout gradient is trusted only up to the longest rollout on which it was checked against
-finite differences (benchmarks/gradient_horizon.py). A model whose differentiated rollout
-(`rollout_chunks` x 30 steps) is longer than that is refused before any rollout runs
-(`gradient_precheck`, called by `fit.descend`; `gradient_reliability` says the same of a finished
-path), and every test goes to the sweep of the same 2D objective. The default rollout (about
-270 steps at d_p = 4 mm) lies far inside; the rule bites for averaging windows beyond about 2 s.
+finite differences (benchmarks/gradient_horizon.py). A model whose differentiated steps (the
+spin-up's and the loss's rollouts, `differentiated_steps`) are more than that is refused before
+any rollout runs (`gradient_precheck`, called by `fit.descend`; `gradient_reliability` says the
+same of a finished path), and every test goes to the sweep of the same 2D objective. The default
+(4 rollouts of about 270 steps at d_p = 4 mm) lies far inside; the rule bites for a spin-up and
+averaging window beyond about 2 s together.
 (Choice: the sweep, not a descent on the lattice column's implicit gradient. The column's
 gradient is the gradient of a different function, the column's own loss, whose minimum lies
 elsewhere wherever the 2D equilibrium departs from the column's, which at d_p = 4 mm it does by
@@ -73,6 +83,7 @@ from jaxsph import grow, init_carry, make_chunk, row_count, status
 from jaxsph.batch import over_members, stack
 from jaxsph.columns import ColumnConfig
 from jaxsph.runner import ChannelSpec, build_scenes
+from jaxsph.scenes import periodic_length
 
 SHEPARD_EVERY = 30  # steps per chunk of the differentiated rollout (Config.shepard_every)
 
@@ -98,18 +109,23 @@ def rollout_horizon_reason(steps: int) -> str | None:
     """Why a differentiated rollout of `steps` steps gives no usable gradient, or None."""
     if steps <= RELIABLE_ROLLOUT_STEPS:
         return None
-    return (f"the differentiated rollout of {steps} steps is longer than the"
+    return (f"the differentiated run of {steps} steps (spin-up and loss rollouts) is longer"
+            f" than the"
             f" {RELIABLE_ROLLOUT_STEPS} steps up to which gradients through the particle solver"
             f" were found to match finite differences ({HORIZON_SOURCE})")
 
 
 @functools.lru_cache(maxsize=16)
 def _rollout_program(cfg, n_chunks: int, observer: RowObserver, batched: bool, grad: bool):
-    """jit of the rollout loss (module docstring), or of its value_and_grad; vmapped for a batch.
+    """jit of one rollout's loss (module docstring), or of the reverse-mode derivatives of
+    loss_weight x loss + <cotangent, final state>; vmapped for a batch.
 
-    Returns a function (rd, state, tags, params, targets, weights) -> (value, aux) or
-    ((value, aux), d value / d rd), aux = (metrics, u_model, (flags, max_count, max_cell),
-    (final state, final tags)); the forward one also serves the spin-up.
+    Forward: (rd, state, tags, params, targets, weights) -> (value, aux), aux = (metrics,
+    u_model, (flags, max_count, max_cell), (final state, final tags)); it also serves the
+    spin-up. Gradient: the same arguments and (loss_weight, cotangent of the final State) ->
+    ((value, aux), (d/d rd, d/d state, d/d params)); with loss_weight 1 and a zero cotangent
+    that is the rollout's loss and its derivatives, with loss_weight 0 and the next segment's
+    d/d state it carries a derivative back through a spin-up segment (one program for both).
     """
     chunk = make_chunk(cfg, 1, observer)
 
@@ -125,12 +141,21 @@ def _rollout_program(cfg, n_chunks: int, observer: RowObserver, batched: bool, g
         u_model, mean_u, z_rows, u_rows = rows_at(t.z + t.shift(rd), carry.accum, nodes=True)
         m = member_metrics(t, u_model, t.model_bulk(rd, mean_u, z_rows, u_rows, u_model))
         sizes = (carry.flags, carry.max_count, carry.max_cell)
-        final = (carry.state, carry.tags) if not grad else None
-        return losses.objective(m, weights), (m, u_model, sizes, final)
+        return losses.objective(m, weights), (m, u_model, sizes, (carry.state, carry.tags))
 
-    f = jax.value_and_grad(value, has_aux=True) if grad else value
+    if grad:
+        def chained(rd, state, tags, params, t, weights, loss_weight, cotangent):
+            obj, aux = value(rd, state, tags, params, t, weights)
+            final = aux[3][0]
+            inner = sum(jnp.vdot(a, b) for a, b in zip(final, cotangent, strict=True))
+            return loss_weight * obj + inner, aux[:3] + (None,)
+
+        f = jax.value_and_grad(chained, argnums=(0, 1, 3), has_aux=True)
+        axes = (0, 0, 0, 0, 0, None, None, 0)
+    else:
+        f, axes = value, (0, 0, 0, 0, 0, None)
     if batched:
-        f = over_members(f, in_axes=(0, 0, 0, 0, 0, None))
+        f = over_members(f, in_axes=axes)
     return jax.jit(f)
 
 
@@ -168,16 +193,21 @@ class SphModel:
 
     @property
     def rollout_steps(self) -> int:
-        """Steps of the differentiated rollout: `rollout_chunks` x 30."""
+        """Steps of one rollout: `rollout_chunks` x 30."""
         return self.rollout_chunks * SHEPARD_EVERY
+
+    @property
+    def differentiated_steps(self) -> int:
+        """Steps the gradient is carried through: the spin-up's rollouts and the loss's."""
+        return (self.spinup_rollouts + 1) * self.rollout_steps
 
     def gradient_precheck(self, profiles) -> list[str | None]:
         """Per test, before any rollout: None if a descent may be tried, else why not.
 
-        Every test is refused when the differentiated rollout is longer than the measured
-        horizon `RELIABLE_ROLLOUT_STEPS` (module docstring); `fit.descend` then sweeps instead.
+        Every test is refused when the differentiated steps are more than the measured horizon
+        `RELIABLE_ROLLOUT_STEPS` (module docstring); `fit.descend` then sweeps instead.
         """
-        return [rollout_horizon_reason(self.rollout_steps)] * len(profiles)
+        return [rollout_horizon_reason(self.differentiated_steps)] * len(profiles)
 
     @property
     def sweep_points(self) -> int:
@@ -221,18 +251,43 @@ class SphModel:
         rows = max(row_count(float(d), self.dp) for d in np.atleast_1d(depth))
         return RowObserver(n_bins=rows + 1, dp=self.dp, offset=0.5 if cfg.noslip else 0.0)
 
+    def _specs(self, rd, targets: Targets):
+        t = jax.tree.map(np.asarray, targets)
+        return [ChannelSpec(depth=float(h), slope=float(s), rd=float(r),
+                            datum="crest" if g else "bed", datum_offset=float(o) if g else 0.0)
+                for r, h, s, g, o in zip(rd, t.depth, t.slope, t.gain, t.offset, strict=True)]
+
+    def _build(self, specs, sphere_diameter: float, dtype, **sizes):
+        return build_scenes(specs, dp=self.dp, sphere_diameter=sphere_diameter, init="column",
+                            turbulence=self.turbulence,
+                            cfg_kw={"cfl": self.cfl, "sound_speed": self.sound_speed,
+                                    "scheme": self.scheme},
+                            dtype=dtype, **sizes)
+
     def scenes(self, rd, targets: Targets):
         """The batch's channels at their lattice-column starts (one `Scene` or a `Batch`)."""
-        t = jax.tree.map(np.asarray, targets)
-        specs = [ChannelSpec(depth=float(h), slope=float(s), rd=float(r),
-                             datum="crest" if g else "bed", datum_offset=float(o) if g else 0.0)
-                 for r, h, s, g, o in zip(rd, t.depth, t.slope, t.gain, t.offset, strict=True)]
-        scenes = build_scenes(specs, dp=self.dp, sphere_diameter=float(t.sphere_diameter[0]),
-                              init="column", turbulence=self.turbulence,
-                              cfg_kw={"cfl": self.cfl, "sound_speed": self.sound_speed,
-                                      "scheme": self.scheme},
-                              dtype=self._dtype())
+        ds = float(np.asarray(targets.sphere_diameter)[0])
+        scenes = self._build(self._specs(rd, targets), ds, self._dtype())
         return scenes[0] if len(scenes) == 1 else stack(scenes)
+
+    def directions(self, rd, targets: Targets):
+        """d(scene)/dR_d of every member (`jaxsph.tangents.directions`: central differences of
+        the builder at R_d (1 +- step), each member rebuilt alone at its batch's sizes): in the
+        crest datum R_d moves every row, the masses, the densities and the surface (D = H +
+        R_d), in both datums it moves the column start's velocities. Stacked as the batch."""
+        from jaxsph import tangents
+
+        specs = self._specs(rd, targets)
+        ds = float(np.asarray(targets.sphere_diameter)[0])
+        sizes = {"length_max": max(periodic_length(s.depth, self.dp) for s in specs),
+                 "depth_max": max(s.model_depth for s in specs)}
+        dirs = []
+        for sp in specs:
+            def build(rd, dtype, sp=sp):
+                return self._build([dataclasses.replace(sp, rd=rd)], ds, dtype, **sizes)[0]
+
+            dirs.append(tangents.directions(build, {"rd": sp.rd}, dtype=self._dtype()))
+        return dirs[0] if len(dirs) == 1 else tangents.stack_directions(dirs)
 
     @property
     def spinup_rollouts(self) -> int:
@@ -254,11 +309,13 @@ class SphModel:
         raise RuntimeError(f"capacity still short after 6 regrowths: {status.describe(cap)}")
 
     def evaluate(self, rd, targets: Targets, weights, gradient: bool = False) -> Evaluation:
-        """Objective (and, with gradient=True, its rollout gradient) of B members at R_d = rd.
+        """Objective (and, with gradient=True, its derivative) of B members at R_d = rd.
 
         Both ways evaluate the same function of R_d: `spinup_rollouts` forward rollouts from the
-        column start (not differentiated), then one rollout whose loss is taken; the gradient
-        costs a reverse pass (about three forward rollouts) and one compilation more.
+        column start, then one rollout whose loss is taken. The gradient is its total
+        derivative (module docstring): reverse mode through the loss's rollout and back through
+        each spin-up rollout (one program), contracted with the scene's own d(scene)/dR_d
+        (`directions`); it costs about three forward rollouts per rollout and one compilation.
         """
         b = len(rd)
         rd, t = pad_batch(rd, targets, self.gradient_bucket if gradient else self.bucket)
@@ -271,19 +328,35 @@ class SphModel:
         rest = (scene.params, tt if batched else _first(tt), jnp.asarray(weights, dt))
         state, tags, cfg = scene.state, scene.tags, scene.cfg
         flags_all = np.zeros(len(rd), np.int64)
+        starts = []  # each spin-up rollout's start, for the derivative's way back
         for _ in range(self.spinup_rollouts):  # spin-up: forward only, the loss is dropped
+            starts.append((state, tags))
             cfg, _, aux, _, flags = self._call(cfg, obs, batched, False,
                                                fixed + (state, tags) + rest)
             state, tags = aux[3]
             flags_all |= flags
-        cfg, value, aux, g, flags = self._call(cfg, obs, batched, gradient,
-                                               fixed + (state, tags) + rest)
+        if gradient:
+            zero = jax.tree.map(jnp.zeros_like, state)
+            cfg, value, aux, g, flags = self._call(cfg, obs, batched, True, fixed + (
+                state, tags) + rest + (jnp.asarray(1.0, dt), zero))
+            g_rd, g_state, g_params = g
+            for s0, tg0 in reversed(starts):  # d(loss)/d(segment's start), segment by segment
+                cfg, _, _, (d_rd, g_state, d_params), _ = self._call(
+                    cfg, obs, batched, True,
+                    fixed + (s0, tg0) + rest + (jnp.asarray(0.0, dt), g_state))
+                g_rd = g_rd + d_rd
+                g_params = jax.tree.map(jnp.add, g_params, d_params)
+            g = np.asarray(g_rd, float) + _contract(g_params, g_state,
+                                                   self.directions(rd, t), batched)
+        else:
+            cfg, value, aux, g, flags = self._call(cfg, obs, batched, False,
+                                                   fixed + (state, tags) + rest)
         m, u_model = aux[0], aux[1]
         flags = flags | flags_all
         if not batched:
             m = {k: jnp.atleast_1d(v) for k, v in m.items()}
             value, u_model = jnp.atleast_1d(value), jnp.atleast_2d(u_model)
-            g = None if g is None else jnp.atleast_1d(g)
+            g = None if g is None else np.atleast_1d(g)
         m = dict(m)
         if gradient:
             ref = self.column(float(np.max(np.asarray(t.depth) + np.asarray(t.gain)
@@ -312,7 +385,7 @@ class SphModel:
         gc = np.asarray(path["grad_column"], float)
         obj = np.asarray(path["objective"], float)
         # (stand-ins that borrow this method for a fake model may have no rollout)
-        steps = getattr(self, "rollout_steps", None)
+        steps = getattr(self, "differentiated_steps", None)
         horizon = None if steps is None else rollout_horizon_reason(steps)
         out = []
         for i in range(g.shape[1]):
@@ -330,6 +403,20 @@ class SphModel:
                 out.append(None)
             path.setdefault("sign_agreement", []).append(float(agree))
         return out
+
+
+def _contract(g_params, g_state, dirs, batched: bool):
+    """sum over each Params and State leaf of d(loss)/d(leaf) x d(leaf)/dR_d, per member
+    (dirs: `tangents.Directions` of the one direction R_d, member axis first in a batch)."""
+    total = 0.0
+    for g, d in zip(jax.tree.leaves((g_params, g_state)),
+                    jax.tree.leaves((dirs.params, dirs.state)), strict=True):
+        g, d = np.asarray(g, np.float64), np.asarray(d, np.float64)
+        g, d = (g, d[:, 0]) if batched else (g[None], d)  # (a single run: its one direction)
+        if d.shape != g.shape:  # a capacity regrown since the scene: the new slots are empty
+            d = np.pad(d, [(0, a - b) for a, b in zip(g.shape, d.shape, strict=True)])
+        total = total + np.sum((g * d).reshape(len(g), -1), -1)
+    return total if batched else float(total[0])
 
 
 def _first(t: Targets) -> Targets:

@@ -109,9 +109,12 @@ BOUNDARIES = ("periodic", "inflow-outflow")
 
 def build_scenes(specs, *, dp, sphere_diameter, init, turbulence, cfg_kw, dtype,
                  boundary: str = "periodic", length_over_h: float = 4.0,
-                 columns: int | None = None):
+                 columns: int | None = None, length_max: float | None = None,
+                 depth_max: float | None = None):
     """The scenes of `specs` (periodic channels of length `length_over_h` x H, or `columns`
-    particle columns long where given, or open channels), at the chosen initial velocity."""
+    particle columns long where given, or open channels), at the chosen initial velocity;
+    periodic ones sized for the longest and deepest of them, or for length_max and depth_max
+    [m] where given (a member rebuilt alone at another R_d keeps its batch's sizes)."""
     if not length_over_h > 0:
         raise ValueError(f"--length {length_over_h} must be a positive multiple of the depth"
                          " (e.g. 4: L = 4 H)")
@@ -123,8 +126,8 @@ def build_scenes(specs, *, dp, sphere_diameter, init, turbulence, cfg_kw, dtype,
     for s in specs:
         check_channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
                       sphere_diameter=sphere_diameter, length=length_of(s), datum=s.reference)
-    lmax = max(length_of(s) for s in specs)
-    hmax = max(s.model_depth for s in specs)
+    lmax = max([length_of(s) for s in specs] + [length_max or 0.0])
+    hmax = max([s.model_depth for s in specs] + [depth_max or 0.0])
     if boundary not in BOUNDARIES:
         raise ValueError(f"unknown --boundary {boundary!r}; expected one of {BOUNDARIES}")
     scenes = []

@@ -203,6 +203,23 @@ def test_a_column_evaluates_its_objective_alone_unless_asked_for_the_gradient():
     assert full.grad[0] == pytest.approx(central, rel=1e-4)
 
 
+def test_the_2d_rollout_gradient_is_the_slope_of_its_objective_in_both_datums():
+    """The reverse-mode gradient through the particle solver carries the scene's own
+    dependence on R_d (in the crest datum the model is H + R_d deep): against central
+    differences of the same objective and the lattice column's sign, crest and bed datum in one
+    batch (about 50 s, most of it compiling). Held to the scene, it had the wrong sign in the
+    crest datum. Measured: crest 7.70 against 8.00 (column 7.58), bed 10.96 against 11.41."""
+    model = SphModel(dp=0.004, spinup=0.01, average=0.01, bucket=2, gradient_bucket=2)
+    profs = [data.reconstruction("S004H40"), data.reconstruction("S004H40", datum=Datum("bed"))]
+    t, w, rd, h = make_targets(profs), losses.loss_weights("bulk"), 0.012, 2e-4
+    ev = model.evaluate(np.full(2, rd), t, w, gradient=True)
+    central = (model.evaluate(np.full(2, rd + h), t, w).objective
+               - model.evaluate(np.full(2, rd - h), t, w).objective) / (2 * h)
+    assert np.all(ev.ok) and np.all(central > 0)  # U above the measured: more roughness helps
+    np.testing.assert_array_equal(np.sign(ev.grad), np.sign(ev.metrics["grad_column"]))
+    np.testing.assert_allclose(ev.grad, central, rtol=0.1)  # measured: 3.9 % and 3.9 % below
+
+
 @pytest.mark.slow  # (22 to 35 s; the default run must stay under 10 minutes)
 def test_sph_twin_is_recovered_by_the_sweep():
     # a small coarse scene: H = 0.04 m, d_p = 4 mm (520 particles), lattice-column start,
@@ -216,14 +233,20 @@ def test_sph_twin_is_recovered_by_the_sweep():
 
 
 @pytest.mark.slow
-def test_sph_twin_is_recovered_by_gradient_descent_through_the_particle_solver():
-    # ~2.5 minutes on 2 busy CPU cores, 75 s of it compiling the differentiated rollout
+@pytest.mark.parametrize("datum", ["crest", "bed"])
+def test_sph_twin_is_recovered_by_gradient_descent_through_the_particle_solver(datum):
+    """Guards gradient descent through the particle solver (the 2D rollout's total derivative,
+    calibration/sph.py) in each datum: a twin made by the 2D model at R_d = 9 mm is recovered
+    from 20 mm with no fallback to the sweep. About 9 minutes each on the busy 2-core CPU, most
+    of it compiling: in the crest datum each new row count of H + R_d is a new program; the
+    default suite's check of the same gradient against central differences takes 50 s."""
     model = SphModel(dp=0.004, spinup=0.01, average=0.01, bucket=4)
-    twin = synthesise(model, 0.009, data.reconstruction("S004H40"))
+    twin = synthesise(model, 0.009, data.reconstruction("S004H40", datum=Datum(datum)))
     r = fit.descend(model, [twin], rd0=START_RD, steps=14, learning_rate=0.4)[0]
+    print(datum, r.rd, r.history["sign_agreement"], r.note)
     assert r.method == "gradient", r.note  # no fallback: the 2D gradient was judged reliable
-    assert r.history["sign_agreement"] >= 0.8  # rollout vs column gradient; measured: 14 of 14
-    assert r.rd == pytest.approx(0.009, rel=0.05)  # measured: 0.15 % (best of 14 iterates)
+    assert r.history["sign_agreement"] >= 0.8  # rollout vs column gradient
+    assert r.rd == pytest.approx(0.009, rel=0.05)
 
 
 class _WrongSignModel:

@@ -18,10 +18,10 @@ PROFILE = data.reconstruction("S004H40")
 
 
 def _long(model_cls=SphModel):
-    """A model whose differentiated rollout is longer than the horizon (the averaging window
+    """A model whose differentiated steps are more than the horizon (the averaging window
     sets the number of 30-step chunks)."""
     model = model_cls(average=0.01)
-    while model.rollout_steps <= RELIABLE_ROLLOUT_STEPS:
+    while model.differentiated_steps <= RELIABLE_ROLLOUT_STEPS:
         model = model_cls(average=1.25 * model.average)
     return model
 
@@ -40,8 +40,13 @@ def test_horizon_constant_is_the_benchmark_measurement():
 
 def test_rollouts_within_the_horizon_pass_and_longer_ones_are_refused_with_the_reason():
     short = SphModel(dp=0.004, spinup=0.01, average=0.01)  # the calibration tests' 2D setting
-    assert short.rollout_steps <= RELIABLE_ROLLOUT_STEPS
+    assert short.differentiated_steps <= RELIABLE_ROLLOUT_STEPS
     assert short.gradient_precheck([PROFILE, PROFILE]) == [None, None]
+    # the gradient is carried back through the spin-up too: a long one is refused as well
+    spun = SphModel(dp=0.004, spinup=3.0, average=0.01)
+    assert spun.rollout_steps == short.rollout_steps
+    assert spun.differentiated_steps > RELIABLE_ROLLOUT_STEPS and all(
+        spun.gradient_precheck([PROFILE]))
     reasons = _long().gradient_precheck([PROFILE, PROFILE])
     assert len(reasons) == 2 and all(reasons)
     assert f"{RELIABLE_ROLLOUT_STEPS} steps" in reasons[0]
