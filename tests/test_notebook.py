@@ -25,9 +25,14 @@ def test_calibration_notebook_runs_top_to_bottom_on_its_small_setting(tmp_path, 
     assert (tmp_path / "calibration_notebook_out" / "rd_over_h_vs_depth.png").exists()
 
 
-@pytest.mark.slow  # (3 minutes on the 2-core CPU, shared: one or two 2D stages of 30 s at 5 mm)
+@pytest.mark.slow
 def test_the_notebooks_2d_section_calibrates_a_test_with_the_particle_solver(tmp_path,
                                                                             monkeypatch):
+    """Guards the notebook's 2D section (section 7: the multi-fidelity search and the gradient
+    method on S004H50 at 5 mm; about 3 minutes on the 2-core CPU). It fits the measured U (the
+    bulk loss of a reconstruction), so that is what is checked: U within 1 % of the measured
+    and R_d inside its members' interval. The MAE is printed against the reconstruction, whose
+    shape is an assumed log law, as the command line's outputs label it."""
     nb = nbformat.read(NOTEBOOK, as_version=4)
     monkeypatch.setenv("JAXSPH_NOTEBOOK_SMALL", "1")
     monkeypatch.setenv("JAXSPH_NOTEBOOK_SPH", "1")
@@ -38,6 +43,10 @@ def test_the_notebooks_2d_section_calibrates_a_test_with_the_particle_solver(tmp
                      for o in c.get("outputs", []) if o.get("output_type") == "stream")
     assert "2D particle solver: R_d = " in text and "2D stage(s)" in text
     line = next(t for t in text.splitlines() if t.startswith("2D particle solver"))
-    mae = float(line.split("MAE_u = ")[1].split()[0])
-    assert mae < 0.02  # m/s: a calibrated 2D profile, not a failed run (U is about 0.30)
+    rd = float(line.split("R_d = ")[1].split()[0])
+    lo, hi = (float(v) for v in line.split("(members ")[1].split(" mm")[0].split(" .. "))
+    assert lo <= rd <= hi
+    u_error = float(line.split("m/s (")[1].split(" %")[0])
+    assert abs(u_error) < 1.0  # per cent of the measured U; measured: see the note of the run
+    assert "loss: bulk; MAE_u = " in text and "against the RECONSTRUCTION" in text
     assert "2D gradient method: R_d = " in text and "the data's interval" in text
