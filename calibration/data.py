@@ -321,6 +321,21 @@ def reconstruction(test_id: str, *, n: int = N_RECONSTRUCTION,
                    measured_bulk=True)
 
 
+def new_flow(depth: float, slope: float, *, sphere_diameter: float = SPHERE_DIAMETER,
+             datum: Datum | str | None = None, n: int = N_RECONSTRUCTION) -> Profile:
+    """A flow that was not measured (for a law's prediction, `calibration.predict`): its channel
+    and the reconstruction's elevations, with no velocities (u = 0, U unknown: nan)."""
+    datum = Datum.of(datum)
+    if not (np.isfinite(depth) and depth > 0 and np.isfinite(slope) and slope > 0):
+        raise ProfileError(f"depth H = {depth} m and slope S0 = {slope} must be positive (e.g."
+                           " --depth 0.065 --slope 0.0035)")
+    z = reconstruction_elevations(depth, n)
+    return Profile(z=z, u=np.zeros_like(z), depth=float(depth), slope=float(slope),
+                   sphere_diameter=float(sphere_diameter), bulk_velocity=float("nan"),
+                   test_id="flow", reference="a flow not measured", datum=datum,
+                   measured_bulk=True)
+
+
 def reconstructions(test_ids=None, **kw) -> list[Profile]:
     """Reconstructions of the given flume tests (default: all twelve, in the table's order)."""
     ids = [c.test_id for c in flume_cases()] if test_ids is None else list(test_ids)

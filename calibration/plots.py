@@ -245,3 +245,57 @@ def study_figures(results, study, out_dir) -> list[str]:
                   rd_over_h_vs_ustar(results, study, j("rd_over_h_vs_ustar.png")),
                   rd_shear_vs_ustar(results, study, j("rd_shear_vs_ustar.png"))]
     return paths
+
+
+def law_validation(rows, path, *, title: str = ""):
+    """law_validation.png: each test's predicted U against the measured, with its 68 % (thick)
+    and 90 % (thin) predictive intervals; predicted tests filled, fitted ones open; the baseline's
+    prediction as a cross."""
+    fig, ax = plt.subplots(figsize=(5, 5))
+    ud = np.array([r["U_data"] for r in rows])
+    lo, hi = ud.min() * 0.7, ud.max() * 1.3
+    ax.plot([lo, hi], [lo, hi], "k-", lw=0.8)
+    ax.fill_between([lo, hi], [0.9 * lo, 0.9 * hi], [1.1 * lo, 1.1 * hi], color="0.9",
+                    label="+-10 % of the measured U")
+    for r in rows:
+        m = MARKERS.get(r["role"], "^")
+        filled = r["use"] == "predicted"
+        ax.plot([r["U_data"]] * 2, [r["U_lo"], r["U_hi"]], "C0-", lw=0.8)
+        ax.plot([r["U_data"]] * 2, [r["U_lo68"], r["U_hi68"]], "C0-", lw=2.5)
+        ax.plot(r["U_data"], r["U_predicted"], m, color="C0", mfc="C0" if filled else "white")
+        if np.isfinite(r.get("U_baseline", np.nan)):
+            ax.plot(r["U_data"], r["U_baseline"], "x", color="C3", ms=5)
+        ax.annotate(r["test_id"], (r["U_data"], r["U_predicted"]), fontsize=6,
+                    xytext=(3, -3), textcoords="offset points")
+    ax.plot([], [], "o", color="C0", label="law (filled: not fitted to this test)")
+    ax.plot([], [], "x", color="C3", label="Ferguson baseline")
+    ax.set_xlim(lo, hi)
+    ax.set_ylim(lo, hi)
+    ax.set_xlabel("measured U [m/s]")
+    ax.set_ylabel("predicted U [m/s] (bars: 68 % and 90 % intervals)")
+    ax.set_title(title, fontsize=8)
+    ax.legend(fontsize=7, loc="upper left")
+    return _save(fig, path)
+
+
+def law_residuals(rows, path, *, title: str = ""):
+    """law_residuals.png: each test's U error (predicted over measured, less 1) with its 90 %
+    interval, against the relative submergence H / d_s and against S0."""
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.4), sharey=True)
+    err = np.array([r["U_error"] for r in rows])
+    lo = np.array([r["U_lo"] / r["U_data"] - 1 for r in rows])
+    hi = np.array([r["U_hi"] / r["U_data"] - 1 for r in rows])
+    x_sub = np.array([r["H"] / r["d_s"] for r in rows])
+    for ax, x, label in ((axes[0], x_sub, "H / d_s"),
+                         (axes[1], np.array([r["S0"] for r in rows]), "S0")):
+        ax.axhline(0, color="k", lw=0.8)
+        ax.vlines(x, lo, hi, color="C0", lw=0.8)
+        for xi, e, r in zip(x, err, rows, strict=True):
+            ax.plot(xi, e, MARKERS.get(r["role"], "^"), color="C0",
+                    mfc="C0" if r["use"] == "predicted" else "white")
+            ax.annotate(r["test_id"], (xi, e), fontsize=6, xytext=(3, 2),
+                        textcoords="offset points")
+        ax.set_xlabel(label)
+    axes[0].set_ylabel("U_predicted / U_data - 1 (bars: 90 % interval)")
+    fig.suptitle(title, fontsize=8)
+    return _save(fig, path)
