@@ -259,6 +259,12 @@ def _calibrate(args) -> int:
                  f" {losses.describe_loss(args.loss, profiles[0].reconstructed)}")
     method = getattr(args, "method", None) or ("multifidelity" if level == "sph" else "sweep")
     args.method = method
+    if getattr(args, "law", None):
+        from calibration import law_cli
+
+        for n in notes:
+            _say(args, n)
+        return law_cli.run_laws(args, profiles, build_model, lambda *m: _say(args, *m), BadInput)
     if level == "sph":
         return _calibrate_2d(args, profiles, notes)
     if method == "multifidelity":

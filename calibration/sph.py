@@ -175,6 +175,7 @@ class SphModel:
         descent has its own compiled program anyway, and each padded member costs a rollout).
       cfl, sound_speed: the particle solver's Courant number and c_0 [m/s].
       scheme: the 2D scheme (`jaxsph.Config.scheme`): "consistent" (default) or "k17".
+      columns: the periodic channel's length in particle columns (None: 4 H, as `jaxsph run`).
     """
 
     dp: float = 0.004
@@ -187,6 +188,7 @@ class SphModel:
     cfl: float = 0.25
     sound_speed: float = 16.0
     scheme: str = "consistent"
+    columns: int | None = None
 
     name = "sph"
     differentiable = True
@@ -262,7 +264,7 @@ class SphModel:
                             turbulence=self.turbulence,
                             cfg_kw={"cfl": self.cfl, "sound_speed": self.sound_speed,
                                     "scheme": self.scheme},
-                            dtype=dtype, **sizes)
+                            dtype=dtype, columns=self.columns, **sizes)
 
     def scenes(self, rd, targets: Targets):
         """The batch's channels at their lattice-column starts (one `Scene` or a `Batch`)."""
@@ -279,7 +281,8 @@ class SphModel:
 
         specs = self._specs(rd, targets)
         ds = float(np.asarray(targets.sphere_diameter)[0])
-        sizes = {"length_max": max(periodic_length(s.depth, self.dp) for s in specs),
+        sizes = {"length_max": max(periodic_length(s.depth, self.dp, columns=self.columns)
+                                   for s in specs),
                  "depth_max": max(s.model_depth for s in specs)}
         dirs = []
         for sp in specs:

@@ -208,14 +208,17 @@ def test_the_2d_rollout_gradient_is_the_slope_of_its_objective_in_both_datums():
     dependence on R_d (in the crest datum the model is H + R_d deep): against central
     differences of the same objective and the lattice column's sign, crest and bed datum in one
     batch (about 50 s, most of it compiling). Held to the scene, it had the wrong sign in the
-    crest datum. Measured: crest 7.70 against 8.00 (column 7.58), bed 10.96 against 11.41."""
-    model = SphModel(dp=0.004, spinup=0.01, average=0.01, bucket=2, gradient_bucket=2)
+    crest datum. Measured: crest 7.70 against 8.00 (column 7.58), bed 10.96 against 11.41, in a
+    channel of 10 columns as in one of 40."""
+    model = SphModel(dp=0.004, spinup=0.01, average=0.01, bucket=2, gradient_bucket=2,
+                     columns=10)
     profs = [data.reconstruction("S004H40"), data.reconstruction("S004H40", datum=Datum("bed"))]
     t, w, rd, h = make_targets(profs), losses.loss_weights("bulk"), 0.012, 2e-4
     ev = model.evaluate(np.full(2, rd), t, w, gradient=True)
     central = (model.evaluate(np.full(2, rd + h), t, w).objective
                - model.evaluate(np.full(2, rd - h), t, w).objective) / (2 * h)
     assert np.all(ev.ok) and np.all(central > 0)  # U above the measured: more roughness helps
+    assert np.all(np.isfinite(ev.metrics["grad_column"]))
     np.testing.assert_array_equal(np.sign(ev.grad), np.sign(ev.metrics["grad_column"]))
     np.testing.assert_allclose(ev.grad, central, rtol=0.1)  # measured: 3.9 % and 3.9 % below
 

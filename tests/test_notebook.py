@@ -20,9 +20,10 @@ def test_calibration_notebook_runs_top_to_bottom_on_its_small_setting(tmp_path, 
     text = "\n".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
                      for o in c.get("outputs", []) if o.get("output_type") == "stream")
     assert "RECONSTRUCTION" in text
-    assert "R_d/H = " in text and "(V): calibrated" in text  # the power law and a V test
+    assert "constant law" in text and "(V): predicted U = " in text  # a law and a V test
+    assert "leave-one-out, constant" in text
     assert "resolution interval" in text and "bed datum: R_d = " in text  # section 4b
-    assert (tmp_path / "calibration_notebook_out" / "rd_over_h_vs_depth.png").exists()
+    assert (tmp_path / "calibration_notebook_out" / "law_validation.png").exists()
 
 
 @pytest.mark.slow
