@@ -278,6 +278,33 @@ def test_film_holds_its_analytic_velocity_for_100_s(case):
     assert mae < 0.03 * ref
 
 
+def test_a_crest_datum_channel_and_its_column_share_one_model_depth():
+    """The default suite's guard of the like-for-like comparison the slow test below makes: a
+    crest-datum channel is H + R_d deep, its column start is the lattice column of that depth,
+    and the particles' mean velocity is that column's depth mean. A column only H deep, the
+    reading of a stale test, is another flow: measured 0.175 against 0.226 m/s (6 s)."""
+    from jaxsph import columns
+    from jaxsph.runner import ChannelSpec, build_scenes
+    from jaxsph.state import make_params
+
+    spec = ChannelSpec.from_case("S004H40", rd=0.012)
+    scene = build_scenes([spec], dp=0.004, sphere_diameter=0.024, init="column",
+                         turbulence="mixing-length", cfg_kw={"scheme": "consistent"},
+                         dtype=None, columns=10)[0]
+    assert float(scene.params.depth) == pytest.approx(spec.model_depth) == pytest.approx(0.052)
+    fl = _fluid(scene)
+    u_2d = float(np.mean(np.asarray(scene.state.vel)[fl, 0]))
+
+    def column_mean(depth):
+        prm = make_params(rd=spec.rd, slope=spec.slope, depth=depth, length=0.04, mass=1.0,
+                          sphere_diameter=0.024)
+        cfg = columns.ColumnConfig(model="lattice", dp=0.004, scheme="consistent")
+        return float(columns.depth_mean_velocity(columns.steady_profile(prm, cfg)))
+
+    assert u_2d == pytest.approx(column_mean(spec.model_depth), rel=1e-6)
+    assert column_mean(spec.depth) < 0.95 * u_2d  # the H-deep column: another flow
+
+
 @pytest.mark.slow
 def test_turbulent_channel_holds_its_column_and_the_bed_carries_no_pressure_friction():
     """Guards the consistent scheme's turbulent channel against its continuum column (35 s on
