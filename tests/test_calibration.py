@@ -176,6 +176,8 @@ def test_loss_zones_and_the_finite_difference_gradient():
 @pytest.mark.parametrize("level", [pytest.param("continuum", marks=pytest.mark.slow),
                                    "lattice"])  # (the fitting is the same code for both: 11 s)
 def test_column_twin_is_recovered_by_sweep_and_by_gradient_descent(level):
+    """Guards the column levels' sweep and descent on a twin of known R_d (the continuum variant is
+    slow, about 11 s: its fitting code is the lattice variant's)."""
     model = MODELS[level]
     twin = synthesise(model, TRUE_RD, data.reconstruction("S004H40"))
     swept = fit.sweep(model, [twin])[0]
@@ -225,6 +227,8 @@ def test_the_2d_rollout_gradient_is_the_slope_of_its_objective_in_both_datums():
 
 @pytest.mark.slow  # (22 to 35 s; the default run must stay under 10 minutes)
 def test_sph_twin_is_recovered_by_the_sweep():
+    """Guards the sweep of the 2D rollout objective on a twin made by the same 2D model (about 30 s
+    on the 2-core CPU)."""
     # a small coarse scene: H = 0.04 m, d_p = 4 mm (520 particles), lattice-column start,
     # spin-up 0.01 s and 0.01 s of averaging (about 270 steps); 4 members per batch
     model = SphModel(dp=0.004, spinup=0.01, average=0.01, bucket=4)
@@ -282,6 +286,8 @@ def test_descent_with_an_unreliable_gradient_falls_back_to_the_sweep_and_says_so
 @pytest.mark.parametrize("level", [pytest.param("continuum", marks=pytest.mark.slow),
                                    "lattice"])  # (the batching is the same code for both: 15 s)
 def test_twelve_tests_at_once_equal_twelve_separate_calibrations(level):
+    """Guards the vmapped batch of all twelve calibrations against twelve separate ones (the
+    continuum variant is slow, about 15 s: its batching is the lattice variant's)."""
     model = MODELS[level]
     profs = data.reconstructions()
     together = fit.sweep(model, profs)  # one vmapped batch of 12 x 12 per stage

@@ -19,6 +19,7 @@ def _start(z):
 
 @pytest.mark.slow  # (22 to 35 s; the default run must stay under 10 minutes)
 def test_sweep_over_eight_rd_values_equals_eight_single_runs():
+    """Guards a vmapped R_d sweep against single runs of the same channel (about 30 s)."""
     scene = jaxsph.channel(**SMALL, velocity=_start)
     rds = np.linspace(0.004, 0.024, 8)
     batched = jaxsph.simulate(sweep(scene, rd=rds), duration=DURATION)
@@ -35,6 +36,7 @@ def test_sweep_over_eight_rd_values_equals_eight_single_runs():
 
 @pytest.mark.slow  # (22 to 35 s; the default run must stay under 10 minutes)
 def test_scenes_of_different_sizes_padded_to_one_batch_equal_their_single_runs():
+    """Guards the padding of scenes of different sizes into one batch (about 30 s)."""
     small = jaxsph.channel(**SMALL, velocity=_start)
     deep = jaxsph.channel(**{**SMALL, "depth": 0.048}, velocity=_start)
     assert deep.n_particles > small.n_particles

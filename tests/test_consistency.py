@@ -353,6 +353,8 @@ def test_turbulent_channel_holds_its_column_and_the_bed_carries_no_pressure_fric
 
 @pytest.mark.parametrize("scheme", ["consistent", pytest.param("k17", marks=pytest.mark.slow)])
 def test_rates_in_tiles_equal_the_rates_in_one_tile(small_channel, scheme):
+    """Guards tiled rate passes against one tile (the k17 variant is slow, about 10 s: its tiling
+    is the consistent variant's)."""
     # Config.tile splits each pass over tiles of targets (physics.rates.Tiles); 520 particles in
     # tiles of at most 96 (six tiles of 88, the last one padded) must give the same rates and
     # budget terms to round-off

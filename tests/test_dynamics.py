@@ -100,6 +100,8 @@ def test_a_scaled_bed_normal_gravity_keeps_the_drive_and_scales_the_hydrostatic_
     ("predictor-corrector", "consistent"), ("leapfrog", "consistent")])  # (the last: what the 2D
 # calibration runs; the k17 leapfrog's pair code is the predictor-corrector's)
 def test_laminar_poiseuille_flow_reaches_the_parabola(integrator, scheme):
+    """Guards both schemes and integrators on laminar Poiseuille flow (the k17 leapfrog variant is
+    slow, about 15 s: its pair code is the predictor-corrector's)."""
     width, force, nu = 0.01, 0.8, 1e-3  # u_max = f D^2 / (8 nu) = 1 cm/s, Re = 0.1
     # the consistent scheme's shifting scale u_ref at this flow's velocity scale (1 cm/s)
     extra = {"scheme": "consistent", "shift_velocity": 0.01} if scheme == "consistent" else {}
@@ -123,7 +125,8 @@ def test_laminar_poiseuille_flow_reaches_the_parabola(integrator, scheme):
 @pytest.mark.slow  # (18 s; a measured magnitude, not a code path: the SPS rates it evaluates
 # run in every 2D test; the default run must stay under 10 minutes)
 def test_isotropic_sps_part_is_negligible_against_the_shear_stress():
-    """Eq. 6 as printed, k = 2 nu_t div u, stays tiny in a nearly incompressible shear flow."""
+    """Guards a measured magnitude of Eq. 6 as printed (about 18 s): k = 2 nu_t div u stays tiny in
+    a nearly incompressible shear flow."""
     scene = jaxsph.channel(**SMALL, velocity=lambda z: 0.25 + 2.0 * z)
     res = jaxsph.simulate(scene, duration=0.03)
     assert res.flags == 0

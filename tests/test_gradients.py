@@ -31,6 +31,8 @@ def _loss_fn(scene, n_blocks=1):
     "dt", [pytest.param(None, marks=pytest.mark.slow), 5e-5], ids=["cfl-dt", "fixed-dt"]
 )
 def test_gradient_of_rollout_loss_matches_central_differences(dt):
+    """Guards reverse-mode gradients through 30 steps against central differences (the CFL-step
+    variant is slow, about 45 s: its reverse pass compiles apart from the fixed step's)."""
     scene = jaxsph.channel(**SMALL, velocity=lambda z: 0.3 * np.ones_like(z), dt=dt)
     # 30 predictor-corrector steps of the default (consistent) scheme; the differences take the
     # loss from the same compiled program as the gradient (one compilation, not two)
@@ -51,9 +53,11 @@ def test_gradient_of_rollout_loss_matches_central_differences(dt):
 
 @pytest.mark.slow  # (48 s on a busy 2-core CPU, most of it compiling the reverse pass)
 def test_gradient_through_the_consistent_scheme_matches_central_differences():
-    """Scheme "consistent": the surface ghosts (chosen by a sort, positions mirrored about the
-    traced depth), the corrected gradients, density diffusion and the capped shifting all let
-    the gradient with respect to R_d, S0 and H through."""
+    """Guards gradients with respect to R_d, S0 and H through the consistent scheme's surface
+    ghosts, corrected gradients, density diffusion and shifting (about 48 s, most of it
+    compiling the reverse pass). Scheme "consistent": the surface ghosts (chosen by a sort,
+    positions mirrored about the traced depth), the corrected gradients, density diffusion and
+    the capped shifting all let the gradient with respect to R_d, S0 and H through."""
     scene = jaxsph.channel(**SMALL, velocity=lambda z: 0.3 * np.ones_like(z), dt=5e-5,
                            scheme="consistent", integrator="leapfrog", jitter=0.1, max_neighbors=28)
     chunk = make_chunk(scene.cfg, 1)

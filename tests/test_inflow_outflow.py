@@ -299,6 +299,8 @@ def long_run():
 
 @pytest.mark.slow
 def test_volume_flux_balances_to_half_a_percent_over_four_seconds(long_run):
+    """Guards the k17 open channel's flux bookkeeping over a 4 s run (the module's long run, about
+    2 minutes, shared with the uniformity check)."""
     scene, res = long_run
     assert int(res.flags) == 0, status.describe(int(res.flags))
     whole, window = flux_balance(res), flux_balance(res.accum["inner"])
@@ -315,6 +317,8 @@ def test_volume_flux_balances_to_half_a_percent_over_four_seconds(long_run):
                           "0.2705, 0.2717 m/s); the paper's 0.5 % needs a longer average",
                    strict=False)
 def test_flow_is_uniform_to_half_a_percent_over_four_seconds(long_run):
+    """Records the k17 open channel's uniformity over the shared 4 s run (expected to miss the
+    paper's 0.5 %: see the xfail's reason)."""
     scene, res = long_run
     prof = dg.profiles(res.accum["inner"]["inner"], scene.params)
     assert dg.uniformity(prof["station_u"]) < 0.005, prof["station_u"]
@@ -322,10 +326,11 @@ def test_flow_is_uniform_to_half_a_percent_over_four_seconds(long_run):
 
 @pytest.mark.slow  # (about 6 min)
 def test_the_default_open_channel_is_uniform_to_half_a_percent_over_twenty_seconds():
-    """The paper's uniformity check on the default open channel (consistent scheme, row probes,
-    the ends coupled by outlet="cross", leapfrog C = 1): the three stations' mean velocities
-    over the last 10 s of 20 s from the lattice column differ by less than 0.5 %, and the fluxes
-    in and out by less than 0.5 %. (It checks uniformity along the channel, not the level of U:
+    """Guards the default (consistent) open channel's uniformity over 20 s (about 6 minutes). The
+    paper's uniformity check on the default open channel (consistent scheme, row probes, the
+    ends coupled by outlet="cross", leapfrog C = 1): the three stations' mean velocities over
+    the last 10 s of 20 s from the lattice column differ by less than 0.5 %, and the fluxes in
+    and out by less than 0.5 %. (It checks uniformity along the channel, not the level of U:
     benchmarks/open_channel.py compares that with the periodic channel.)"""
     scene, res = _run(20.0, 10.0)
     assert int(res.flags) == 0, status.describe(int(res.flags))
@@ -337,9 +342,10 @@ def test_the_default_open_channel_is_uniform_to_half_a_percent_over_twenty_secon
 
 @pytest.mark.slow  # (22 to 35 s; the default run must stay under 10 minutes)
 def test_exhausted_buffer_slots_are_grown_and_the_chunk_rerun_without_losing_the_run():
-    """No free slot at the start: the first spawn overflows, the host appends inactive slots
-    (simulate.pad_slots) and reruns the chunk, so the run equals one that had the room from the
-    start (both use the grown capacity, hence one compiled program; measured bit-identical)."""
+    """Guards the host's regrowth of exhausted buffer slots (about 30 s). No free slot at the
+    start: the first spawn overflows, the host appends inactive slots (simulate.pad_slots) and
+    reruns the chunk, so the run equals one that had the room from the start (both use the grown
+    capacity, hence one compiled program; measured bit-identical)."""
     from jaxsph.simulate import pad_slots
 
     h, s0 = SMALL["depth"], SMALL["slope"]

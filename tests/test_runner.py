@@ -154,6 +154,8 @@ def test_a_channels_summary_does_not_depend_on_the_other_channels_of_its_batch()
 
 @pytest.mark.slow  # (22 to 35 s; the default run must stay under 10 minutes)
 def test_all_twelve_tests_in_one_batch_equal_separate_runs():
+    """Guards the twelve-test vmapped batch against single runs, velocities and summaries (about
+    15 s; the default suite checks the summary at two channels)."""
     from jaxsph.cases import flume_cases
 
     specs = [ChannelSpec.from_case(c.test_id) for c in flume_cases()]

@@ -33,6 +33,8 @@ SCRIPT = textwrap.dedent(
 
 @pytest.mark.slow  # (22 to 35 s; the default run must stay under 10 minutes)
 def test_sharded_batch_equals_unsharded():
+    """Guards a batch sharded over two host devices against the unsharded one (about 30 s, a
+    subprocess with its own compilation)."""
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
                JAX_PLATFORMS="cpu")
     out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True,

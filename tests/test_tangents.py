@@ -140,9 +140,12 @@ def test_directions_beside_a_jump_of_the_rows_are_one_sided():
 @pytest.mark.parametrize("name", [k if isinstance(v, dict) else pytest.param(k, marks=v.marks)
                                   for k, v in CONFIGS.items()])
 def test_tangent_matches_central_differences(name):
-    """The tangent of 60 steps (two chunks) against central differences of the same runs at
-    R_d +- 1e-6 m (scenes rebuilt, so the crest datum's depth moves too), for the mean velocity
-    and the observer's binned sums; time_step "traced" where the CFL step varies."""
+    """Guards forward-mode tangents against central differences (the consistent leapfrog CFL
+    variant is slow, about 95 s, most of it compiling; the default run checks the consistent
+    scheme's steps in `test_tangent_through_the_consistent_schemes_steps`). The tangent of 60
+    steps (two chunks) against central differences of the same runs at R_d +- 1e-6 m (scenes
+    rebuilt, so the crest datum's depth moves too), for the mean velocity and the observer's
+    binned sums; time_step "traced" where the CFL step varies."""
     cfg = _config(name)
     build = _builder(cfg)
     time_step = "traced" if cfg.get("dt") is None else "frozen"
