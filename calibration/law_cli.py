@@ -158,6 +158,13 @@ def run_laws(args, profiles, build_model, say, bad) -> int:
             preds[name, scheme] = validation.predict_folds(f, curves, fl)
             table.append({"form": name, "scheme": scheme, "n_params": len(f.params),
                           **validation.score(curves, preds[name, scheme])})
+            if scheme == "leave-slope-out":  # each series predicted from the other slopes
+                for _, pred_idx in fl:
+                    one = {int(i): preds[name, scheme][int(i)] for i in pred_idx
+                           if int(i) in preds[name, scheme]}
+                    table.append({"form": name, "n_params": len(f.params),
+                                  "scheme": f"S0 = {curves.flows.slope[pred_idx[0]]:g} out",
+                                  **validation.score(curves, one)})
     if args.cross_validate:
         preds["default", "nested"] = validation.nested_leave_one_out(curves)
         table.append({"form": "default", "scheme": "nested",

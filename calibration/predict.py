@@ -150,7 +150,15 @@ def _profiles(law: Law, depth, slope):
 
 
 def predict_flow(law: Law, *, depth: float, slope: float, profile: bool = True) -> dict:
-    """R_d, U and its 68 % and 90 % intervals (and the column's profile) for a flow."""
+    """R_d, U and its 68 % and 90 % intervals (and the column's profile) for a flow; the column
+    in float64 whatever the caller's default (its implicit dU/dR_d is NaN in float32)."""
+    import jax
+
+    with jax.enable_x64(True):
+        return _predict_flow(law, depth=depth, slope=slope, profile=profile)
+
+
+def _predict_flow(law: Law, *, depth: float, slope: float, profile: bool) -> dict:
     from calibration import curves
 
     profs = _profiles(law, depth, slope)

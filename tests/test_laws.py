@@ -165,3 +165,16 @@ def test_the_shipped_laws_load_and_were_fitted_to_all_twelve_tests():
         law = load_law(level=level)
         assert law.meta["model"] == model and law.meta["dp"] == dp
         assert len(law.meta["fit_tests"]) == 12 and law.meta["datum"] == "crest"
+
+
+def test_a_prediction_has_finite_intervals_whatever_the_callers_float_width():
+    """`jaxsph run` works in float32; the law's column and its dU/dR_d are taken in float64
+    (the column's implicit gradient is NaN in float32)."""
+    import jax
+
+    from calibration.predict import load_law, predict_flow
+
+    with jax.enable_x64(False):
+        p = predict_flow(load_law(level="sph"), depth=0.065, slope=0.0035, profile=False)
+    assert all(np.isfinite(p[k]) for k in ("R_d", "U", "U_lo", "U_hi", "U_lo68", "U_hi68"))
+    assert p["U_lo"] < p["U_lo68"] < p["U"] < p["U_hi68"] < p["U_hi"]
