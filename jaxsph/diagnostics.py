@@ -139,6 +139,33 @@ def depth_mean_velocity(state, tags):
     return jnp.sum(jnp.where(fluid, u, 0.0), -1) / jnp.sum(fluid, -1)
 
 
+@jax.jit
+def velocity_above(state, tags, shift, dz):
+    """The instantaneous mean streamwise velocity of the water above the plane z = shift [m/s].
+
+    Each active fluid particle stands for its row's slab [z - dz/2, z + dz/2] and counts with
+    the part of that slab above the plane, w = clip((z + dz/2 - shift) / dz, 0, 1):
+
+        U = sum_i w_i u_i / sum_i w_i,
+
+    which for particles on their rows is (1 / (D - shift)) int_shift^D u dz of the rows'
+    piecewise-constant profile. With shift = `Datum.shift(R_d)` (the datum above the
+    zero-velocity plane) it is the mean over the stated depth H above the datum, the quantity
+    that `jaxsph.datum.bulk_velocity` takes from the time-averaged profile and that a flume's U
+    is compared with.
+
+    Args:
+      state, tags: particles [..., N] (a batch has its channels first).
+      shift: the plane's height above the zero-velocity plane [...] [m] (one per channel).
+      dz: the row spacing D / row_count(D, d_p) [...] [m] (one per channel).
+    """
+    fluid = (tags.kind == FLUID) & tags.active
+    shift = jnp.asarray(shift, state.pos.dtype)[..., None]
+    dz = jnp.asarray(dz, state.pos.dtype)[..., None]
+    w = jnp.where(fluid, jnp.clip((state.pos[..., 1] + 0.5 * dz - shift) / dz, 0.0, 1.0), 0.0)
+    return jnp.sum(w * state.vel[..., 0], -1) / jnp.sum(w, -1)
+
+
 def steady_state(times, values, window: float, tol: float = 0.02):
     """The 2 % steady-state test of spec section 7 on a time series.
 

@@ -3,7 +3,8 @@
 One file per run: `inputs` (attributes: every option and the Config), `state` (final positions,
 velocities, densities, kinds, active), `profiles` (the averaged profiles), `series` (time series of
 the diagnostics, one row per chunk), `versions`, and `checkpoint` (the full loop carry, so that
-`--resume FILE` continues bit-for-bit where the run stopped).
+`--resume FILE` continues bit-for-bit where the run stopped). Every dataset carries the string
+attributes `units` and `meaning` (`jaxsph.outputs`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsph import outputs
 from jaxsph.integrate import Carry
 from jaxsph.state import Config, State, Tags
 
@@ -30,16 +32,20 @@ def versions() -> dict:
             "backend": jax.default_backend()}
 
 
-def _write_tree(group, tree: dict):
+def _write_tree(group, tree: dict, described: dict | None = None):
+    """Writes `tree` under `group`, each dataset with its `units` and `meaning` attributes
+    (`outputs.describe` of its path in the file, from `described` and the loop carry's)."""
     for k, v in tree.items():
         if v is None:
             continue
         if isinstance(v, dict):
-            _write_tree(group.require_group(k), v)
+            _write_tree(group.require_group(k), v, described)
         else:
             if k in group:
                 del group[k]
-            group.create_dataset(k, data=np.asarray(v))
+            ds = group.create_dataset(k, data=np.asarray(v))
+            ds.attrs["units"], ds.attrs["meaning"] = outputs.describe(ds.name.lstrip("/"),
+                                                                      described)
 
 
 def _read_tree(group) -> dict:
@@ -86,21 +92,23 @@ def tangent_from_dict(d: dict, dtype):
 
 
 def write_checkpoint(path: str, *, carry: Carry, time, steps, flags, cfg: Config, inputs: dict,
-                     series: dict, tangent=None):
+                     series: dict, tangent=None, described: dict | None = None):
     """Atomically (write then rename) saves everything needed to resume a run (and its
-    forward-mode tangent, `jaxsph.tangents`, where it carries one)."""
+    forward-mode tangent, `jaxsph.tangents`, where it carries one). `described`: (units,
+    meaning) of the caller's datasets by path (its accumulator, `checkpoint/accum/...`, and
+    series, `series/...`; `outputs.RUN_FILE` for a `jaxsph run`); the loop carry's are known."""
     tmp = path + ".tmp"
     with h5py.File(tmp, "w") as f:
         f.attrs["inputs"] = json.dumps(inputs)
         f.attrs["config"] = json.dumps(dataclasses.asdict(cfg))
         g = f.create_group("checkpoint")
-        _write_tree(g, carry_to_dict(carry))
+        _write_tree(g, carry_to_dict(carry), described)
         if tangent is not None:
-            _write_tree(f.create_group("tangent"), tangent_to_dict(tangent))
+            _write_tree(f.create_group("tangent"), tangent_to_dict(tangent), described)
         g.attrs["time"] = json.dumps(np.asarray(time, float).tolist())
         g.attrs["steps"] = json.dumps(np.asarray(steps).tolist())
         g.attrs["flags"] = json.dumps(np.asarray(flags).tolist())
-        _write_tree(f.create_group("series"), series)
+        _write_tree(f.create_group("series"), series, described)
         f.attrs["versions"] = json.dumps(versions())
     os.replace(tmp, path)
 
@@ -148,9 +156,12 @@ def read_checkpoint(path: str) -> dict:
 
 
 def write_results(path: str, *, state: State, kind, active, profiles: dict, series: dict,
-                  inputs: dict, cfg: Config, summary: dict, datum: str | None = None):
+                  inputs: dict, cfg: Config, summary: dict, datum: str | None = None,
+                  described: dict | None = None):
     """Adds the final results to the run file (keeping its checkpoint group); `datum` (JSON)
-    says where each channel's stated depth is referred and what its z and U mean."""
+    says where each channel's stated depth is referred and what its z and U mean; `described`
+    what each dataset holds (default `outputs.RUN_FILE`)."""
+    described = outputs.RUN_FILE if described is None else described
     mode = "a" if os.path.exists(path) else "w"
     with h5py.File(path, mode) as f:
         if datum is not None:
@@ -161,6 +172,16 @@ def write_results(path: str, *, state: State, kind, active, profiles: dict, seri
         f.attrs["summary"] = json.dumps(summary)
         st = {"pos": state.pos, "vel": state.vel, "rho": state.rho, "kind": kind,
               "active": active}
-        _write_tree(f.require_group("state"), st)
-        _write_tree(f.require_group("profiles"), profiles)
-        _write_tree(f.require_group("series"), series)
+        _write_tree(f.require_group("state"), st, described)
+        _write_tree(f.require_group("profiles"), profiles, described)
+        _write_tree(f.require_group("series"), series, described)
+
+
+def write_columns(path: str, *, model: str, profiles: dict, summary: dict, datum: str):
+    """A column-model run's file (`jaxsph run --fidelity column|lattice`): its steady profiles,
+    each with its `units` and `meaning` (`outputs.COLUMN_FILE`), summary and datum."""
+    with h5py.File(path, "w") as f:
+        f.attrs["model"] = model
+        f.attrs["summary"] = json.dumps(summary)
+        f.attrs["datum"] = datum
+        _write_tree(f.create_group("profiles"), profiles, outputs.COLUMN_FILE)

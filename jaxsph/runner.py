@@ -11,7 +11,7 @@ import time
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import diagnostics, io, status
+from jaxsph import diagnostics, io, outputs, status
 from jaxsph.batch import stack
 from jaxsph.cases import SPHERE_DIAMETER, get_case
 from jaxsph.datum import DEFAULT_DATUM, Datum, bulk_velocity, layer_share
@@ -22,6 +22,7 @@ from jaxsph.simulate import simulate
 from jaxsph.state import GRAVITY, row_count
 
 INITS = ("rest", "log-law", "column")
+ABOVE = "U_over_H_above_datum"  # the series of the U compared with the data (`outputs`)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -246,7 +247,12 @@ def run_channels(
                                   if rows else {}))
 
     carry, t0, steps0 = None, 0.0, np.zeros(len(specs), np.int64) if len(specs) > 1 else 0
-    series = {"time": [], "depth_mean_u": [], "max_density_dev": []}
+    series = {"time": [], "depth_mean_u": [], ABOVE: [], "max_density_dev": []}
+    # the datum plane above the zero-velocity plane and the row spacing, per channel
+    shift = np.array([float(s.reference.shift(s.rd)) for s in specs])
+    dz = np.array([s.model_depth / row_count(s.model_depth, dp) for s in specs])
+    if len(specs) == 1:
+        shift, dz = shift[0], dz[0]
     if resume is not None:
         ck = io.read_checkpoint(resume)
         if ck["inputs"] != json_roundtrip(inputs):
@@ -258,6 +264,8 @@ def run_channels(
         carry = io.carry_from_dict(ck["carry"], scene.state.rho.dtype)
         t0, steps0 = ck["time"], ck["steps"]
         series = {k: list(np.asarray(v)) for k, v in ck["series"].items()}
+        if ABOVE not in series:  # (a file from before the series: unknown for its chunks)
+            series[ABOVE] = [np.full_like(u, np.nan) for u in series["depth_mean_u"]]
 
     label = (specs[0].test_id or "channel") if len(specs) == 1 else f"{len(specs)} channels"
     progress = Progress(duration, quiet, label=label)
@@ -266,15 +274,17 @@ def run_channels(
     def on_chunk(info):
         c = info["carry"]
         ubar = np.asarray(diagnostics.depth_mean_velocity(c.state, c.tags))
+        u_h = np.asarray(diagnostics.velocity_above(c.state, c.tags, shift, dz))
         dev = np.asarray(jnp.max(jnp.abs(c.state.rho / 1000.0 - 1.0), axis=-1))
         series["time"].append(info["time"].copy())
         series["depth_mean_u"].append(ubar)
+        series[ABOVE].append(u_h)
         series["max_density_dev"].append(dev)
-        progress(info["time"], info["steps"], info["wall"], ubar)
+        progress(info["time"], info["steps"], info["wall"], u_h)  # the U to compare with data
         if out is not None and time.perf_counter() - last_ck[0] > checkpoint_every:
             io.write_checkpoint(out, carry=c, time=info["time"], steps=info["steps"] + steps0,
                                 flags=info["flags"], cfg=info["cfg"], inputs=inputs,
-                                series=series)
+                                series=series, described=outputs.RUN_FILE)
             last_ck[0] = time.perf_counter()
 
     res = simulate(scene, duration=duration, observer=observer, callback=on_chunk, carry=carry,
@@ -304,7 +314,8 @@ def run_channels(
               "datum": [s.reference.describe() for s in specs]}
     if out is not None:
         io.write_checkpoint(out, carry=_final_carry(res), time=res.time, steps=res.steps + steps0,
-                            flags=res.flags, cfg=res.cfg, inputs=inputs, series=series)
+                            flags=res.flags, cfg=res.cfg, inputs=inputs, series=series,
+                            described=outputs.RUN_FILE)
         io.write_results(out, state=res.state, kind=res.tags.kind, active=res.tags.active,
                          profiles=prof, series=series_np, inputs=inputs, cfg=res.cfg,
                          summary={"channels": summaries, "wall": res.wall},
@@ -397,12 +408,7 @@ def run_columns(specs, *, model: str, dp: float, turbulence: str = "mixing-lengt
                           "status": "ok" if ok else "column did not converge"})
     profiles = {k: np.asarray(getattr(prof, k)) for k in ("z", "u", "mask", "dudz", "tau")}
     if out is not None:
-        import h5py
-
-        with h5py.File(out, "w") as f:
-            f.attrs["model"] = name
-            f.attrs["summary"] = json.dumps({"channels": summaries, "wall": wall})
-            f.attrs["datum"] = _datum_attribute(specs)
-            for k, v in profiles.items():
-                f.create_dataset(f"profiles/{k}", data=v)
+        io.write_columns(out, model=name, profiles=profiles,
+                         summary={"channels": summaries, "wall": wall},
+                         datum=_datum_attribute(specs))
     return {"summaries": summaries, "profiles": profiles, "wall": wall}
