@@ -3,9 +3,12 @@ du/dz (Fig. 9) and the shear stress against tau_0 (1 - z/H) (Fig. 15)."""
 
 from __future__ import annotations
 
+import sys
+
 import matplotlib
 
-matplotlib.use("Agg")
+if "ipykernel" not in sys.modules:  # (a notebook keeps its inline backend, so figures show)
+    matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
