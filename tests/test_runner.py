@@ -152,23 +152,28 @@ def test_a_channels_summary_does_not_depend_on_the_other_channels_of_its_batch()
     assert z[1, 1] - z[1, 0] == pytest.approx(specs[1].model_depth / 28)
 
 
-@pytest.mark.slow  # (22 to 35 s; the default run must stay under 10 minutes)
+@pytest.mark.slow
 def test_all_twelve_tests_in_one_batch_equal_separate_runs():
-    """Guards the twelve-test vmapped batch against single runs, velocities and summaries (about
-    15 s; the default suite checks the summary at two channels)."""
+    """Guards the twelve-test vmapped batch against single runs: every test's reported U_model
+    (and U_mean, layer_share) to 1e-10, and the velocities of the shallowest and the deepest to
+    1e-11 (about a minute: a compiled program per single run's size; the default suite checks
+    the summaries at two channels)."""
     from jaxsph.cases import flume_cases
 
     specs = [ChannelSpec.from_case(c.test_id) for c in flume_cases()]
     batch = run_channels(specs, duration=0.002, **COARSE)
     assert len(batch["summaries"]) == 12
     assert all(s["flags"] == 0 for s in batch["summaries"])
-    for i in (0, 4):  # the shallowest and the deepest test
-        single = run_channels([specs[i]], duration=0.002, **COARSE)
-        n = single["scene"].n_particles
-        np.testing.assert_allclose(np.asarray(batch["result"].state.vel[i][:n]),
-                                   np.asarray(single["result"].state.vel), rtol=0, atol=1e-11)
-        assert batch["summaries"][i]["U_model"] == pytest.approx(
-            single["summaries"][0]["U_model"], rel=1e-10)
+    for i, spec in enumerate(specs):
+        single = run_channels([spec], duration=0.002, **COARSE)
+        for key in ("U_model", "U_mean", "layer_share"):
+            assert batch["summaries"][i][key] == pytest.approx(single["summaries"][0][key],
+                                                               rel=1e-10), (spec.test_id, key)
+        if i in (0, 4):  # the shallowest and the deepest test
+            n = single["scene"].n_particles
+            np.testing.assert_allclose(np.asarray(batch["result"].state.vel[i][:n]),
+                                       np.asarray(single["result"].state.vel), rtol=0,
+                                       atol=1e-11)
 
 
 def test_run_with_a_column_fidelity_solves_all_twelve_in_one_batch(tmp_path, capsys):
