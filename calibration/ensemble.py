@@ -72,7 +72,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import FLUID, io, row_count, status, tangents
+from jaxsph import FLUID, distributed, io, row_count, status, tangents
 from jaxsph.batch import stack
 from jaxsph.datum import bulk_velocity
 from jaxsph.diagnostics import depth_mean_velocity
@@ -855,6 +855,7 @@ def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, lab
     if path is not None:
         _save(path, final, res.time, res.steps + steps0, res.flags, res.cfg, inputs, log,
               res.tangent)
+        distributed.barrier("bucket checkpoint written")  # (before any process reads it back)
     return _bucket_out(final, res.flags, res.fail_time, log, res.steps + steps0, res.cfg,
                        res.tangent)
 
@@ -867,7 +868,10 @@ def _mean_velocity_tangent(tan, tags) -> np.ndarray:
 
 def _save(path, carry, t, steps, flags, cfg, inputs, log, tangent=None):
     """A bucket's checkpoint: its carry, times, steps, status, configuration and U(t) (and the
-    tangent, with its history, in a tangent run)."""
+    tangent, with its history, in a tangent run). Written once: by process 0 of a
+    multi-process run (`jaxsph.distributed`; every process holds the whole batch)."""
+    if not distributed.is_main():
+        return
     io.write_checkpoint(path, carry=carry, time=t, steps=steps, flags=flags, cfg=cfg,
                         inputs=inputs, tangent=tangent,
                         series={k: np.asarray(v) for k, v in log.items()})

@@ -68,6 +68,7 @@ from calibration.models import (
     rd_upper,
     scored,
 )
+from jaxsph import distributed
 from jaxsph.columns import ColumnConfig
 from jaxsph.runner import ChannelSpec, column_depth_bucket
 
@@ -550,6 +551,8 @@ def _run_extra(summ) -> dict:
 
 
 def _write_record(workdir, profiles, hist):
+    if not distributed.is_main():  # (written once: by process 0 of a multi-process run)
+        return
     rec = {p.test_id: {k: [float(x) for x in v] for k, v in h.items()}
            for p, h in zip(profiles, hist, strict=True)}
     with open(os.path.join(workdir, "search.json"), "w") as f:

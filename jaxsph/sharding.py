@@ -1,13 +1,19 @@
-"""Sharding a batch of scenes across all visible devices (no change to the user's code).
+"""Sharding a batch of scenes across this process's devices (no change to the user's code).
 
-A vmapped batch (tests x R_d values, say) is split along its leading axis over a one-axis device
-mesh; jit then partitions the compiled chunk, each device advancing its own members (members never
-interact, so there is no communication inside the loop). A batch whose size is not a multiple of
-the device count is padded with copies of its first member, which are dropped from the results.
+A vmapped batch (tests x R_d values, say) is split along its leading axis over a one-axis mesh
+of the process's own devices (`jax.local_devices()`); jit then partitions the compiled chunk,
+each device advancing its own members (members never interact, so there is no communication
+inside the loop). A batch whose size is not a multiple of the device count is padded with
+copies of its first member, which are dropped from the results.
 
-On several hosts, call `jax.distributed.initialize()` first (the command line does so when
-JAX_COORDINATOR_ADDRESS is set); `jax.devices()` then lists every host's devices and the same code
-shards across all of them.
+Several processes (several hosts, or one process per GPU) are JAX's multi-controller runtime:
+start every process with `jaxsph run/calibrate --coordinator HOST:PORT --num-processes N
+--process-id I` (or under a cluster manager such as SLURM), or call
+`jaxsph.distributed.join(jaxsph.distributed.launch_of())` before any JAX computation. Each
+process then runs its own slice of the batch's members, sharded over its own devices as here,
+and `simulate` gathers the slices after every chunk (jaxsph/distributed.py). No compiled program
+spans processes: a global array over other processes' devices could not be read by the host
+loop.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 
 def batch_mesh(enabled: bool | None = None) -> Mesh | None:
-    """A 1D mesh over all devices, or None on one device (or when disabled).
+    """A 1D mesh over this process's devices, or None on one device (or when disabled).
 
     Args:
       enabled: True/False forces it; None follows the environment variable JAXSPH_SHARD
@@ -29,7 +35,7 @@ def batch_mesh(enabled: bool | None = None) -> Mesh | None:
     """
     if enabled is None:
         enabled = os.environ.get("JAXSPH_SHARD", "1") != "0"
-    devices = jax.devices()
+    devices = jax.local_devices()  # (other processes' devices run their own slices)
     if not enabled or len(devices) < 2:
         return None
     return Mesh(np.asarray(devices), ("batch",))

@@ -20,7 +20,7 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
-from jaxsph import sharding, status, tangents
+from jaxsph import distributed, sharding, status, tangents
 from jaxsph.batch import over_members
 from jaxsph.integrate import BoundChunk, Carry, Observer, init_carry, make_chunk, static_config
 from jaxsph.state import Config, Params, State, Tags
@@ -203,8 +203,17 @@ def simulate(
         pos_scene = tangents.pad_tangent(pos_scene, pos_scene.shape[-2], tan.state.pos.shape[-2],
                                          batched)
     mesh = sharding.batch_mesh(shard) if batched else None
-    target = sharding.padded_size(size, mesh)
-    if mesh is not None:
+    # several processes: each runs its own slice of the members, gathered after every chunk
+    # (jaxsph/distributed.py), so that this loop sees the whole batch on every process
+    split = distributed.Split.of(size) if batched else None
+    target = size if split is not None else sharding.padded_size(size, mesh)
+    if split is not None:
+        # (every process must split the same batch from the same times: a resumed run whose
+        # checkpoint one process lacks would otherwise exchange mismatched slices)
+        distributed.check_same("batches or times", size, repr(cfg), time_offset, t_end,
+                               duration)
+        run_chunk = _split_program(split, mesh, params, dparams)
+    elif mesh is not None:
         carry = sharding.shard(sharding.pad_batch(carry, size, target), mesh)
         params = sharding.shard(sharding.pad_batch(params, size, target), mesh)
         if tan is not None:
@@ -243,12 +252,16 @@ def simulate(
         # partitioned (a lax.map over members would run them one after the other)
         mode = "vmap" if mesh is not None else None
         if tan is None:
-            new = compiled_chunk(cfg, blocks_per_chunk, observer, batched, boundary, mode)(
-                carry, params)
+            program = compiled_chunk(cfg, blocks_per_chunk, observer, batched, boundary, mode)
         else:
-            new, new_tan = tangents.compiled_tangent_chunk(
-                cfg, blocks_per_chunk, observer, batched, boundary, mode, time_step, positions)(
-                carry, tan, params, dparams)
+            program = tangents.compiled_tangent_chunk(
+                cfg, blocks_per_chunk, observer, batched, boundary, mode, time_step, positions)
+        if split is not None:
+            new, new_tan = run_chunk(program, carry, tan)
+        elif tan is None:
+            new = program(carry, params)
+        else:
+            new, new_tan = program(carry, tan, params, dparams)
         flags = np.asarray(new.flags)
         cap = int(np.bitwise_or.reduce(flags.ravel() & status.CAPACITY)) if flags.size else 0
         if cap and before_try is not None and cap == status.SKIN_EXCEEDED:
@@ -310,6 +323,30 @@ def simulate(
     return Result(state=carry.state, tags=carry.tags, time=t_now, steps=steps, flags=flags_all,
                   fail_time=fail_time, fail_step=fail_step, accum=carry.accum, cfg=cfg,
                   wall=time.perf_counter() - start, regrowths=regrowths, tangent=tan)
+
+
+def _split_program(split, mesh, params, dparams):
+    """run(program, carry, tangent) -> (new carry, new tangent): one chunk of this process's
+    slice of the members (`distributed.Split`; over its own devices where `mesh`), gathered
+    into the whole batch again. The parameters' slices are taken once."""
+    per = split.per
+    target = sharding.padded_size(per, mesh)
+
+    def place(tree):
+        tree = split.local(tree)
+        if mesh is not None:
+            tree = sharding.shard(sharding.pad_batch(tree, per, target), mesh)
+        return tree
+
+    local_params = place(params)
+    local_dparams = None if dparams is None else place(dparams)
+
+    def run(program, carry, tan):
+        if tan is None:
+            return split.gather(program(place(carry), local_params)), None
+        return split.gather(program(place(carry), place(tan), local_params, local_dparams))
+
+    return run
 
 
 def check_stable(result: Result) -> Result:
