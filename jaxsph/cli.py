@@ -165,6 +165,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", default="calibration_out", help="output folder (default "
                                                             "calibration_out)")
     c.add_argument("--quiet", action="store_true")
+    from jaxsph import distributed
+
+    for p in (r, c):
+        distributed.add_options(p)
     return parser
 
 
@@ -252,7 +256,8 @@ def _run(args) -> int:
 
         try:
             res = run_columns(specs, model=args.fidelity, dp=dp, turbulence=args.turbulence,
-                              sphere_diameter=args.sphere_diameter, out=out, scheme=scheme)
+                              sphere_diameter=args.sphere_diameter, out=_written(out),
+                              scheme=scheme)
         except ValueError as e:
             raise BadInput(str(e)) from None
         _print_table(res["summaries"], name)
@@ -262,8 +267,8 @@ def _run(args) -> int:
         res = run_channels(
             specs, dp=dp, duration=duration, average_from=args.average_from,
             sphere_diameter=args.sphere_diameter, init=init, turbulence=args.turbulence,
-            boundary=args.boundary, cfg_kw=cfg_kw, out=out, resume=args.resume, dtype=dtype,
-            quiet=args.quiet, length_over_h=length, columns=args.columns,
+            boundary=args.boundary, cfg_kw=cfg_kw, out=_written(out), resume=args.resume,
+            dtype=dtype, quiet=args.quiet, length_over_h=length, columns=args.columns,
         )
     except (ValueError, FileNotFoundError) as e:
         raise BadInput(str(e)) from None
@@ -413,13 +418,72 @@ def _calibrate(args) -> int:
     return calibrate_main(args)
 
 
-def _maybe_distributed():
-    """Joins a multi-host run when the standard JAX coordinator variables are set, so that
-    batches shard across every host's devices (see jaxsph/sharding.py)."""
-    if os.environ.get("JAX_COORDINATOR_ADDRESS"):
-        import jax
+SHUTDOWN_WAIT = 60  # [s]
+_JOINED = False  # whether this process joined a multi-process run
 
-        jax.distributed.initialize()
+
+def start_processes(args) -> None:
+    """Joins a multi-process run (JAX's multi-controller runtime: jaxsph/distributed.py) when
+    the options, the environment or a cluster manager describe one; BadInput (exit 2) for a
+    launch that cannot go ahead. A process other than 0 prints nothing to stdout, shows no
+    progress and draws no figures; its outputs go nowhere (`run`) or to a private folder,
+    removed at exit (`calibrate`: calibration/cli.py writes them), so that process 0 writes
+    the one set of outputs."""
+    from jaxsph import distributed
+
+    if args.command not in ("run", "calibrate"):
+        return
+    try:
+        launch = distributed.launch_of(args)
+        # (a process that fails alone waits SHUTDOWN_WAIT s for the others at its exit, then
+        # JAX's runtime ends them all; a run that succeeds ends in step: `main`)
+        distributed.join(launch, options=distributed.signature(args),
+                         shutdown_timeout=SHUTDOWN_WAIT)
+    except distributed.LaunchError as e:
+        raise BadInput(str(e)) from None
+    if launch is None or launch.num_processes < 2:
+        return
+    global _JOINED
+    _JOINED = True
+    if launch.process_id == 0:
+        return
+    args.quiet = True
+    if hasattr(args, "no_figures"):
+        args.no_figures = True
+    sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - until the process ends
+    if args.command == "calibrate":
+        _private_outputs(args)
+
+
+def _written(path):
+    """`path`, or None on a process of a multi-process run other than 0 (process 0 writes)."""
+    from jaxsph import distributed
+
+    return path if distributed.is_main() else None
+
+
+def _private_outputs(args) -> None:
+    """`calibrate` on a process other than 0: its outputs go to a private folder, whose 2d/
+    (the 2D runs' checkpoints, which only process 0 writes) is process 0's, so that every
+    process resumes from the same checkpoints and takes the same decisions."""
+    import atexit
+    import shutil
+    import tempfile
+
+    shared = os.path.abspath(args.resume or args.out or "calibration_out")
+    if not args.resume:
+        try:
+            os.makedirs(shared, exist_ok=True)
+        except OSError:
+            return  # (process 0 will say so: the same outputs, the same error)
+    private = tempfile.mkdtemp(prefix="jaxsph_process_")
+    atexit.register(shutil.rmtree, private, ignore_errors=True)
+    if os.path.isdir(os.path.join(shared, "2d")):
+        os.symlink(os.path.join(shared, "2d"), os.path.join(private, "2d"))
+    elif args.resume:
+        return  # (no checkpoints there: process 0 says so, and so does this process)
+    args.out = private
+    args.resume = private if args.resume else None
 
 
 def compilation_cache() -> str | None:
@@ -446,9 +510,22 @@ def compilation_cache() -> str | None:
 
 
 def main(argv=None) -> int:
+    code = _main(argv)
+    if code == EXIT_OK and _JOINED:  # (the processes leave together, once process 0 has
+        from jaxsph import distributed  # written: no wait in JAX's bounded shutdown)
+
+        distributed.barrier("jaxsph done")
+    return code
+
+
+def _main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    _maybe_distributed()
+    try:
+        start_processes(args)
+    except BadInput as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     compilation_cache()
     try:
         if args.command == "run":
