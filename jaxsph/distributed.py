@@ -116,6 +116,8 @@ def launch_of(args=None, environ=None) -> Launch | None:
     n = _number(given["num_processes"], "--num-processes", int)
     i = _number(given["process_id"], "--process-id", int)
     coordinator = given["coordinator"]
+    if n == 1 and i in (None, 0):  # (one process, say inside a cluster's allocation)
+        return None
     if None in (coordinator, n, i):
         cluster = _cluster_launch()
         if cluster is not None:  # the cluster manager's values fill in what was not given

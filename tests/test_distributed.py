@@ -197,6 +197,9 @@ def test_the_launch_comes_from_the_options_then_the_environment():
     env = {"JAX_COORDINATOR_ADDRESS": "h:1234", "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": "0"}
     assert launch_of(None, environ=env).num_processes == 2
     assert launch_of(None, environ={}) is None or distributed._cluster_launch() is not None
+    one = types.SimpleNamespace(coordinator=None, num_processes=1, process_id=None,
+                                join_timeout=None)
+    assert launch_of(one, environ={}) is None  # (one process, e.g. inside an allocation)
     for bad, message in ((dict(num_processes=None), "needs --num-processes"),
                          (dict(coordinator="nohost"), "expected HOST:PORT"),
                          (dict(process_id=2), "ids of 2 processes are 0 .. 1"),
