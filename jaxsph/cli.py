@@ -38,6 +38,33 @@ def _add_physics_options(p):
                         " m (a displacement height, e.g. 0.006; default 0: the crests)")
 
 
+def _add_law_options(p, what: str) -> None:
+    p.add_argument("--law", default=None, metavar="FILE", help=f"law.json of `jaxsph calibrate"
+                   f" --law`: {what}")
+    p.add_argument("--force-law", action="store_true",
+                   help="use the law even for another d_s, datum or d_p than it was fitted with")
+
+
+def _add_predict_parser(sub) -> None:
+    p = sub.add_parser("predict", help="U and the profile of a flow from a roughness law, or"
+                                       " the normal depth of a discharge (seconds)")
+    p.add_argument("--depth", type=float, help="flow depth H in m above the datum")
+    p.add_argument("--discharge", type=float,
+                   help="instead of --depth, the discharge per unit width q in m^2/s: gives the"
+                        " normal depth")
+    p.add_argument("--slope", type=float, help="bed slope S0 (dimensionless)")
+    p.add_argument("--sphere-diameter", type=float, default=0.024,
+                   help="bed sphere diameter d_s in m (default 0.024; the law's must match)")
+    p.add_argument("--datum", default="crest", choices=["crest", "bed"],
+                   help="where H is measured from (default crest; the law's must match)")
+    p.add_argument("--datum-offset", type=float, default=0.0,
+                   help="with --datum crest: the datum's depth below the crests in m")
+    p.add_argument("--dp", type=float, default=None,
+                   help="d_p in m the prediction is for (default: the law's own)")
+    _add_law_options(p, "default: the shipped column law, jaxsph/data/law.json")
+    p.add_argument("--out", default=None, help="CSV to write (default predict_H<H>_S<S0>.csv)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxsph", description=(
         "Differentiable 2D SPH for turbulent open-channel flow over rough beds, and automatic "
@@ -97,9 +124,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--resume", default=None, help="continue an interrupted run from its file")
     r.add_argument("--dtype", default="float32", choices=["float32", "float64"],
                    help="floating-point precision (default float32)")
+    _add_law_options(r, "with --depth/--slope and no --rd: the law file R_d comes from"
+                        " (default: the shipped 2D law, jaxsph/data/law_2d.json)")
     r.add_argument("--no-figures", action="store_true", help="skip the figures")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
 
+    _add_predict_parser(sub)
     c = sub.add_parser("calibrate", help="fit R_d to measured profiles or bulk velocities")
     c.add_argument("--tests", default=None, help="comma-separated test ids (default: all twelve)")
     c.add_argument("--profile", default=None,
@@ -162,6 +192,9 @@ def build_parser() -> argparse.ArgumentParser:
                         " continuum column, and report each R_d's resolution interval, its"
                         " extrapolation to d_p -> 0 and its value under the other --datum"
                         " (resolution.csv, rd_vs_dp.png; about a minute on a CPU; default on)")
+    from calibration import law_cli
+
+    law_cli.add_options(c)
     c.add_argument("--out", default="calibration_out", help="output folder (default "
                                                             "calibration_out)")
     c.add_argument("--quiet", action="store_true")
@@ -241,6 +274,24 @@ def _run(args) -> int:
                                                         scheme=scheme)) for s in specs]
         print(f"R_d: {cases.calibrated_source(dp=dp, scheme=scheme, datum=datum)} (--rd sets"
               " another)")
+    if rd is None and args.depth is not None:  # a flow not measured: R_d from the law
+        import dataclasses
+
+        from calibration.predict import LawError, law_rd_for_run
+        from jaxsph.scenes import check_channel
+
+        s0 = specs[0]
+        try:  # the channel's own checks speak first (a negative depth is not the law's error)
+            check_channel(depth=s0.depth, slope=s0.slope, rd=s0.rd, dp=dp,
+                          sphere_diameter=args.sphere_diameter, length=4.0 * s0.depth,
+                          datum=datum)
+        except ValueError as e:
+            raise BadInput(str(e)) from None
+        level = "sph" if args.fidelity == "sph" else "column"
+        try:
+            specs = [dataclasses.replace(s0, rd=law_rd_for_run(args, s0, dp, level))]
+        except LawError as e:
+            raise BadInput(str(e)) from None
     length = 4.0 if args.length is None else args.length
     for opt in ("length", "columns"):
         if getattr(args, opt) is not None and args.boundary != "periodic":
@@ -530,6 +581,10 @@ def _main(argv=None) -> int:
     try:
         if args.command == "run":
             return _run(args)
+        if args.command == "predict":
+            from calibration.predict import predict_main
+
+            return predict_main(args)
         return _calibrate(args)
     except BadInput as e:
         print(f"error: {e}", file=sys.stderr)
