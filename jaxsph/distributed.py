@@ -215,6 +215,10 @@ def join(launch: Launch | None, *, options: str = "", shutdown_timeout: int = 30
         _guest_handshake(launch, hello, deadline)
     if "jax_cpu_collectives_implementation" in jax.config.values:
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    if "jax_enable_preemption_service" in jax.config.values:
+        # (JAX's preemption service would catch SIGTERM and let the run go on: a scheduler's
+        # or a user's kill ends the process, as in a one-process run; --resume continues)
+        jax.config.update("jax_enable_preemption_service", False)
     left = max(5, int(deadline - time.monotonic()) + 5)
     jax.distributed.initialize(launch.coordinator, num_processes=launch.num_processes,
                                process_id=launch.process_id, initialization_timeout=left,
