@@ -107,17 +107,19 @@ def test_folds_leave_out_what_they_say():
 
 
 def test_calibrate_law_writes_the_law_and_its_validation_and_predict_uses_it(tmp_path, capsys):
-    """The command line on six tests at the lattice column (about 30 s): law.json, the
+    """The command line on six tests at the lattice column (about 25 s): law.json, the
     validation table and every form's scores; then `jaxsph predict` with that law, its
     refusals and its warning."""
     out = tmp_path / "law"
     tests = "S004H40,S004H70,S004H100,S003H50,S003H70,S002H80"
+    # (d_p = 2 mm and S004H100 among the tests: the column of the other calibration tests, whose
+    # compiled programs this reuses)
     assert main(["calibrate", "--law", "all", "--tests", tests, "--fit-tests", "all",
-                 "--cross-validate", "--no-resolution", "--dp", "0.004", "--out", str(out)]) == 0
+                 "--cross-validate", "--no-resolution", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "the declared rule picks" in text and "nested" in text and "ferguson" in text
     law = json.loads((out / "law.json").read_text())
-    assert law["model"] == "lattice" and law["dp"] == 0.004 and law["datum"] == "crest"
+    assert law["model"] == "lattice" and law["dp"] == 0.002 and law["datum"] == "crest"
     assert law["fit_tests"] == tests.split(",") and law["curves_error"] < 1e-3
     with open(out / "validation.csv") as f:
         rows = list(csv.DictReader(f))
@@ -141,8 +143,8 @@ def test_calibrate_law_writes_the_law_and_its_validation_and_predict_uses_it(tmp
                  str(out / "law.json"), "--out", str(csv_out)]) == 0
     assert "extrapolation" in capsys.readouterr().out
     assert main(["predict", "--depth", "0.065", "--slope", "0.0035", "--law",
-                 str(out / "law.json"), "--dp", "0.002"]) == 2
-    assert "d_p = 0.002 m" in capsys.readouterr().err
+                 str(out / "law.json"), "--dp", "0.004"]) == 2
+    assert "d_p = 0.004 m" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("text, message", [("not json", "is not JSON"),
