@@ -29,3 +29,19 @@ def small_channel():
     import jaxsph
 
     return jaxsph.channel(**SMALL_CHANNEL)
+
+
+@pytest.fixture(autouse=True)
+def _release_compiled_programs_after_a_slow_test(request):
+    """A slow test's compiled programs are its own: release them after it, so that one pytest
+    process can run the whole slow suite (it ran out of this machine's 24 GB in its last tests,
+    LLVM failing to allocate, with every earlier slow test's executables still held)."""
+    yield
+    if request.node.get_closest_marker("slow") is not None:
+        import gc
+
+        from calibration import sph
+
+        sph._rollout_program.cache_clear()
+        jax.clear_caches()
+        gc.collect()
