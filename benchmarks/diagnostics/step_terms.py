@@ -1,0 +1,121 @@
+"""Where the default 2D scheme's step cost goes, by near-bed term: the spec-era options (dummy
+wall, divergence form of the SPS term, 1-point drag, bed datum) and each of the default's
+departures from them added alone, then all of them (the default), side by side in one process.
+
+Run by hand (not part of the test suite):
+
+    python benchmarks/diagnostics/step_terms.py
+    python benchmarks/diagnostics/step_terms.py --size 10000 --rounds 10
+
+Each variant is the step benchmark's scene (`benchmarks/step_throughput.py`: periodic channel,
+H = 50 mm, d_p = 2 mm, the consistent scheme, slots shuffled, cell order on) with about --size
+particles, leapfrog. For each variant one 30-step chunk and one `compute_rates` evaluation (jitted
+alone, on the chunk's cell-ordered state with its bed slots) are compiled; then every round runs
+each variant's chunk and rates in turn, and the medians over the rounds are reported with each
+round's ratio to the spec-era variant (this machine's speed drifts up to 2 times within minutes,
+so only ratios within a round are compared). The cost per pair is the step's time over the
+pairs within the kernel support (one evaluation per leapfrog step), per core used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import jax
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from step_throughput import clean_warm_chunk, machine, make_scene  # noqa: E402
+
+from jaxsph import ghosts, neighbors  # noqa: E402
+from jaxsph.integrate import init_carry  # noqa: E402
+from jaxsph.physics.rates import compute_rates, pair_geometry  # noqa: E402
+from jaxsph.state import BED  # noqa: E402
+
+SPEC_ERA = {"wall": "dummy", "sps": "divergence", "drag_points": 1, "datum": "bed"}
+DEFAULT = {"wall": "noslip", "sps": "laplacian", "drag_points": 2, "datum": "crest"}
+VARIANTS = {
+    "spec-era": SPEC_ERA,
+    "+ laplacian": {**SPEC_ERA, "sps": "laplacian"},
+    "+ noslip": {**SPEC_ERA, "wall": "noslip"},
+    "+ 2-point drag": {**SPEC_ERA, "drag_points": 2},
+    "+ crest datum": {**SPEC_ERA, "datum": "crest"},
+    "default": DEFAULT,
+}
+
+
+def prepare(size, options):
+    """The compiled chunk, its warm carry, the compiled rates with their arguments, the
+    particle count and the pair count (pairs within the support, ghosts included)."""
+    scene = make_scene(size, "leapfrog", "consistent", "shuffled", reorder=True, **options)
+    carry0 = init_carry(scene.state, scene.tags, scene.params, 1.0e6)
+    fn, warm, cfg, _ = clean_warm_chunk(scene.cfg, 1, carry0, scene.params)
+    st, tags, params = warm.state, warm.tags, scene.params
+    bed_slots = cfg.bed_slots if cfg.reorder and cfg.bed_extrapolated else 0
+    bed = (tags.kind == BED) & tags.active if bed_slots else None  # the chunk's order: bed first
+    order = neighbors.cell_order(st.pos, tags.active, params.length, cfg, bed)
+    st, tags = jax.tree.map(lambda a: a[order], st), jax.tree.map(lambda a: a[order], tags)
+    nbrs = jax.jit(ghosts.build, static_argnums=3)(st.pos, tags, params, cfg)
+    ext = ghosts.extend(st, tags, nbrs, params, cfg)[0] if cfg.ghost_capacity else st
+    pairs = int(np.sum(np.asarray(pair_geometry(st.pos, nbrs, params.length, cfg, ext.pos).valid)
+                       & np.asarray(tags.active)[None]))
+    rates = jax.jit(compute_rates, static_argnums=(4, 5))
+    args = (st, tags, nbrs, params, cfg, bed_slots)
+    jax.block_until_ready(rates(*args))
+    return {"fn": fn, "warm": warm, "params": params, "rates": rates, "args": args,
+            "n": scene.n_particles, "pairs": pairs, "steps": cfg.shepard_every}
+
+
+def run_chunk(v):
+    t0 = time.perf_counter()
+    jax.block_until_ready(v["fn"](v["warm"], v["params"]).state)
+    return (time.perf_counter() - t0) / v["steps"]
+
+
+def run_rates(v, calls=10):
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        r = v["rates"](*v["args"])
+    jax.block_until_ready(r)
+    return (time.perf_counter() - t0) / calls
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--size", type=int, default=10000)
+    ap.add_argument("--rounds", type=int, default=10)
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    args = ap.parse_args(argv)
+    print(machine())
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    names = args.variants if "spec-era" in args.variants else ["spec-era"] + args.variants
+    vs = {name: prepare(args.size, VARIANTS[name]) for name in names}
+    step = {k: [] for k in vs}
+    rate = {k: [] for k in vs}
+    for _ in range(args.rounds):
+        for k, v in vs.items():
+            step[k].append(run_chunk(v))
+            rate[k].append(run_rates(v))
+    ref_s, ref_r = np.array(step["spec-era"]), np.array(rate["spec-era"])
+    print(f"\nleapfrog, {args.rounds} rounds, medians; ratios per round to spec-era; "
+          f"{cores} cores")
+    print(f"{'variant':>15} {'N':>6} {'pairs':>7} {'ms/step':>8} {'p-steps/s':>10} "
+          f"{'per-particle ratio':>18} {'rates ms':>8} {'rates/particle ratio':>20} "
+          f"{'ns/pair/core':>12}")
+    for k, v in vs.items():
+        s, r = np.array(step[k]), np.array(rate[k])
+        n, n0 = v["n"], vs["spec-era"]["n"]
+        # particle-steps/s relative to spec-era: (n / s) / (n0 / s0)
+        ratio = np.median((n / s) / (n0 / ref_s))
+        ratio_r = np.median((n / r) / (n0 / ref_r))
+        ns_pair = 1e9 * np.median(s) * cores / v["pairs"]
+        print(f"{k:>15} {n:>6d} {v['pairs']:>7d} {1e3 * np.median(s):>8.3f} "
+              f"{n / np.median(s):>10.3e} {ratio:>18.3f} {1e3 * np.median(r):>8.3f} "
+              f"{ratio_r:>20.3f} {ns_pair:>12.1f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
