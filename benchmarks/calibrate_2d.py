@@ -3,7 +3,7 @@
     python benchmarks/calibrate_2d.py --tests S004H40 S003H50 S002H60
     # -> results/calibrate_2d_compare.csv
 
-Both calibrate R_d with the 2D particle solver (`calibration.multifidelity`; d_p = 4 mm, 3
+Both calibrate R_d with the 2D particle solver (`calibration.calibrate2d`; d_p = 4 mm, 3
 members, 30 s runs from the column start averaged over the last 5 s, 10 particle columns):
 - the search: the mirrored lattice column corrected by 2D stages until R_d moves by < 2 %;
 - the sweep: one 2D stage at 0.6, 0.8, 1, 1.25 and 1.5 times the column's R_d, answer the
@@ -20,7 +20,7 @@ import time
 
 from common import write_rows  # benchmarks/common.py
 
-from calibration import data, fit, multifidelity
+from calibration import calibrate2d, corrected, data, fit
 from calibration.ensemble import EnsembleSettings
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -43,7 +43,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     profiles = data.reconstructions(args.tests)
     settings = EnsembleSettings(dp=args.dp, duration=args.time)
-    column = multifidelity.low_fidelity(settings, profiles)
+    column = corrected.low_fidelity(settings, profiles)
     col = fit.sweep(column, profiles)
     rd0 = [c.rd for c in col]
     rows = []
@@ -51,9 +51,9 @@ def main(argv=None):
         wall, cpu = time.perf_counter(), time.process_time()
         wd = os.path.join(args.workdir, method)
         if method == "sweep":
-            res = multifidelity.sweep2d(profiles, settings, workdir=wd, rd0=rd0)
+            res = calibrate2d.sweep2d(profiles, settings, workdir=wd, rd0=rd0)
         else:
-            res = multifidelity.search(profiles, settings, workdir=wd, rd0=rd0)
+            res = calibrate2d.search(profiles, settings, workdir=wd, rd0=rd0)
         wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
         for r, c in zip(res, col, strict=True):
             rows.append({"test_id": r.profile.test_id, "method": method, "dp": args.dp,

@@ -42,10 +42,10 @@ def column_slopes(profiles, settings, rd):
     """dU/dR_d of the lattice column (the search's cheap model) at rd, per profile."""
     import jax.numpy as jnp  # noqa: F401
 
-    from calibration import losses, multifidelity
+    from calibration import corrected, losses
     from calibration.models import make_targets
 
-    column = multifidelity.low_fidelity(settings, profiles)
+    column = corrected.low_fidelity(settings, profiles)
     out = []
     for p, r in zip(profiles, rd, strict=True):
         t = make_targets([p], repeats=2)
@@ -59,7 +59,7 @@ def run(args):
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from calibration import data, multifidelity
+    from calibration import calibrate2d, data
     from calibration.ensemble import EnsembleSettings, run_ensemble
 
     rec = record()
@@ -84,11 +84,11 @@ def run(args):
         short = dataclasses.replace(settings, duration=3.0,
                                     window=min(settings.window, 2.5))
         assert min(short.chunk, short.window / 5) == min(settings.chunk, settings.window / 5)
-        run_ensemble(multifidelity._specs(profiles, rd), short,
+        run_ensemble(calibrate2d.specs_at(profiles, rd), short,
                      sphere_diameter=profiles[0].sphere_diameter, label=args.name + " warm-up",
                      log=None)
     wall, cpu = time.perf_counter(), time.process_time()
-    stage = run_ensemble(multifidelity._specs(profiles, rd), settings,
+    stage = run_ensemble(calibrate2d.specs_at(profiles, rd), settings,
                          sphere_diameter=profiles[0].sphere_diameter,
                          workdir=args.workdir and os.path.join(args.workdir, args.name),
                          label=args.name)

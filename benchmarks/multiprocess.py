@@ -59,7 +59,7 @@ def worker(a) -> None:
     s = ensemble.EnsembleSettings(dp=a.dp, duration=a.duration, window=a.duration / 2,
                                   members=a.members)
     buckets = []
-    real = ensemble.simulate
+    real = ensemble.run.simulate
 
     def timed(batch, *args, callback, **kw):
         chunks = []
@@ -74,7 +74,7 @@ def worker(a) -> None:
                         "member_steps": int(np.sum(res.steps))})
         return res
 
-    ensemble.simulate = timed
+    ensemble.run.simulate = timed
     t0 = time.perf_counter()
     ensemble.run_ensemble(specs, s, log=None)  # cold: column starts and compilation
     cold = time.perf_counter() - t0

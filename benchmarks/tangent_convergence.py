@@ -92,7 +92,7 @@ def run(tests, start, duration, window, step, tag, options, members=1, chunk=0.5
 def cost_child(kind, duration):
     """One run in this process (for --cost): prints CPU-s of a warm run and the peak RSS."""
     from calibration.ensemble import EnsembleSettings, run_ensemble
-    from calibration.multifidelity import GRADIENT_TANGENT
+    from calibration.newton import GRADIENT_TANGENT
     from jaxsph.runner import ChannelSpec
 
     rd = shipped_rd()["S002H60"]

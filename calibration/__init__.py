@@ -9,14 +9,21 @@ Imports only the public API of `jaxsph`. The pieces:
     models    model levels behind one interface: ColumnModel (continuum or lattice column),
               SphModel (the 2D particle solver, sph.py)
     fit       sweep (vectorised, refined) and descend (optax adam, bounded R_d)
-    ensemble  ensembles of long 2D runs, bucketed by size, checkpointed (the 2D calibration)
-    multifidelity  the 2D calibration, one path for its three methods (calibrate_2d): the
-              lattice column corrected by a few 2D stages (search), Newton on the 2D runs'
-              own derivative (search, method "gradient") and the plain 2D sweep (sweep2d);
-              `jaxsph calibrate --model sph`
+    ensemble  ensembles of long 2D runs, bucketed by size, checkpointed (a package: settings,
+              buckets, run, observe, asymptote, result)
+    calibrate2d  the 2D calibration, one loop for its three methods (calibrate_2d, search,
+              sweep2d; `jaxsph calibrate --model sph`), which go down to
+    methods2d   what each method makes of a stage: CorrectedColumn ("multifidelity"), Newton
+              ("gradient"), Sweep; their models in
+    corrected   the lattice column corrected by the 2D runs, and
+    newton      the Newton step on the runs' own tangents, with the data's interval
+    resolution  the resolution ladder: R_d against d_p and its d_p -> 0 limit
+    curves, laws, validation, predict  laws of R_d across tests, checked on tests they did
+              not see, and R_d for a flow that was not measured (`jaxsph predict`)
     analysis  power laws R_d/H = a H^b, R_d/H against u* per slope, R_d/(S0 H) against u*
     plots     the study's figures
-    cli       `jaxsph calibrate`
+    cli, cli_2d, law_cli  `jaxsph calibrate` (the column levels, --model sph, --law)
+    outputs   what a calibration writes: calibration.csv, fit.json, the table
 
     from calibration import ColumnModel, reconstructions, sweep, fit_study
     results = sweep(ColumnModel(), reconstructions())   # all twelve tests, one batch per stage
@@ -24,6 +31,8 @@ Imports only the public API of `jaxsph`. The pieces:
 """
 
 from calibration.analysis import PowerLaw, fit_power_law, fit_study
+from calibration.calibrate2d import calibrate as calibrate_2d
+from calibration.calibrate2d import search, sweep2d
 from calibration.data import (
     RECONSTRUCTION,
     Profile,
@@ -37,8 +46,6 @@ from calibration.data import (
 from calibration.ensemble import EnsembleSettings, run_ensemble
 from calibration.fit import Calibration, calibrate, descend, sweep
 from calibration.models import ColumnModel, Evaluation, Targets, make_targets
-from calibration.multifidelity import calibrate as calibrate_2d
-from calibration.multifidelity import search, sweep2d
 from calibration.sph import SphModel
 
 __all__ = [

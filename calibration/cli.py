@@ -10,7 +10,7 @@
 Writes DIR/calibration.csv (one row per test or profile), DIR/fit.json (the power laws and the
 validation tests' comparison), DIR/calibrated.json ({test_id: R_d in m}),
 DIR/reference_<id>.csv (the reference profiles used; a reconstruction says so in its header),
-the figures (PNG), and prints a table. With --model sph (calibration/multifidelity.py) the CSV
+the figures (PNG), and prints a table. With --model sph (calibration/cli_2d.py) the CSV
 adds R_d_lo, R_d_hi (the ensemble's interval), R_d_run, U_spread, members, sim_time and stages;
 DIR/profiles_2d.csv holds the 2D row profiles (z above the datum, z_bed above the zero-velocity
 plane, u, du/dz, shear stress), DIR/column_vs_2d.png the
@@ -23,21 +23,18 @@ Exit codes: 0 success, 2 bad input (a message, no traceback).
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import json
 import os
 import sys
 import time
 
 import numpy as np
 
+from calibration.outputs import meaning, table, write_outputs, write_resolution
+
 EXIT_OK, EXIT_BAD_INPUT = 0, 2
 DEFAULT_MODEL = "lattice"
 LATTICE_SCHEME = "consistent"  # the lattice level's scheme: the default 2D scheme's reduction
-COLUMNS = ("test_id", "role", "R_d", "R_d/H", "U_model", "U_data", "mae_u", "mae_u_lower",
-           "mae_u_middle", "mae_u_upper", "mae_dudz", "bulk_error", "model", "method", "loss",
-           "seconds", "reference", "depth", "slope", "u_star", "converged", "note")
 
 
 class BadInput(ValueError):
@@ -145,96 +142,6 @@ def build_model(level: str, args, profiles):
     return model
 
 
-def write_csv(results, path):
-    """calibration.csv: COLUMNS first (the spec's), then what each row says beyond them (the
-    datum, what was fitted, the intervals) in first-seen order."""
-    extra = [k for r in results for k in r.row() if k not in COLUMNS]
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(COLUMNS) + list(dict.fromkeys(extra)))
-        w.writeheader()
-        for r in results:
-            w.writerow(r.row())
-    return path
-
-
-def write_outputs(out, profiles, results, study) -> list:
-    """Writes what every calibration leaves in OUT: the reference profiles, calibration.csv,
-    fit.json (the study), calibrated.json ({test_id: R_d [m]}) and the study's figures, whose
-    paths it returns."""
-    from calibration import data, plots
-
-    for p in profiles:
-        data.write_profile_csv(p, os.path.join(out, f"reference_{p.test_id}.csv"))
-    write_csv(results, os.path.join(out, "calibration.csv"))
-    with open(os.path.join(out, "fit.json"), "w") as f:
-        json.dump(_json_safe(study), f, indent=2)
-    with open(os.path.join(out, "calibrated.json"), "w") as f:
-        json.dump(_json_safe(calibrated_table(results, study)), f, indent=1)
-    return plots.study_figures(results, study, out)
-
-
-def calibrated_table(results, study) -> dict:
-    """calibrated.json: the R_d of each test with what they are the R_d of (the format of the
-    tables `jaxsph run` takes its default R_d from, jaxsph/data/calibrated*.json)."""
-    settings = study.get("settings", {})
-    keep = ("model", "method", "loss", "datum", "datum_offset", "dp", "scheme")
-    table = {"source": " ".join(["jaxsph calibrate"] + [f"{k}={settings[k]}" for k in keep
-                                                         if k in settings]),
-             **{k: settings[k] for k in keep if k in settings}}
-    if settings.get("model") == "sph":
-        from jaxsph.state import near_bed_options
-
-        table["near_bed"] = near_bed_options(settings["scheme"], **{
-            k: settings.get(k) for k in ("wall", "sps", "drag_points")})
-    table["R_d"] = {r.profile.test_id: r.rd for r in results}
-    return table
-
-
-def meaning(profiles, loss) -> dict:
-    """What the outputs' H, z, U and R_d mean (fit.json's settings)."""
-    from calibration import losses
-    from jaxsph.datum import Datum
-
-    datum = profiles[0].datum
-    other = Datum("bed") if datum.crest else Datum("crest")
-    rec = profiles[0].reconstructed
-    return {**datum.as_dict(), "datum_meaning": datum.describe(),
-            "loss_fits": losses.describe_loss(loss, rec),
-            "U_model": ("the model's mean velocity over H above the datum (the flow below the"
-                        " datum, through the sphere tops, not counted; jaxsph/datum.py)"),
-            "R_d": ("the thickness of the model's roughness zone: the zero-velocity plane lies R_d"
-                    " below the crests" if datum.crest else
-                    "the thickness of the model's roughness zone above the zero-velocity plane"),
-            "other_datum": other.describe()}
-
-
-def _json_safe(x):
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_json_safe(v) for v in x]
-    if isinstance(x, float) and x != x:
-        return None
-    return x
-
-
-def table(results) -> str:
-    """The printed table (a reconstruction is marked as such)."""
-    head = (f"{'test':>10} {'role':>4} {'H [m]':>6} {'S0':>6} {'R_d [mm]':>8} {'R_d/H':>7}"
-            f" {'U_model':>7} {'U_data':>7} {'MAE_u':>7} {'low':>7} {'mid':>7} {'up':>7}"
-            f" {'MAE_dudz':>8} {'s':>6}  reference")
-    lines = [head]
-    for r in results:
-        m, p = r.metrics, r.profile
-        ref = "RECONSTRUCTION (log law from U)" if p.reconstructed else f"measured {p.reference}"
-        lines.append(
-            f"{p.test_id:>10} {p.role:>4} {p.depth:6.3f} {p.slope:6.4f} {1e3 * r.rd:8.3f}"
-            f" {r.rd_over_h:7.4f} {m['U_model']:7.4f} {m['U_data']:7.4f} {m['mae_u']:7.4f}"
-            f" {m['mae_u_lower']:7.4f} {m['mae_u_middle']:7.4f} {m['mae_u_upper']:7.4f}"
-            f" {m['mae_dudz']:8.3f} {r.seconds:6.2f}  {ref}" + ("" if r.ok else "  NOT CONVERGED"))
-    return "\n".join(lines)
-
-
 def calibrate_main(args) -> int:
     """Runs `jaxsph calibrate` from parsed arguments (see jaxsph/cli.py); returns the exit code."""
     try:
@@ -266,7 +173,9 @@ def _calibrate(args) -> int:
             _say(args, n)
         return law_cli.run_laws(args, profiles, build_model, lambda *m: _say(args, *m), BadInput)
     if level == "sph":
-        return _calibrate_2d(args, profiles, notes)
+        from calibration.cli_2d import calibrate_2d
+
+        return calibrate_2d(args, profiles, notes)
     if method == "multifidelity":
         raise BadInput("--method multifidelity corrects the lattice column with 2D particle runs;"
                        " use it with --model sph (the column levels take sweep or gradient)")
@@ -314,7 +223,7 @@ def _calibrate(args) -> int:
                          "references": sorted({p.reference for p in profiles})}
     figs = write_outputs(out, profiles, results, study)
     if res is not None:
-        figs.append(_write_resolution(out, res, results))
+        figs.append(write_resolution(out, res, results))
     _say(args, table(results))
     _say_intervals(args, results)
     for r in results:
@@ -381,154 +290,6 @@ def annotate(args, profiles, results, res, *, dp, scheme, near_bed, other, carry
             "R_d_other_datum_is": how})
 
 
-def _write_resolution(out, res, results):
-    """resolution.csv (the ladder per test) and rd_vs_dp.png beside calibration.csv."""
-    from calibration import plots
-
-    rows = res.rows()
-    with open(os.path.join(out, "resolution.csv"), "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    return plots.rd_against_dp(res, results, os.path.join(out, "rd_vs_dp.png"))
-
-
-def _settings_2d(args):
-    from calibration.ensemble import EnsembleSettings
-
-    dp = args.dp if args.dp is not None else 0.004
-    s = EnsembleSettings(dp=dp, duration=args.time, window=args.window, members=args.members,
-                         sound_speed=args.sound_speed_2d, asymptote=args.asymptote,
-                         columns=None if args.length is not None else args.columns,
-                         length_over_h=2.0 if args.length is None else args.length,
-                         turbulence=args.turbulence)
-    try:
-        s.check()
-    except ValueError as e:
-        raise BadInput(f"{e} (--dp, --time, --window, --members, --columns, --length,"
-                       " --sound-speed)") from None
-    if args.max_stages < 1:
-        raise BadInput(f"--max-stages {args.max_stages}: need at least one 2D stage")
-    return s
-
-
-def _sound(settings) -> str:
-    """How the 2D runs' sound speed and bed-normal gravity are chosen, in words."""
-    from calibration import ensemble
-
-    c = (f"c_0 = max({ensemble.SOUND_SPEED_FLOOR:g} m/s, {ensemble.MACH_FACTOR:g} u_max) per bucket"
-         if settings.sound_speed is None else f"c_0 = {settings.sound_speed:g} m/s")
-    if settings.compression_sound_speed is None:
-        return c + " with full gravity"
-    return (c + f", the bed-normal gravity scaled to keep the hydrostatic compression of"
-                f" c_0 = {settings.compression_sound_speed:g} m/s")
-
-
-def _calibrate_2d(args, profiles, notes) -> int:
-    """`--model sph`: the multi-fidelity search (or the plain 2D sweep) of calibration/
-    multifidelity.py, with checkpoints under OUT/2d and --resume OUT."""
-    from calibration import analysis, fit, multifidelity, plots
-
-    settings = _settings_2d(args)
-    column = multifidelity.low_fidelity(settings, profiles)
-    try:
-        column.check(profiles)  # (at least MIN_ROWS particle rows over every depth)
-    except ValueError as e:
-        raise BadInput(str(e)) from None
-    if len({p.sphere_diameter for p in profiles}) > 1:
-        raise BadInput("the profiles of one 2D calibration must share the sphere diameter")
-    out = args.resume or args.out or "calibration_out"
-    workdir = os.path.join(out, "2d")
-    if args.resume:
-        if not os.path.isdir(workdir):
-            raise BadInput(f"--resume {args.resume}: no interrupted 2D calibration there (no"
-                           f" {workdir}); pass the --out folder of the earlier run")
-    elif os.path.isdir(workdir) and any(f.endswith(".h5") for _, _, fs in os.walk(workdir)
-                                        for f in fs):
-        raise BadInput(f"{workdir} holds the runs of an earlier 2D calibration; continue it with"
-                       f" --resume {out}, or choose another --out")
-    try:
-        os.makedirs(workdir, exist_ok=True)
-    except OSError as e:
-        raise BadInput(f"cannot create the output folder {out!r}: {e}") from None
-    for n in notes:
-        _say(args, n)
-    _say(args, f"calibrating {len(profiles)} profile(s) with the 2D particle solver: method"
-               f" {args.method}, loss {args.loss}, d_p = {settings.dp} m, {settings.members}"
-               f" members, {settings.duration:g} s runs averaged over the last"
-               f" {settings.window:g} s" + (" corrected to their fitted asymptote" if
-                                            settings.asymptote else "")
-               + ", L = " + (f"{settings.columns} d_p" if settings.columns
-                             else f"{settings.length_over_h:g} H") + ", " + _sound(settings))
-    log = None if args.quiet else (lambda *m: print(*m, flush=True))
-    t0, c0 = time.perf_counter(), time.process_time()
-    col = fit.sweep(column, profiles, loss=args.loss)
-    rd0 = [c.rd for c in col]
-    from calibration.models import ColumnModel, column_depth
-    from jaxsph.columns import ColumnConfig
-
-    continuum = fit.sweep(ColumnModel(ColumnConfig(
-        model="continuum", dp=0.002, turbulence=args.turbulence,
-        max_depth=column_depth(profiles))), profiles, loss=args.loss)
-    try:
-        # one path for every 2D method (multifidelity.calibrate)
-        results = multifidelity.calibrate(profiles, settings, method=args.method,
-                                          loss=args.loss, max_stages=args.max_stages,
-                                          workdir=workdir, log=log, rd0=rd0)
-    except KeyboardInterrupt:
-        print(f"\ninterrupted; continue with the same options and --resume {out}",
-              file=sys.stderr)
-        return 1
-    res = None
-    if args.resolution:
-        res = resolution_ladder(args, profiles, dp=settings.dp, scheme=settings.scheme,
-                                near_bed=settings.near_bed(),
-                                known={settings.dp: [c.rd for c in col]},
-                                continuum=[c.rd for c in continuum])
-        annotate(args, profiles, results, res, dp=settings.dp, scheme=settings.scheme,
-                 near_bed=settings.near_bed(), other=None)
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    write_profiles_2d(results, os.path.join(out, "profiles_2d.csv"))
-    study = analysis.fit_study(results)
-    study["column_vs_2d"] = [
-        {"test_id": r.profile.test_id, "R_d_column": c.rd, "R_d_continuum": cc.rd,
-         "R_d_2d": r.rd, "R_d_lo": r.extra["R_d_lo"], "R_d_hi": r.extra["R_d_hi"],
-         "ratio": r.rd / c.rd, "ratio_continuum": r.rd / cc.rd,
-         "mae_u_column": c.metrics["mae_u"], "mae_u_continuum": cc.metrics["mae_u"],
-         "mae_u_2d": r.metrics["mae_u"]}
-        for r, c, cc in zip(results, col, continuum, strict=True)]
-    study["column_vs_2d_note"] = (
-        "R_d_column: the mirrored lattice column at the 2D runs' d_p (the 2D scheme's own 1D"
-        " reduction, the search's cheap model); R_d_continuum: the finite-volume column (2 mm"
-        " cells), free of the particle lattice's discretisation")
-    study["settings"] = {"model": "sph", "method": args.method, "loss": args.loss,
-                         **meaning(profiles, args.loss), **dataclasses.asdict(settings),
-                         "max_stages": args.max_stages,
-                         "sphere_diameter": args.sphere_diameter, "wall_seconds": wall,
-                         "cpu_seconds": cpu, "stages_mean": float(np.mean(
-                             [r.extra["stages"] for r in results])),
-                         "references": sorted({p.reference for p in profiles})}
-    figs = write_outputs(out, profiles, results, study)
-    figs.append(plots.column_vs_2d(results, col, os.path.join(out, "column_vs_2d.png"),
-                                   continuum=continuum))
-    if res is not None:
-        figs.append(_write_resolution(out, res, results))
-    _say(args, table(results))
-    _say_intervals(args, results)
-    for r in results:
-        _say(args, f"{r.profile.test_id}: R_d = {1e3 * r.rd:.3f} mm (members"
-                   f" {1e3 * r.extra['R_d_lo']:.3f} .. {1e3 * r.extra['R_d_hi']:.3f}), U ="
-                   f" {r.metrics['U_model']:.4f} +- {r.extra['U_spread']:.4f} m/s; {r.note}")
-    _say(args, "R_d [mm] of the continuum column / the mirrored lattice column / the 2D solver:")
-    for v in study["column_vs_2d"]:
-        _say(args, f"  {v['test_id']:>9} {1e3 * v['R_d_continuum']:7.3f}"
-                   f" {1e3 * v['R_d_column']:7.3f} {1e3 * v['R_d_2d']:7.3f}  (2D / lattice"
-                   f" {v['ratio']:.3f}, 2D / continuum {v['ratio_continuum']:.3f})")
-    _say(args, f"wrote {os.path.join(out, 'calibration.csv')}, {os.path.join(out, 'fit.json')},"
-               f" {len(figs)} figures  (wall {wall:.0f} s, CPU {cpu:.0f} s)")
-    return EXIT_OK
-
-
 def _say_intervals(args, results):
     """The intervals of each answer, when the ladder ran (calibration/resolution.py)."""
     if not results or "R_d_res_lo" not in results[0].extra:
@@ -545,16 +306,3 @@ def _say_intervals(args, results):
                    f" datum {1e3 * e['R_d_other_datum']:.3f}{ens}")
 
 
-def write_profiles_2d(results, path):
-    """The 2D runs' row profiles at each answer: test_id, z (above the profile's datum, as in
-    the reference profiles; negative in the roughness zone of the crest datum), z_bed (above
-    the zero-velocity plane), u, du/dz, tau_xz / rho."""
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["test_id", "z", "z_bed", "u", "dudz", "tau_xz"])
-        for r in results:
-            p = r.profile_2d or {}
-            keys = ("z_datum", "z", "u", "dudz", "tau")
-            for row in zip(*(p.get(k, []) for k in keys), strict=True):
-                w.writerow([r.profile.test_id, *(f"{v:.6g}" for v in row)])
-    return path

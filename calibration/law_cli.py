@@ -68,8 +68,8 @@ def curves_for(args, profiles, build_model, bad):
                   " run `jaxsph calibrate --model sph --method gradient --out DIR`, then give"
                   " --from DIR")
     rec = _read_2d(os.path.join(args.from_dir, "calibration.csv"), profiles, bad)
+    from calibration.corrected import low_fidelity
     from calibration.ensemble import EnsembleSettings
-    from calibration.multifidelity import low_fidelity
 
     dp = rec["dp"]
     args.dp = dp
@@ -213,13 +213,13 @@ def verify_2d(rows, profiles, dp, workdir) -> str:
     """One 2D stage at each row's predicted R_d (`calibration.ensemble.run_ensemble`, the 2D
     calibration's settings at d_p): the rows gain U_2d, its error against the measured U and
     the members' spread; returns a summary."""
+    from calibration.calibrate2d import specs_at
     from calibration.ensemble import EnsembleSettings, run_ensemble
-    from calibration.multifidelity import _specs
 
     by_id = {p.test_id: p for p in profiles}
     sel = [by_id[r["test_id"]] for r in rows]
     os.makedirs(workdir, exist_ok=True)
-    res = run_ensemble(_specs(sel, [r["R_d_predicted"] for r in rows]),
+    res = run_ensemble(specs_at(sel, [r["R_d_predicted"] for r in rows]),
                        EnsembleSettings(dp=dp), workdir=workdir, label="law check")
     for i, r in enumerate(rows):
         s = res.summary(i)

@@ -3,8 +3,8 @@
 This is the library's model of short 2D rollouts with gradients through the particle solver
 (`fit.sweep` and `fit.descend` take it like a column model). It does not calibrate a steady 2D
 flow: its spin-up is a fraction of a second from the column start, a transient. The 2D
-calibration of `jaxsph calibrate --model sph` is calibration/multifidelity.py (ensembles of
-8 s runs corrected to their asymptote, calibration/ensemble.py), whose runs are far longer than
+calibration of `jaxsph calibrate --model sph` is calibration/calibrate2d.py (ensembles of
+8 s runs corrected to their asymptote, calibration/ensemble/), whose runs are far longer than
 any rollout the gradient is verified for (below).
 
 The 2D objective of a member at R_d is one fixed procedure, so that a sweep and a descent

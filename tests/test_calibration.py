@@ -16,8 +16,9 @@ import numpy as np
 import pytest
 
 from calibration import analysis, data, fit, losses
-from calibration.cli import COLUMNS, LATTICE_SCHEME
+from calibration.cli import LATTICE_SCHEME
 from calibration.models import ColumnModel, Evaluation, column_depth, make_targets, synthesise
+from calibration.outputs import COLUMNS
 from calibration.sph import SphModel
 from jaxsph.cases import flume_cases
 from jaxsph.cli import main

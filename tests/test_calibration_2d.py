@@ -1,6 +1,6 @@
-"""The 2D calibration (calibration/ensemble.py, calibration/multifidelity.py): the buckets, the
-corrected model, the multi-fidelity search on a stand-in 2D model with a known answer, one tiny
-real ensemble with its checkpoint, and the command line's checks.
+"""The 2D calibration (calibration/ensemble/, calibration/calibrate2d.py and its methods): the
+buckets, the corrected model, the multi-fidelity search on a stand-in 2D model with a known
+answer, one tiny real ensemble with its checkpoint, and the command line's checks.
 
 One real particle run only (S004H40, d_p = 4 mm, 10 columns, 2 members, 0.2 s: about 20 s on
 the CPU); the search's logic is tested on a stand-in whose 2D flow is a known function of R_d.
@@ -11,7 +11,7 @@ import itertools
 import numpy as np
 import pytest
 
-from calibration import data, ensemble, losses, multifidelity
+from calibration import calibrate2d, corrected, data, ensemble, losses, methods2d, newton
 from calibration.ensemble import EnsembleSettings, best_cuts, padding_waste
 from calibration.models import make_targets, member_metrics
 from jaxsph.cli import main
@@ -101,11 +101,11 @@ def test_padding_waste_counts_the_empty_slots():
 
 
 def test_the_corrected_model_holds_one_stage_and_interpolates_two_without_extrapolating():
-    c = multifidelity.Corrected([0.01], [np.array([0.1, 0.2])], [0.3])
+    c = corrected.Corrected([0.01], [np.array([0.1, 0.2])], [0.3])
     du, db = c.at([0.005, 0.02])
     np.testing.assert_allclose(du, [[0.1, 0.2], [0.1, 0.2]])
     np.testing.assert_allclose(db, [0.3, 0.3])
-    c = multifidelity.Corrected([0.02, 0.01], [np.array([0.0, 1.0]), np.array([1.0, 0.0])],
+    c = corrected.Corrected([0.02, 0.01], [np.array([0.0, 1.0]), np.array([1.0, 0.0])],
                                 [2.0, 1.0])
     du, db = c.at([0.005, 0.015, 0.03])
     np.testing.assert_allclose(du, [[1.0, 0.0], [0.5, 0.5], [0.0, 1.0]])
@@ -124,7 +124,7 @@ class _StandIn:
 
     def __init__(self, specs, settings, tangent=False, **kw):
         type(self).calls.append([s.rd for s in specs])
-        self.column = multifidelity.low_fidelity(settings, PROFILES)
+        self.column = corrected.low_fidelity(settings, PROFILES)
         self.specs, self.wall, self.cpu = specs, 1.0, 1.0
         m = settings.members
         self.offsets = self.OFFSET * np.linspace(-1, 1, m)
@@ -176,10 +176,10 @@ PROFILES = [data.reconstruction("S004H40"), data.reconstruction("S002H60")]
 def _stand_in_minimum(p):
     """The stand-in's own minimum for profile p, by brute force on a fine grid (in batches of
     the column's bucket of 97, so that its compiled program serves them)."""
-    column = multifidelity.low_fidelity(SETTINGS, PROFILES)
+    column = corrected.low_fidelity(SETTINGS, PROFILES)
     w = losses.loss_weights(losses.default_loss(PROFILES))  # (reconstructions: the bulk loss)
-    grid = np.geomspace(0.002, 0.024, 4 * multifidelity.GRID)
-    t = make_targets([p], repeats=multifidelity.GRID)
+    grid = np.geomspace(0.002, 0.024, 4 * corrected.GRID)
+    t = make_targets([p], repeats=corrected.GRID)
     obj = []
     for part in grid.reshape(4, -1):
         ev = column.evaluate(part, t, w)
@@ -189,9 +189,9 @@ def _stand_in_minimum(p):
 
 
 def test_the_search_finds_the_stand_in_solvers_own_minimum_in_few_stages(monkeypatch):
-    monkeypatch.setattr(multifidelity, "run_ensemble", _StandIn)
+    monkeypatch.setattr(calibrate2d, "run_ensemble", _StandIn)
     _StandIn.calls = []
-    res = multifidelity.search(PROFILES, SETTINGS, log=None, rd_tol=0.01)
+    res = calibrate2d.search(PROFILES, SETTINGS, log=None, rd_tol=0.01)
     for r, p in zip(res, PROFILES, strict=True):
         assert r.rd == pytest.approx(_stand_in_minimum(p), rel=0.015)  # grid 0.6 %, rd_tol 1 %
         assert r.extra["stages"] <= 3
@@ -206,10 +206,10 @@ def test_the_sweep_goes_through_the_same_path_in_one_stage(monkeypatch):
     the same history and record as the search (each run's R, objective and stage), the answer
     the V's apex of the bulk loss through the best run and its neighbours. The stand-in's U is
     nearly linear in ln R_d over a 10 % step, so the apex lands within 1 % of its minimum."""
-    monkeypatch.setattr(multifidelity, "run_ensemble", _StandIn)
+    monkeypatch.setattr(calibrate2d, "run_ensemble", _StandIn)
     _StandIn.calls = []
     factors = (0.7, 0.8, 0.9, 1.0, 1.1)
-    res = multifidelity.sweep2d(PROFILES, SETTINGS, log=None, factors=factors)
+    res = calibrate2d.sweep2d(PROFILES, SETTINGS, log=None, factors=factors)
     assert len(_StandIn.calls) == 1 and len(_StandIn.calls[0]) == 2 * len(factors)
     for r, p in zip(res, PROFILES, strict=True):
         assert r.method == "sweep" and r.extra["stages"] == 1
@@ -219,7 +219,7 @@ def test_the_sweep_goes_through_the_same_path_in_one_stage(monkeypatch):
         assert r.extra["R_d_run"] == r.history["rd"][int(np.argmin(r.history["objective"]))]
         assert r.history["predicted"][0] == r.rd
     with pytest.raises(ValueError, match="unknown 2D method"):
-        multifidelity.calibrate(PROFILES, SETTINGS, method="secant", log=None)
+        calibrate2d.calibrate(PROFILES, SETTINGS, method="secant", log=None)
 
 
 def test_the_gradient_method_takes_newton_steps_on_the_stand_ins_exact_derivative(monkeypatch):
@@ -228,9 +228,9 @@ def test_the_gradient_method_takes_newton_steps_on_the_stand_ins_exact_derivativ
     the data's interval from the Jacobian (U_data's stated 1 % over |dU/dR_d|). The stand-in is
     5 % slower than the column that starts the search (the real 2D flows: within 0.5 %), so it
     takes three stages at rd_tol = 1 %."""
-    monkeypatch.setattr(multifidelity, "run_ensemble", _StandIn)
+    monkeypatch.setattr(calibrate2d, "run_ensemble", _StandIn)
     _StandIn.calls = []
-    res = multifidelity.search(PROFILES, SETTINGS, log=None, rd_tol=0.01, method="gradient")
+    res = calibrate2d.search(PROFILES, SETTINGS, log=None, rd_tol=0.01, method="gradient")
     for r, p in zip(res, PROFILES, strict=True):
         assert r.method == "gradient" and "Newton step" in r.note
         assert r.extra["stages"] <= 3
@@ -242,20 +242,20 @@ def test_the_gradient_method_takes_newton_steps_on_the_stand_ins_exact_derivativ
         d = r.extra["dU_dRd"]
         assert d < 0  # a rougher bed is slower
         half = 0.5 * (r.extra["R_d_data_hi"] - r.extra["R_d_data_lo"])
-        assert half == pytest.approx(2 * multifidelity.DATA_NOISE * p.bulk_velocity / abs(d),
+        assert half == pytest.approx(2 * newton.DATA_NOISE * p.bulk_velocity / abs(d),
                                      rel=1e-9)
         assert "not known" in r.extra["data_sigma_is"]
         assert r.extra["R_d_lo"] <= r.extra["R_d_hi"]
 
 
-@pytest.mark.parametrize("method", multifidelity.METHODS)
+@pytest.mark.parametrize("method", methods2d.METHODS)
 def test_the_command_line_runs_every_2d_method_through_the_one_path(monkeypatch, tmp_path,
                                                                    method):
     """`jaxsph calibrate --model sph --method M` for each method (the stand-in 2D solver):
     calibration.csv holds every test, its method, its 2D run and its interval columns."""
     import csv
 
-    monkeypatch.setattr(multifidelity, "run_ensemble", _StandIn)
+    monkeypatch.setattr(calibrate2d, "run_ensemble", _StandIn)
     out = tmp_path / method
     code = main(["calibrate", "--model", "sph", "--tests", "S004H40,S002H60", "--method", method,
                  "--no-resolution", "--out", str(out), "--quiet"])
@@ -275,7 +275,7 @@ def test_the_data_interval_of_a_measured_profile_uses_its_residuals():
                                depth=0.04, slope=0.004)
     u = np.asarray(p.u) + 0.01 * (-1.0) ** np.arange(8)  # residuals of 0.01 m/s
     du = np.full(8, -10.0)
-    d = multifidelity.data_interval(p, "mae", 0.01, u, du, -10.0, 0.3)
+    d = newton.data_interval(p, "mae", 0.01, u, du, -10.0, 0.3)
     sigma = np.sqrt(8 * 0.01**2 / 7)
     assert d["data_sigma"] == pytest.approx(sigma)
     assert d["R_d_data_hi"] - 0.01 == pytest.approx(2 * sigma / np.sqrt(8 * 100.0))
@@ -293,26 +293,39 @@ def test_a_tiny_real_ensemble_checkpoints_reads_back_and_resumes_to_the_same_res
     assert a.bulk[0, 0] != a.bulk[0, 1]
     assert abs(a.bulk[0, 0] / a.bulk[0, 1] - 1) < 1e-3
     # z = 20 mm above the crests is 26 mm above the zero-velocity plane (the crest datum)
-    u0 = ensemble._column_start(spec[0], s, 0.024)(np.array([0.026]))[0]
+    u0 = ensemble.buckets.column_start(spec[0], s, 0.024)(np.array([0.026]))[0]
     assert a.u_at(0, [0.02])[0] == pytest.approx(u0, rel=0.01)  # 0.2 s from the column start
     prof = a.profile(0)
     assert len(prof["z"]) == 12 and np.all(np.diff(prof["z"]) > 0)  # 46 mm of 4 mm rows
     np.testing.assert_allclose(prof["z_datum"], prof["z"] - 0.006)
+    # every dataset of the bucket's checkpoint says its units and meaning (jaxsph/outputs.py)
+    import h5py
+
+    from jaxsph import outputs
+
+    with h5py.File(tmp_path / "bucket_0.h5") as f:
+        found = []
+        f.visititems(lambda name, obj: found.append((name, dict(obj.attrs)))
+                     if isinstance(obj, h5py.Dataset) else None)
+    assert {"checkpoint/accum/wu", "series/u"} <= {name for name, _ in found}
+    for name, attrs in found:
+        assert attrs.get("units", "?") != "?", name
+        assert attrs.get("meaning", outputs.NOT_DESCRIBED) != outputs.NOT_DESCRIBED, name
 
     def no_run(*args, **kw):
         raise AssertionError("a finished bucket was run again")
 
-    real = ensemble.simulate
-    monkeypatch.setattr(ensemble, "simulate", no_run)
+    real = ensemble.run.simulate
+    monkeypatch.setattr(ensemble.run, "simulate", no_run)
     b = ensemble.run_ensemble(spec, s, workdir=str(tmp_path), log=None)
     np.testing.assert_array_equal(a.bulk, b.bulk)
 
     # interrupted after a checkpoint (one after every chunk), then resumed: the same result
     s_ck = EnsembleSettings(**{**s.__dict__, "checkpoint_every": 0.0})
-    monkeypatch.setattr(ensemble, "simulate", _interrupted_after(real, 4))
+    monkeypatch.setattr(ensemble.run, "simulate", _interrupted_after(real, 4))
     with pytest.raises(KeyboardInterrupt):
         ensemble.run_ensemble(spec, s_ck, workdir=str(tmp_path / "cut"), log=None)
-    monkeypatch.setattr(ensemble, "simulate", real)
+    monkeypatch.setattr(ensemble.run, "simulate", real)
     c = ensemble.run_ensemble(spec, s_ck, workdir=str(tmp_path / "cut"), log=None)
     np.testing.assert_array_equal(a.bulk, c.bulk)  # measured: bit-identical
     with pytest.raises(ValueError, match="other inputs"):
@@ -379,7 +392,7 @@ def test_profiles_2d_csv_gives_z_above_the_profiles_datum_and_above_the_bed(tmp_
     import csv
     from types import SimpleNamespace
 
-    from calibration.cli import write_profiles_2d
+    from calibration.outputs import write_profiles_2d
 
     ref = data.reconstruction("S004H40")
     prof = {"z": np.array([0.002, 0.010]), "z_datum": np.array([-0.004, 0.004]),
@@ -401,16 +414,16 @@ def test_a_tangent_ensemble_resumes_from_its_checkpoint_to_the_same_derivative(
     s = EnsembleSettings(dp=0.004, duration=0.2, window=0.1, members=2, columns=10,
                          chunk=0.02, checkpoint_every=0.0)
     spec = [ChannelSpec(depth=0.04, slope=0.004, rd=0.006, test_id="S004H40")]
-    opts = multifidelity.GRADIENT_TANGENT
+    opts = newton.GRADIENT_TANGENT
     a = ensemble.run_ensemble(spec, s, workdir=str(tmp_path / "a"), log=None, tangent=True,
                               tangent_options=opts)
     assert np.all(np.isfinite(a.dbulk)) and np.all(a.dbulk < 0)
-    real = ensemble.simulate
-    monkeypatch.setattr(ensemble, "simulate", _interrupted_after(real, 4))
+    real = ensemble.run.simulate
+    monkeypatch.setattr(ensemble.run, "simulate", _interrupted_after(real, 4))
     with pytest.raises(KeyboardInterrupt):
         ensemble.run_ensemble(spec, s, workdir=str(tmp_path / "b"), log=None, tangent=True,
                               tangent_options=opts)
-    monkeypatch.setattr(ensemble, "simulate", real)
+    monkeypatch.setattr(ensemble.run, "simulate", real)
     c = ensemble.run_ensemble(spec, s, workdir=str(tmp_path / "b"), log=None, tangent=True,
                               tangent_options=opts)
     np.testing.assert_array_equal(a.bulk, c.bulk)

@@ -272,7 +272,7 @@ def test_the_calibrations_2d_derivative_matches_central_differences():
     columns, c_0 = 6 m/s, the paths held) within 2 % of the central difference of two runs at
     R_d (1 +- 1 %) from the same start (benchmarks/tangent_convergence.py does 30 s)."""
     from calibration.ensemble import EnsembleSettings, run_ensemble
-    from calibration.multifidelity import GRADIENT_TANGENT
+    from calibration.newton import GRADIENT_TANGENT
     from jaxsph.runner import ChannelSpec
 
     rd = 0.011

@@ -22,7 +22,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from calibration import data, losses, multifidelity  # noqa: E402
+from calibration import corrected, data, losses  # noqa: E402
 from calibration.ensemble import EnsembleSettings  # noqa: E402
 from calibration.models import make_targets  # noqa: E402
 
@@ -36,7 +36,7 @@ def main(grad_dir, mf_dir):
     g, m = load(grad_dir), load(mf_dir)
     tests = list(g)
     profiles = data.reconstructions(tests)
-    column = multifidelity.low_fidelity(EnsembleSettings(dp=float(g[tests[0]]["dp"])), profiles)
+    column = corrected.low_fidelity(EnsembleSettings(dp=float(g[tests[0]]["dp"])), profiles)
     w = losses.loss_weights("bulk")
 
     def u_col(p, r):

@@ -45,9 +45,9 @@ def run_one(spec, c0, gn_factor, duration, window, cfl=1.0):
     c = None if gn_factor == 1.0 else c0 / np.sqrt(gn_factor)
     s = EnsembleSettings(dp=0.004, sound_speed=c0, duration=duration, window=window, cfl=cfl,
                          compression_sound_speed=c)
-    vel = ensemble._column_start(spec, s, 0.024)
-    scene = ensemble._member_scene(spec, 0, s, s.length(spec.depth), spec.model_depth, vel,
-                                   0.024, c0)
+    vel = ensemble.buckets.column_start(spec, s, 0.024)
+    scene = ensemble.buckets.member_scene(spec, 0, s, s.length(spec.depth), spec.model_depth,
+                                          vel, 0.024, c0)
     obs = RowObserver(n_bins=row_count(spec.model_depth, 0.004) + 1, dp=0.004, offset=0.5,
                       window=window)
     series = {"t": [], "u": []}
