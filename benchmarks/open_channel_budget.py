@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from jaxsph.boundaries.inflow_outflow import FluxObserver, flux_balance, open_channel
+from jaxsph.boundaries import FluxObserver, flux_balance, open_channel
 from jaxsph.cases import calibrated_rd
 from jaxsph.runner import ChannelSpec, initial_velocity
 from jaxsph.simulate import simulate
