@@ -45,3 +45,33 @@ def _release_compiled_programs_after_a_slow_test(request):
         sph._rollout_program.cache_clear()
         jax.clear_caches()
         gc.collect()
+
+
+class Interrupted(Exception):
+    """Raised by `interrupt_run_after` (a stand-in for the user's Ctrl-C)."""
+
+
+@pytest.fixture
+def interrupt_run_after(monkeypatch):
+    """interrupt_run_after(n): the next `jaxsph.runner` run raises `Interrupted` after its n-th
+    progress report (the one after a chunk's checkpoint when n >= 2); interrupt_run_after(None)
+    lets runs go on again."""
+    from jaxsph import runner
+
+    original = runner.Progress.__call__
+
+    def arm(n):
+        if n is None:
+            monkeypatch.setattr(runner.Progress, "__call__", original)
+            return
+        calls = {"n": 0}
+
+        def interrupting(self, *a):
+            original(self, *a)
+            calls["n"] += 1
+            if calls["n"] == n:
+                raise Interrupted
+
+        monkeypatch.setattr(runner.Progress, "__call__", interrupting)
+
+    return arm

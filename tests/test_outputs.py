@@ -7,8 +7,8 @@ import h5py
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import Interrupted
 
-import jaxsph.runner as runner
 from jaxsph import diagnostics, outputs
 from jaxsph.cli import main
 from jaxsph.runner import ChannelSpec, run_channels
@@ -76,30 +76,18 @@ def test_velocity_above_is_the_mean_over_H_above_each_channels_datum():
     assert abs(got[1] - exact[1]) <= dz**2 / (8 * (depth - shift[1]))
 
 
-def test_a_file_from_before_the_series_resumes_with_it_unknown_for_its_chunks(tmp_path,
-                                                                              monkeypatch):
+def test_a_file_from_before_the_series_resumes_with_it_unknown_for_its_chunks(
+        tmp_path, interrupt_run_after):
     """A checkpoint without series/U_over_H_above_datum (as files before it were written)
     resumes; the chunk it ran reads NaN, the resumed one the U over H. (test_runner's resume
     run and settings, so that the two share their compiled program.)"""
     spec = [ChannelSpec.from_case("S004H40")]
 
-    class Interrupt(Exception):
-        pass
-
-    calls = {"n": 0}
-    original = runner.Progress.__call__
-
-    def interrupting(self, *a):
-        original(self, *a)
-        calls["n"] += 1
-        if calls["n"] == 2:  # (after the first chunk's checkpoint)
-            raise Interrupt
-
     out = str(tmp_path / "old.h5")
-    monkeypatch.setattr(runner.Progress, "__call__", interrupting)
-    with pytest.raises(Interrupt):
+    interrupt_run_after(2)  # (after the first chunk's checkpoint)
+    with pytest.raises(Interrupted):
         run_channels(spec, duration=0.004, out=out, checkpoint_every=0.0, **COARSE)
-    monkeypatch.setattr(runner.Progress, "__call__", original)
+    interrupt_run_after(None)
     with h5py.File(out, "a") as f:
         assert f["series/time"].shape == (1,)
         del f["series/U_over_H_above_datum"]

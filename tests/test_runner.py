@@ -6,6 +6,7 @@ import os
 import h5py
 import numpy as np
 import pytest
+from conftest import Interrupted
 
 import jaxsph
 import jaxsph.runner as runner
@@ -99,27 +100,15 @@ def test_run_command_writes_hdf5_and_figures(tmp_path):
     assert (tmp_path / "run_profiles.png").stat().st_size > 10_000
 
 
-def test_resumed_run_equals_uninterrupted_run(tmp_path, monkeypatch):
+def test_resumed_run_equals_uninterrupted_run(tmp_path, interrupt_run_after):
     spec = [ChannelSpec.from_case("S004H40")]
     full = run_channels(spec, duration=0.006, **COARSE)  # three chunks of 30 steps
 
-    class Interrupt(Exception):
-        pass
-
-    calls = {"n": 0}
-    original = runner.Progress.__call__
-
-    def interrupting(self, *a):
-        original(self, *a)
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise Interrupt
-
     out = str(tmp_path / "ck.h5")
-    monkeypatch.setattr(runner.Progress, "__call__", interrupting)
-    with pytest.raises(Interrupt):
+    interrupt_run_after(2)  # (after the first chunk's checkpoint)
+    with pytest.raises(Interrupted):
         run_channels(spec, duration=0.006, out=out, checkpoint_every=0.0, **COARSE)
-    monkeypatch.setattr(runner.Progress, "__call__", original)
+    interrupt_run_after(None)
     resumed = run_channels(spec, duration=0.006, out=out, resume=out, **COARSE)
     a, b = full["result"], resumed["result"]
     assert b.time == pytest.approx(a.time, abs=0)
