@@ -1,13 +1,15 @@
 """`--fidelity auto`: the cheapest model level and resolution whose measured error is small enough.
 
-The error bounds are measured, not assumed: `benchmarks/speed_accuracy.py --report` writes
-`jaxsph/data/fidelity.json`, one entry per (model level, d_p, L/H, time-stepping scheme) with its
-CPU cost per test and its error, the largest relative difference of the depth-mean velocity from
-the finest steady 2D result over the tests both were run on. `choose` picks, among the entries a
-command can build, the cheapest whose error is within the user's tolerance, and says which it
-picked and why. A 2D entry also says how it was run (its scheme, L/H, and a steady run of
-`sim_time` seconds from the lattice column's profile, averaged over the last `window` seconds):
-`jaxsph run --fidelity auto` runs it that way unless the user set those options.
+The errors are measured, not assumed: `benchmarks/speed_accuracy.py --report` writes
+`jaxsph/data/fidelity.json`, one entry per model level and d_p (and, for the 2D solver, how it
+was run) with its CPU cost per test and two errors against the converged model of each test (at
+the shipped R_d: the continuum column's U, and the resolution ladder's d_p -> 0 limit of R_d):
+`error_bound`, the largest relative error of U at a fixed R_d, which `jaxsph run` is held to,
+and `rd_error_bound`, the largest relative error of the level's own calibrated R_d, which
+`jaxsph calibrate` is held to. `choose` picks, among the entries a command can build, the
+cheapest whose error is within the user's tolerance, and says which it picked and why. The table
+records the code's defaults it was measured with (`code_defaults`); tests/test_fidelity.py fails
+when the shipped defaults differ from them, so that the table cannot go stale silently.
 """
 
 from __future__ import annotations
@@ -45,6 +47,39 @@ class Choice:
     window: float | None = None
     columns: int | None = None  # L = columns x d_p (else L = length_over_h x H)
     sph_scheme: str | None = None  # the 2D scheme, "consistent" or "k17"
+    sound_speed: float | str | None = None  # c_0 [m/s] of a 2D entry, or "rule" (the calibration's)
+
+
+def code_defaults() -> dict:
+    """The code's defaults that the study's numbers depend on, as the table records them.
+
+    The 2D level is the calibration's (`calibration.ensemble.DEFAULT_SETTINGS`): its scheme and
+    resolved near-bed discretisation, the sound-speed rule, the run length and averaging; the
+    datum and loss of `jaxsph calibrate` on the flume tests; the resolution ladder's d_p. A
+    shipped table whose `defaults` differ from these was measured on other physics
+    (tests/test_fidelity.py fails).
+    """
+    from calibration import ensemble
+    from calibration.data import reconstructions
+    from calibration.losses import default_loss
+    from calibration.resolution import LADDER
+    from jaxsph.datum import DEFAULT_DATUM
+
+    s = ensemble.DEFAULT_SETTINGS
+    cfg = s.config()
+    return {
+        "scheme": s.scheme, "turbulence": s.turbulence,
+        "near_bed": {"wall": cfg.wall, "sps": cfg.sps, "drag_points": int(cfg.drag_points)},
+        "datum": DEFAULT_DATUM, "loss": default_loss(reconstructions()),
+        "sound_speed": ("rule" if s.sound_speed is None else float(s.sound_speed)),
+        "sound_speed_rule": {"floor": float(ensemble.SOUND_SPEED_FLOOR),
+                             "mach_factor": float(ensemble.MACH_FACTOR),
+                             "compression_sound_speed": s.compression_sound_speed},
+        "integrator": s.integrator, "cfl": float(s.cfl), "columns": s.columns,
+        "duration": float(s.duration), "window": float(s.window), "asymptote": bool(s.asymptote),
+        "members": int(s.members), "noise": float(s.noise), "dtype": s.dtype,
+        "ladder_dps": [float(d) for d in LADDER],
+    }
 
 
 def parse_scheme(scheme: str) -> tuple[str, float | None]:
@@ -80,21 +115,26 @@ def load(path=None) -> dict:
 
 def _buildable(entry, command: str) -> bool:
     """Whether `command` can build the entry as it was measured. `run` builds every periodic 2D
-    configuration (any --length or --columns, --integrator, --cfl, --scheme) and the lattice
-    column of its scheme; `calibrate --model lattice` builds the k17 lattice column, `calibrate
-    --model sph` the consistent scheme's leapfrog at C = 1 in channels of
-    CALIBRATE_COLUMNS particle columns (calibration.ensemble.EnsembleSettings)."""
+    configuration at a fixed c_0 (any --length or --columns, --integrator, --cfl, --scheme) and
+    every column; `calibrate` builds the columns (its lattice column is the consistent scheme's)
+    and, with --model sph, the calibration's 2D runs (calibration.ensemble.DEFAULT_SETTINGS: the
+    consistent scheme's leapfrog at C = 1 in CALIBRATE_COLUMNS particle columns, c_0 by its
+    rule, corrected to the fitted asymptote)."""
     if entry["level"] not in RUN_NAMES:
         return False
     if entry["level"] == "lattice" and command == "calibrate":
-        # `calibrate --model lattice` builds the study's (k17) lattice column, unmirrored
-        return entry.get("sph_scheme") in ("", None, "k17")
+        return entry.get("sph_scheme") in ("", None, "consistent")
     if not entry["level"].startswith("2d"):
         return True
     if entry.get("length_over_h") in ("", None) and not entry.get("columns"):
         return False
+    # the calibration's runs (c_0 by its rule with the bed-normal gravity scaled, corrected to a
+    # fitted asymptote) are built by `calibrate` only; runs at a fixed c_0 by `run` only
+    by_rule = entry.get("sound_speed") == "rule" or bool(entry.get("asymptote"))
     if command == "run":
-        return True
+        return not by_rule
+    if "sound_speed" in entry and not by_rule:
+        return False
     return (entry.get("sph_scheme") == "consistent" and entry.get("scheme") == "leapfrog C=1"
             and int(entry.get("columns") or 0) == CALIBRATE_COLUMNS)
 
@@ -135,19 +175,26 @@ def choose(tolerance: float, *, dp: float | None = None, depth: float | None = N
     # realisations is added to every bound (a difference smaller than it is not resolved)
     spread = float(table.get("reference_spread", 0.0))
 
+    # `run` is held to U at a fixed R_d, `calibrate` to the R_d it finds (where measured)
+    key = "error_bound"
+    if command == "calibrate" and any("rd_error_bound" in e for e in entries):
+        key = "rd_error_bound"
+        entries = [e for e in entries if key in e]
+    what = {"error_bound": "U at a fixed R_d", "rd_error_bound": "the calibrated R_d"}[key]
+
     def bound(e):
-        return e["error_bound"] + spread
+        return e[key] + spread
 
     def said(e):
-        text = f"{100 * bound(e):.2g} %"
+        text = f"{100 * bound(e):.2g} % in {what}"
         if spread:
             text += (f" = {100 * e['error_bound']:.2g} % measured + {100 * spread:.2g} %"
                      " realisation spread of the 2D reference")
         return text
 
     meets = [e for e in entries if bound(e) <= tolerance]
-    ref = ("the error is against the finest steady 2D run of each test; the measured errors and"
-           " their reference: jaxsph/data/fidelity.json")
+    against = table.get("reference", "the finest steady 2D run of each test")
+    ref = f"the error is against {against}; the measured errors: jaxsph/data/fidelity.json"
     if meets:
         best = min(meets, key=lambda e: e["cpu_s_per_test"])
         why = (f"the cheapest of {len(meets)} measured level(s) within the tolerance"
@@ -161,8 +208,10 @@ def choose(tolerance: float, *, dp: float | None = None, depth: float | None = N
         why = (f"no measured level that this command builds ({builds}) is within the tolerance"
                f" {100 * tolerance:g} %; this is the most accurate of them"
                f" (error bound {said(best)}; {ref})")
-    if best["error_bound"] == 0:
-        why += (f"; this is the reference itself ({best['tests']} test(s)), whose own"
+    if best[key] == 0:
+        why += (f"; this is the reference itself ({table['reference_check']})"
+                if "reference_check" in table else
+                f"; this is the reference itself ({best['tests']} test(s)), whose own"
                 " discretisation error is not measured")
     how = {}
     if best["level"].startswith("2d"):
@@ -174,6 +223,7 @@ def choose(tolerance: float, *, dp: float | None = None, depth: float | None = N
                # tables before the consistent scheme were measured with the study's (k17)
                "sph_scheme": best.get("sph_scheme") or "k17",
                "sim_time": best.get("sim_time"), "window": best.get("window")}
+    how["sound_speed"] = best.get("sound_speed")
     return Choice(level=best["level"], dp=float(best["dp"]), error_bound=bound(best),
                   cpu_s_per_test=best["cpu_s_per_test"], tests=best["tests"], reason=why, **how)
 
@@ -191,4 +241,8 @@ def describe(choice: Choice) -> str:
         if choice.sim_time:
             text += (f", a steady run of {choice.sim_time:g} s from the lattice column's"
                      f" profile averaged over its last {choice.window:g} s")
+        if choice.sound_speed == "rule":
+            text += ", c_0 by the calibration's rule, corrected to the fitted asymptote"
+        elif choice.sound_speed is not None:
+            text += f", c_0 = {float(choice.sound_speed):g} m/s"
     return text

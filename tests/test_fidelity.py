@@ -1,5 +1,6 @@
 """`--fidelity auto`: choosing the cheapest measured level within a tolerance."""
 
+import json
 import math
 
 import pytest
@@ -139,8 +140,54 @@ def test_the_shipped_bounds_are_measured_entries():
     for e in levels:
         assert e["error_bound"] >= 0 and math.isfinite(e["error_bound"])
         assert e["cpu_s_per_test"] > 0 and e["tests"] >= 1
-    # the finest 2D result is the reference: its own bound is zero, every other is larger
-    assert min(e["error_bound"] for e in levels) == 0
+        assert e.get("rd_error_bound", 0) >= 0
+    # the continuum column is the reference in U: its own bound is zero
+    assert [e["level"] for e in levels if e["error_bound"] == 0] == ["continuum"]
+
+
+def test_the_shipped_table_was_measured_with_todays_defaults():
+    """The table records the defaults it was measured with (scheme, near-bed options, datum,
+    loss, sound-speed rule, run length); a default changed since means the table is stale:
+    rerun benchmarks/speed_accuracy.py (docs/results.md, speed against accuracy)."""
+    recorded = fidelity.load()["defaults"]
+    assert recorded == json.loads(json.dumps(fidelity.code_defaults()))
+
+
+def test_run_s004h50_auto_names_the_level_it_chose_and_why(tmp_path, capsys):
+    assert main(["run", "S004H50", "--fidelity", "auto", "--tolerance", "0.02", "--out",
+                 str(tmp_path / "auto.h5"), "--no-figures", "--quiet"]) == 0
+    text = capsys.readouterr().out
+    line = next(t for t in text.splitlines() if t.startswith("fidelity auto:"))
+    choice = fidelity.choose(0.02, depth=0.05)
+    assert fidelity.describe(choice) == line
+    assert "within the tolerance 2 %" in line and "CPU-s per test" in line
+    assert "jaxsph/data/fidelity.json" in line
+
+
+def test_calibrate_is_held_to_the_calibrated_rd_and_run_to_u():
+    table = {"reference": "the converged model", "levels": [
+        {"level": "continuum", "dp": 0.002, "cpu_s_per_test": 1.0, "error_bound": 0.0,
+         "rd_error_bound": 0.04, "tests": 12},
+        {"level": "lattice", "dp": 0.002, "cpu_s_per_test": 2.0, "error_bound": 0.005,
+         "rd_error_bound": 0.01, "tests": 12},
+        {"level": "2d-periodic", "dp": 0.004, "columns": 10, "sph_scheme": "consistent",
+         "scheme": "leapfrog C=1", "sim_time": 8.0, "window": 4.0, "sound_speed": "rule",
+         "asymptote": True, "cpu_s_per_test": 30.0, "error_bound": 0.003,
+         "rd_error_bound": 0.005, "tests": 12},
+        {"level": "2d-periodic", "dp": 0.004, "columns": 10, "sph_scheme": "consistent",
+         "scheme": "leapfrog C=1", "sim_time": 30.0, "window": 5.0, "sound_speed": 16.0,
+         "asymptote": False, "cpu_s_per_test": 90.0, "error_bound": 0.002,
+         "rd_error_bound": 0.004, "tests": 2}]}
+    assert fidelity.choose(0.02, table=table).level == "continuum"
+    assert "0 % in U at a fixed R_d" in fidelity.choose(0.02, table=table).reason
+    cal = fidelity.choose(0.02, table=table, command="calibrate")
+    assert cal.level == "lattice" and "in the calibrated R_d" in cal.reason
+    # the calibration's runs (c_0 rule, asymptote) only `calibrate` builds; a fixed c_0 only `run`
+    cal = fidelity.choose(0.006, table=table, command="calibrate")
+    assert (cal.level, cal.sim_time, cal.sound_speed) == ("2d-periodic", 8.0, "rule")
+    run = fidelity.choose(0.02, dp=0.004, table=table)  # the 8 s runs are not `run`'s
+    assert (run.level, run.sim_time, run.sound_speed) == ("2d-periodic", 30.0, 16.0)
+    assert "c_0 = 16 m/s" in fidelity.describe(run)
 
 
 def test_the_reference_spread_is_added_to_every_bound():
