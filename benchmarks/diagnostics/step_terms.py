@@ -6,6 +6,7 @@ Run by hand (not part of the test suite):
 
     python benchmarks/diagnostics/step_terms.py
     python benchmarks/diagnostics/step_terms.py --size 10000 --rounds 10
+    python benchmarks/diagnostics/step_terms.py --gathers   # the pair loop's gather forms
 
 Each variant is the step benchmark's scene (`benchmarks/step_throughput.py`: periodic channel,
 H = 50 mm, d_p = 2 mm, the consistent scheme, slots shuffled, cell order on) with about --size
@@ -15,6 +16,11 @@ each variant's chunk and rates in turn, and the medians over the rounds are repo
 round's ratio to the spec-era variant (this machine's speed drifts up to 2 times within minutes,
 so only ratios within a round are compared). The cost per pair is the step's time over the
 pairs within the kernel support (one evaluation per leapfrog step), per core used.
+
+--gathers times instead one pair loop (three sums over 24 x 10^4 pairs of a gathered array)
+whose neighbour-slot array is an argument, a concatenation of the particles' values and the
+ghosts' copies computed in the same program (as the Laplacian form's strain rates were), the
+same behind `lax.optimization_barrier`, or behind `rates.materialised` (a scatter).
 """
 
 from __future__ import annotations
@@ -32,7 +38,8 @@ from step_throughput import clean_warm_chunk, machine, make_scene  # noqa: E402
 
 from jaxsph import ghosts, neighbors  # noqa: E402
 from jaxsph.integrate import init_carry  # noqa: E402
-from jaxsph.physics.rates import compute_rates, pair_geometry  # noqa: E402
+from jaxsph.neighbors import take  # noqa: E402
+from jaxsph.physics.rates import compute_rates, materialised, pair_geometry, pair_sums  # noqa: E402
 from jaxsph.state import BED  # noqa: E402
 
 SPEC_ERA = {"wall": "dummy", "sps": "divergence", "drag_points": 1, "datum": "bed"}
@@ -83,13 +90,56 @@ def run_rates(v, calls=10):
     return (time.perf_counter() - t0) / calls
 
 
+def gather_forms(rounds):
+    """Best seconds of one pair loop per form of its gathered array (see the docstring)."""
+    k, n, g = 24, 10000, 1800
+    rng = np.random.default_rng(0)
+    a = jax.numpy.asarray(rng.random((k, n), np.float32))
+    j = jax.numpy.asarray(rng.integers(0, n + g, (k, n)).astype(np.int32))
+    s = jax.numpy.asarray(rng.random(n, np.float32))
+    keep = jax.numpy.asarray(rng.random(n) > 0.1)
+    src = jax.numpy.asarray(rng.integers(0, n, g).astype(np.int32))
+
+    def loop(x_nb):
+        x = take(x_nb, j)
+        return pair_sums(a * x, a * x * x, a + x)
+
+    def slots(s, keep, src):
+        own = jax.numpy.where(keep, s, 0.0)
+        return jax.numpy.concatenate([own, own[src]])
+
+    forms = {
+        "stored": (lambda x: loop(x), (slots(s, keep, src),)),
+        "concatenation": (lambda *c: loop(slots(*c)), (s, keep, src)),
+        "barrier": (lambda *c: loop(jax.lax.optimization_barrier(slots(*c))), (s, keep, src)),
+        "materialised": (lambda *c: loop(materialised(slots(*c))), (s, keep, src)),
+    }
+    fns = {name: jax.jit(f) for name, (f, _) in forms.items()}
+    best = dict.fromkeys(forms, np.inf)
+    for name, f in fns.items():
+        jax.block_until_ready(f(*forms[name][1]))
+    for _ in range(rounds):
+        for name, f in fns.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(*forms[name][1]))
+            best[name] = min(best[name], time.perf_counter() - t0)
+    return best
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--size", type=int, default=10000)
     ap.add_argument("--rounds", type=int, default=10)
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    ap.add_argument("--gathers", action="store_true", help="time the pair loop's gather forms")
     args = ap.parse_args(argv)
     print(machine())
+    if args.gathers:
+        best = gather_forms(10 * args.rounds)
+        for name, t in best.items():
+            print(f"{name:>14}: {1e6 * t:7.0f} us (best of {10 * args.rounds}), "
+                  f"{t / best['stored']:.2f} x stored")
+        return
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     names = args.variants if "spec-era" in args.variants else ["spec-era"] + args.variants
     vs = {name: prepare(args.size, VARIANTS[name]) for name in names}

@@ -89,6 +89,19 @@ def _pair_sums_jvp(primals, tangents):
     return pair_sums(*primals), tuple(pair_sum(t) for t in tangents)
 
 
+def materialised(x):
+    """x [M, ...], computed and stored before the pass that gathers it. XLA otherwise fuses a
+    neighbour-slot array's expression into the pair loop that gathers it; a concatenation (the
+    ghosts' copies of their sources) then puts a branch and a second gather into every pair's
+    arithmetic (measured on this project's CPU, benchmarks/diagnostics/step_terms.py
+    --gathers: a three-sum pair loop over 2.4 x 10^5 pairs 2 to 2.7 times as long gathering
+    from a concatenation as from a stored array). A scatter is not fused into its consumers;
+    `lax.optimization_barrier` does not keep XLA's CPU compiler from fusing (measured: as slow
+    as the concatenation). The values are x's, bit for bit."""
+    return jnp.zeros_like(x).at[jnp.arange(x.shape[0])].set(x, unique_indices=True,
+                                                           indices_are_sorted=True)
+
+
 def pair_geometry(pos, nbrs: NeighborList, length, cfg: Config, pos_nb=None) -> Pairs:
     """Pair geometry of the list's targets `pos` [N, 2]; their neighbours' indices run over
     `pos_nb` [N + G, 2] (the particles and their surface ghosts), by default `pos` itself."""
@@ -234,15 +247,6 @@ def shepard_of_fluid(values_nb, fluid_nb, pairs: Pairs, cfg: Config):
     w = jnp.where(inside, kernels.w(jnp.sqrt(jnp.where(inside, pairs.r2, cfg.h**2)), cfg.h), 0.0)
     den, num = pair_sums(w, w * pairs.of(values_nb))
     return jnp.where(den > 0, num / jnp.where(den > 0, den, 1.0), 0.0)
-
-
-def laplacian_moment_term(volume, pairs: Pairs, cfg: Config):
-    """The pair array whose neighbour sum is n_a = -sum_b V_b F_ab r^2 / (r^2 + eta^2) z_ab^2:
-    what the laminar (Morris) operator gives for u = z^2 / 2 (0.981 on the square lattice at
-    h = 1.2 d_p, 1 in the continuum), by which Config.sps = "laplacian" divides its viscous sum
-    so that it is exact for any quadratic shear profile u(z) on a complete support."""
-    eta2 = cfg.eta2_factor * cfg.h**2
-    return -pairs.of(volume) * pairs.f * pairs.r2 / (pairs.r2 + eta2) * pairs.rz * pairs.rz
 
 
 CPU_TILE = 8192  # largest tile of targets on the CPU (Config.tile = None)
@@ -453,6 +457,7 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
             strain_own = jnp.where(solid, over_bed(bed_strain), strain_own)
             strain_nb = strain_own if not ghosts_on else jnp.concatenate(
                 [strain_own, strain_own[src]])
+        strain_nb = materialised(strain_nb)
         tau_sum = jnp.zeros_like(tau)  # the stress sum then carries the pressure alone (k17)
     elif cfg.noslip:
         # the divergence form over the no-slip wall: the bed carries the fluid's stress (even),
@@ -499,27 +504,45 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
         sv = t["s"]
         du = pairs.of(ext.vel[:, 0]) - t["vel"][:, 0]  # u_b - u_a; u_ab = -du
         dw = pairs.of(ext.vel[:, 1]) - t["vel"][:, 1]
-        cxx = sv[:, 0] + pairs.of(sxx_nb)
-        cxz = sv[:, 1] + pairs.of(sxz_nb)
-        czz = sv[:, 2] + pairs.of(szz_nb)
-        vc = viscosity.laminar_pair_coefficient(
-            t["rho"], pairs.of(rho_nb), pairs.r2, nu=params.nu, eta2=cfg.eta2_factor * cfg.h**2
-        )
         mf = m * pairs.f
-        if laplacian:  # the pair's eddy viscosity at its midpoint (turbulence.pair_eddy_viscosity)
-            nu_pair = turbulence.pair_eddy_viscosity(
+        if laplacian:
+            # the laminar and the pair's eddy viscosity (at its midpoint,
+            # turbulence.pair_eddy_viscosity) share the laminar coefficient's geometric factor
+            # (`viscosity.laminar_pair_coefficient`), 4 q nu with q = |r|^2 / ((rho_a + rho_b)
+            # (|r|^2 + eta^2)); the moment n_a = -sum_b V_b F_ab r^2 / (r^2 + eta^2) z_ab^2 (what
+            # the operator gives for u = z^2 / 2: 0.981 on the square lattice at h = 1.2 d_p, 1
+            # in the continuum), by which the viscous sum is divided so that it is exact for any
+            # quadratic u(z) on a complete support, takes r^2 / (r^2 + eta^2) = q (rho_a +
+            # rho_b): one division for the three (the pair loops are scalar code, in which a
+            # division costs several multiplications)
+            rho_sum = t["rho"] + pairs.of(rho_nb)
+            q = pairs.r2 / (rho_sum * (pairs.r2 + cfg.eta2_factor * cfg.h**2))
+            nu_pair = turbulence.pair_eddy_viscosity_per_pair(
                 cfg.turbulence, t["strain"], pairs.of(strain_nb), t["pos"][:, 1] - 0.5 * pairs.rz,
                 depth=params.depth, dp=cfg.dp, wake=params.wake, cs=params.cs)
-            vc_t = viscosity.laminar_pair_coefficient(
-                t["rho"], pairs.of(rho_nb), pairs.r2, nu=nu_pair, eta2=cfg.eta2_factor * cfg.h**2)
-            visc = [-mf * (vc + vc_t) * du, -mf * (vc + vc_t) * dw,
-                    laplacian_moment_term(volume_new_nb, pairs, cfg)]
-            vc = jnp.zeros_like(vc)  # (the viscous sums are taken apart, to be normalised)
+            coef = -mf * 4.0 * q * (params.nu + nu_pair)
+            visc = [coef * du, coef * dw,
+                    -pairs.of(volume_new_nb) * pairs.f * q * rho_sum * pairs.rz * pairs.rz]
         # every neighbour sum of the pass in one fused reduction (`pair_sums`): the stress and
-        # laminar sum (x, z), then the corrected pressure's raw sum or, for split=True, the
-        # symmetric pressure (k17), then the SPS and laminar terms alone
-        terms = [mf * (cxx * pairs.rx + cxz * pairs.rz - vc * du),
-                 mf * (cxz * pairs.rx + czz * pairs.rz - vc * dw)]
+        # laminar sum (x, z; with the Laplacian form the symmetric pressure alone, or nothing for
+        # scheme "consistent", whose pressure is the corrected one and whose stress sum is then
+        # zero), then the corrected pressure's raw sum or, for split=True, the symmetric pressure
+        # (k17), then the SPS and laminar terms alone
+        terms = []
+        if not (laplacian and cfg.consistent):
+            cxx = sv[:, 0] + pairs.of(sxx_nb)
+            cxz = sv[:, 1] + pairs.of(sxz_nb)
+            czz = sv[:, 2] + pairs.of(szz_nb)
+            if laplacian:
+                terms = [mf * (cxx * pairs.rx + cxz * pairs.rz),
+                         mf * (cxz * pairs.rx + czz * pairs.rz)]
+            else:
+                vc = viscosity.laminar_pair_coefficient(
+                    t["rho"], pairs.of(rho_nb), pairs.r2, nu=params.nu,
+                    eta2=cfg.eta2_factor * cfg.h**2)
+                terms = [mf * (cxx * pairs.rx + cxz * pairs.rz - vc * du),
+                         mf * (cxz * pairs.rx + czz * pairs.rz - vc * dw)]
+        n_stress = len(terms)
         if cfg.consistent:
             wp = pairs.of(volume_new_nb) * (pairs.of(p_nb) - t["p"]) * pairs.f
             terms += [wp * pairs.rx, wp * pairs.rz]
@@ -528,7 +551,8 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
             terms += visc
         n_split = len(terms)
         if split and laplacian:
-            terms += [-mf * vc_t * du, -mf * vc_t * dw]  # the turbulent part alone
+            coef_t = -mf * 4.0 * q * nu_pair
+            terms += [coef_t * du, coef_t * dw]  # the turbulent part alone
         elif split:
             if not cfg.consistent:
                 c_p = t["p_r2"] + pairs.of(p_r2_nb)
@@ -538,9 +562,12 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
             terms += [mf * (cxx * pairs.rx + cxz * pairs.rz),
                       mf * (cxz * pairs.rx + czz * pairs.rz), -mf * vc * du, -mf * vc * dw]
         sums = pair_sums(*terms)
-        out = {"acc": jnp.stack(sums[:2], -1)}
+        if n_stress:
+            out = {"acc": jnp.stack(sums[:2], -1)}
+        else:
+            out = {"acc": jnp.zeros_like(t["vel"])}
         if cfg.consistent:
-            gpx, gpz = corrected(t["corr"], sums[2], sums[3])
+            gpx, gpz = corrected(t["corr"], sums[n_stress], sums[n_stress + 1])
             out["pressure"] = -jnp.stack([gpx, gpz], -1) * t["inv_rho"][:, None]
         else:
             out["pressure"] = jnp.stack(sums[2:4], -1) if split and not laplacian else None

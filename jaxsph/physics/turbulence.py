@@ -104,3 +104,27 @@ def pair_eddy_viscosity(model: str, strain_a, strain_b, z_mid, *, depth, dp, wak
     average for the same reason). Measured on the lattice column: issue 26's note."""
     strain = harmonic_mean(strain_a, strain_b)
     return eddy_viscosity(model, strain, jnp.abs(z_mid), depth=depth, dp=dp, wake=wake, cs=cs)
+
+
+def pair_eddy_viscosity_per_pair(model: str, strain_a, strain_b, z_mid, *, depth, dp, wake=0.0,
+                                 cs=0.15, eps=1e-30):
+    """`pair_eddy_viscosity` rearranged for a pair pass: the same closure (equal to round-off)
+    with one division and no square root per pair, since in a pass over all pairs each of them
+    costs as much as the rest of the pair's arithmetic. For the mixing length,
+    l_m^2 = kappa^2 H^2 (1 - xi) xi^2 / (1 + pi Pi xi sin(pi xi))^2 (Eq. 9 squared, its 1 / xi
+    taken into the numerator), and with the harmonic mean's 2 S_a S_b / (S_a + S_b) the two
+    denominators are one. xi = |z_mid| / H as a product with 1 / H (a scalar)."""
+    if model == "mixing-length":
+        xi = jnp.abs(z_mid) * (1.0 / depth)
+        inside = (xi > 0.0) & (xi < 1.0)
+        xi_s = jnp.where(inside, xi, 0.5)
+        den = 1.0 + np.pi * wake * xi_s * jnp.sin(np.pi * xi_s)
+        num = (KAPPA * depth) ** 2 * (1.0 - xi_s) * xi_s * xi_s * 2.0 * strain_a * strain_b
+        nu = num / (den * den * jnp.maximum(strain_a + strain_b, eps))
+        return jnp.where(inside, nu, 0.0)
+    elif model == "smagorinsky":
+        return (cs * dp) ** 2 * harmonic_mean(strain_a, strain_b, eps)
+    elif model == "none":
+        return jnp.zeros_like(strain_a * strain_b)
+    else:
+        raise ValueError(f"unknown turbulence model {model!r}; expected one of {TURBULENCE_MODELS}")
