@@ -106,8 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="model level: 2D particles (sph, default), a reduced 1D column model, or"
                         " auto: the cheapest measured level and d_p within --tolerance")
     r.add_argument("--tolerance", type=float, default=0.05,
-                   help="--fidelity auto: largest acceptable relative error of the depth-mean"
-                        " velocity against the finest 2D result (default 0.05)")
+                   help="--fidelity auto: largest acceptable relative error of U at a fixed R_d"
+                        " against the converged model, the continuum column (measured:"
+                        " jaxsph/data/fidelity.json; default 0.05)")
     r.add_argument("--out", default=None, help="HDF5 file to write (default run_<id>.h5)")
     r.add_argument("--resume", default=None, help="continue an interrupted run from its file")
     r.add_argument("--dtype", default="float32", choices=["float32", "float64"],
@@ -131,8 +132,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--fidelity", default=None, choices=["auto"],
                    help="auto: the cheapest measured model level and d_p within --tolerance")
     c.add_argument("--tolerance", type=float, default=0.05,
-                   help="--fidelity auto: largest acceptable relative error of the depth-mean"
-                        " velocity against the finest 2D result (default 0.05)")
+                   help="--fidelity auto: largest acceptable relative error of the calibrated"
+                        " R_d against the converged model, the resolution ladder's d_p -> 0"
+                        " limit (measured: jaxsph/data/fidelity.json; default 0.05)")
     c.add_argument("--method", default=None, choices=["sweep", "gradient", "multifidelity"],
                    help="vectorised sweep with refinement, gradient descent (with --model sph:"
                         " Newton steps on the 2D runs' own forward-mode dU/dR_d), or (--model"
