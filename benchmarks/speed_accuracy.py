@@ -1,851 +1,536 @@
-"""Speed against accuracy: every model level at several resolutions, on the flume tests.
+"""Speed against accuracy: each model level's CPU cost per test and its error against the
+converged model, on the twelve flume tests, with the calibration's own code.
 
-    python benchmarks/speed_accuracy.py --levels continuum,lattice --dps 0.005,0.004,0.003,0.002
-    python benchmarks/speed_accuracy.py --levels 2d-periodic --dps 0.005,0.004 --time 40 \
-        --window 5 --length 2 --integrator leapfrog --cfl 1 --append   # twelve tests, 52 min
-    python benchmarks/speed_accuracy.py --levels 2d-periodic --tests S002H60 --dps 0.003,0.002 \
-        --time 40 --window 5 --length 2 --integrator leapfrog --cfl 1 --append
-    # then, one test at a time, --time 80 for every run that failed the steady test at 40 s
-    python benchmarks/speed_accuracy.py --levels 2d-periodic --dps 0.004 --time 8 --window 4 \
-        --columns 10 --calibration-runs --append --out benchmarks/results/speed_accuracy_consistent
-        # the 2D calibration's runs as a point (c_0 rule, 8 s corrected to their asymptote)
-    python benchmarks/speed_accuracy.py --report          # chart + table from what was measured
+    python benchmarks/speed_accuracy.py ladder continuum lattice:0.004 lattice:0.003 \\
+        lattice:0.002 lattice:0.001                       # the reference and the columns
+    python benchmarks/speed_accuracy.py 2d:0.005 2d:0.004 2d:0.003 2d:0.002   # the 2D solver
+    python benchmarks/speed_accuracy.py cal2d:0.005       # a calibrated 2D R_d no record has
+    python benchmarks/speed_accuracy.py cal2d:0.003 --tests S004H40,S004H70,S002H80
+    python benchmarks/speed_accuracy.py 2d30:0.004 --tests S004H50,S002H80   # 30 s at c_0 = 16
+    python benchmarks/speed_accuracy.py check2d:0.004 --tests S004H40,S002H80  # one 2D path
+    python benchmarks/speed_accuracy.py --report   # chart, summary, jaxsph/data/fidelity.json
+    python benchmarks/speed_accuracy.py --quick           # two tests against the committed rows
 
-(The measured results in benchmarks/results were made this way, together with older 6 to 10 s
-runs of the spec's predictor-corrector, which stay in the table as transients.)
+Each step writes its rows as soon as it ends (OUT/rows.csv, default
+benchmarks/results/speed_accuracy/; a step run again replaces its own rows), so that one step at
+a time fits a shared CPU and nothing finished is lost.
 
-Each (level, d_p, L/H) configuration runs in its own Python process (so that its wall time, its
-compilations and its peak memory are its own) on the tests given, all tests of one configuration
-as one vmapped batch, every test at the R_d of `jaxsph/data/calibrated.json` (the default
-calibration). Recorded per test: the wall time (compilation included: that is what a user waits
-for), particle-steps, the process's peak resident memory, the depth-mean velocity U, its error
-against the measured U, the velocity MAE against the test's log-law reconstruction (not a
-measured profile: the only public measurement is U), and a linearised calibrated R_d,
+**Reference: the converged model.** Per test, at the R_d of the shipped calibration
+(`jaxsph/data/calibrated.json`, the lattice column at 2 mm, crest datum, bulk loss): U_ref, the
+continuum column's U (the d_p -> 0 limit of the lattice column), and R_ref, the resolution
+ladder's d_p -> 0 limit of R_d (`calibration.resolution.ladder`: the lattice column calibrated at
+4, 3, 2 and 1 mm, a line through them). Each level's errors: U at the shipped R_d against U_ref,
+and its calibrated R_d (what a user gets by calibrating at that level) against R_ref.
 
-    R_cal = R_d + (U_meas - U_model) / (dU/dR_d),
+**Levels.** `continuum` and `lattice:DP` are the calibration's `ColumnModel` (the ladder's own
+configurations; their calibrated R_d are the ladder's). `2d:DP` runs the 2D solver through
+`calibration.run_ensemble` at `calibration.ensemble.DEFAULT_SETTINGS` with d_p = DP and one
+member (a setting varied on purpose: the calibration's three members differ by under 0.01 % in
+U and would triple the cost); `2d30:DP` the same at the settings before the calibration's
+(30 s, the last 5 s averaged, c_0 = 16 m/s with full gravity, no asymptote fit). A 2D level's
+calibrated R_d is `calibration.calibrate_2d` at DEFAULT_SETTINGS (three members), from the record
+named in RECORDS or from a `cal2d:DP` step.
 
-with dU/dR_d the lattice column's exact implicit derivative at the same d_p (a linearisation: a
-full 2D calibration of twelve tests is beyond this CPU). The 2D runs start from the lattice
-column's steady profile at the same d_p and R_d, run --time seconds and average the last
---window seconds; the spec's 2 % steady test on successive --window windows is recorded.
-
-Levels: continuum (finite-volume column), lattice (SPH lattice column), 2d-periodic (the particle
-solver, periodic ends, domain length --length x H), 2d-inflow-outflow (open ends, one test per
-process). Rows go to speed_accuracy.csv under --out (--append adds to it); --report draws
-speed_accuracy.png (error against cost, Pareto front marked) and writes the aggregate table
-speed_accuracy_summary.csv and the error bounds of `--fidelity auto` (jaxsph/data/fidelity.json).
+**Cost.** CPU seconds of this process (user + system) per test, a point's tests run as one
+batch: cold, the first evaluation after `jax.clear_caches()` (compilation included); warm, the
+same evaluation again (columns), or cold minus the compilation time that JAX reports (2D: one
+run per point is what the CPU allows; JAX reports wall seconds, so warm is an upper bound where
+compilation used more than one thread).
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import datetime
 import json
 import os
 import platform
 import resource
-import subprocess
 import sys
 import time
 
 import numpy as np
 
-LEVELS = ("continuum", "lattice", "2d-periodic", "2d-inflow-outflow")
-FIELDS = ("test_id", "level", "dp", "length_over_h", "columns", "sph_scheme", "scheme", "sim_time",
-          "wall_s", "cpu_s", "particles", "particle_steps", "peak_rss_mb", "rd", "U_model",
-          "U_data", "U_rel_error", "mae", "mae_rel", "dudrd", "rd_cal", "steady", "status")
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from common import write_rows  # noqa: E402
+
+OUT = "benchmarks/results/speed_accuracy"
+QUICK_TESTS = ("S004H50", "S002H80")
+QUICK_STEPS = ("ladder", "continuum", "lattice:0.004", "2d:0.005", "cal2d:0.005")
+# the 2D calibrations already made with today's defaults (or, for 2d30, with the settings
+# before): (kind, d_p) -> (calibration.csv, what it was made with)
+RECORDS = {
+    ("2d", 0.004): ("benchmarks/results/calibration_2d_4mm_compile/calibration.csv",
+                    "jaxsph calibrate --model sph --dp 0.004, code at 13b0191"),
+    ("2d", 0.002): ("benchmarks/results/calibration_2d_2mm_compile/calibration.csv",
+                    "jaxsph calibrate --model sph --dp 0.002, code at 13b0191"),
+    ("2d30", 0.004): ("benchmarks/results/calibration_2d_4mm_crest/calibration.csv",
+                      "jaxsph calibrate --model sph --dp 0.004, code at e932d49 (30 s, c_0 = 16)"),
+}
+U_TOL, RD_TOL = 0.005, 0.01  # --quick: the committed rows reproduced within these
 
 
-def _peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
-def _cpu_s() -> float:
-    """CPU seconds of this process so far (user + system): the cost measure that the shared,
-    noisy machine disturbs least (wall time is recorded too)."""
+def _cpu() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
 
 
-def _column_sensitivity(specs, dp):
-    """dU/dR_d of the lattice column per test (exact implicit derivative) and its U."""
-    import jax
-    import jax.numpy as jnp
+class CompileClock:
+    """Wall seconds JAX spends tracing, lowering and compiling (its monitoring events)."""
 
-    from jaxsph import columns
-    from jaxsph.state import make_params
+    EVENTS = ("/jax/core/compile/jaxpr_trace_duration",
+              "/jax/core/compile/jaxpr_to_mlir_module_duration",
+              "/jax/core/compile/backend_compile_duration")
 
-    cfg = columns.ColumnConfig(model="lattice", dp=dp, max_depth=max(s.depth for s in specs))
-    base = make_params(rd=[s.rd for s in specs], slope=[s.slope for s in specs],
-                       depth=[s.depth for s in specs], length=[4 * s.depth for s in specs],
-                       mass=np.ones(len(specs)), sphere_diameter=0.024,
-                       body_force=np.zeros((len(specs), 2)))
+    def __init__(self):
+        import jax
 
-    def ubar(rd):
-        prof = columns.steady_profile(base._replace(rd=rd), cfg)
-        return columns.depth_mean_velocity(prof)
+        self.total = 0.0
+        jax.monitoring.register_event_duration_secs_listener(self._hear)
 
-    rd = jnp.asarray(base.rd)
-    u, vjp = jax.vjp(ubar, rd)
-    (g,) = vjp(jnp.ones_like(u))  # members are independent: the VJP of ones is the diagonal
-    return np.asarray(g, float)
+    def _hear(self, event, duration, **_):
+        if event in self.EVENTS:
+            self.total += duration
 
 
-def _accuracy(spec, z, u):
-    """U error, MAE and relative MAE of a model profile against the test's reconstruction."""
-    from calibration.data import reconstruction
+def _settings(kind: str, dp: float, members: int = 1):
+    from calibration.ensemble import DEFAULT_SETTINGS
 
-    ref = reconstruction(spec.test_id)
-    ok = np.isfinite(u)
-    u_at = np.interp(ref.z, np.asarray(z)[ok], np.asarray(u)[ok])
-    mae = float(np.mean(np.abs(u_at - ref.u)))
-    return mae, mae / spec.bulk_velocity
-
-
-def _run_columns(level, specs, dp, scheme="consistent"):
-    """The column level's steady profiles; the lattice column is that of the 2D `scheme`."""
-    from jaxsph.runner import run_columns
-
-    t0 = time.perf_counter()
-    res = run_columns(specs, model=level, dp=dp, scheme=scheme)
-    wall = time.perf_counter() - t0
-    p = res["profiles"]
-    rows = []
-    for i, (s, summ) in enumerate(zip(specs, res["summaries"], strict=True)):
-        m = p["mask"][i].astype(bool)
-        mae, mae_rel = _accuracy(s, p["z"][i][m], p["u"][i][m])
-        rows.append({"U_model": summ["U_model"], "mae": mae, "mae_rel": mae_rel,
-                     "steady": summ["steady"], "status": summ["status"],
-                     "particles": int(m.sum()), "particle_steps": 0, "wall_s": wall / len(specs),
-                     "sim_time": 0.0})
-    return rows
+    s = dataclasses.replace(DEFAULT_SETTINGS, dp=dp, members=members)
+    if kind == "2d30":  # the settings before the calibration's (docs/results.md, cost)
+        s = dataclasses.replace(s, duration=30.0, window=5.0, sound_speed=16.0,
+                                compression_sound_speed=None, asymptote=False)
+    elif kind != "2d":
+        raise ValueError(f"unknown 2D level {kind!r}; expected 2d or 2d30")
+    return s
 
 
-def _run_2d(level, specs, dp, duration, window, length_factor, integrator="predictor-corrector",
-            cfl=0.25, perturb=0.0, sph_scheme="consistent", columns=None):
-    """The 2D runs of `specs` as one batch (see the module docstring); perturb > 0 moves member
-    i's fluid particles by perturb x d_p x N(0, 1) (seed i) first, so that identical members
-    become independent realisations of the same flow (an ensemble). Periodic channels are
-    `columns` particle columns long where given, else length_factor x H."""
-    from jaxsph import diagnostics, status
-    from jaxsph.batch import stack
-    from jaxsph.diagnostics import ProfileObserver
-    from jaxsph.runner import initial_velocity
-    from jaxsph.scenes import channel, periodic_length
-    from jaxsph.simulate import simulate
+def _profiles(tests, dp=None):
+    """The tests' reconstructions, less those with too few particle rows at d_p."""
+    from calibration.data import reconstructions
+    from calibration.models import check_rows
 
-    hmax = max(s.depth for s in specs)
-    scenes = []
-    for s in specs:
-        vel = initial_velocity(s, "column", dp=dp, sphere_diameter=0.024,
-                               turbulence="mixing-length")
-        if level == "2d-inflow-outflow":
-            from jaxsph.boundaries import open_channel
-
-            if len(specs) > 1:
-                raise ValueError("2d-inflow-outflow runs one test per process")
-            scenes.append(open_channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
-                                       sphere_diameter=0.024, velocity=vel, cfl=cfl,
-                                       integrator=integrator, scheme=sph_scheme))
-        else:
-            scenes.append(channel(depth=s.depth, slope=s.slope, rd=s.rd, dp=dp,
-                                  length=periodic_length(s.depth, dp, columns=columns,
-                                                         length_over_h=length_factor),
-                                  length_max=periodic_length(hmax, dp, columns=columns,
-                                                             length_over_h=length_factor),
-                                  depth_max=hmax, velocity=vel, cfl=cfl,
-                                  integrator=integrator, scheme=sph_scheme))
-    if perturb > 0:
-        import dataclasses
-
-        from jaxsph.state import FLUID
-
-        for i, sc in enumerate(scenes):
-            fluid = np.asarray(sc.tags.kind == FLUID) & np.asarray(sc.tags.active)
-            noise = np.random.default_rng(i).normal(size=np.shape(sc.state.pos))
-            pos = np.asarray(sc.state.pos) + perturb * dp * noise * fluid[:, None]
-            scenes[i] = dataclasses.replace(sc, state=sc.state._replace(
-                pos=np.asarray(pos, np.asarray(sc.state.pos).dtype)))
-    batch = scenes[0] if len(scenes) == 1 else stack(scenes)
-    obs = ProfileObserver(n_bins=int(round(1.05 * hmax / dp)), window=window)
-    log = {"t": [], "u": []}
-
-    def on_chunk(info):
-        log["t"].append(np.atleast_1d(info["time"]).copy())
-        log["u"].append(np.atleast_1d(np.asarray(diagnostics.depth_mean_velocity(
-            info["carry"].state, info["carry"].tags))))
-
-    t0 = time.perf_counter()
-    res = simulate(batch, duration=duration, observer=obs, callback=on_chunk, blocks_per_chunk=8)
-    wall = time.perf_counter() - t0
-    prof = diagnostics.profiles(res.accum, batch.params, obs)
-    t_all, u_all = np.asarray(log["t"]), np.asarray(log["u"])
-    steps = np.atleast_1d(np.asarray(res.steps))
-    flags = np.atleast_1d(np.asarray(res.flags))
-    n_active = np.atleast_1d(np.asarray(np.sum(batch.tags.active, -1)))
-    rows = []
-    for i, s in enumerate(specs):
-        u, z, cnt = np.atleast_2d(prof["u"])[i], np.atleast_2d(prof["z"])[i], \
-            np.atleast_2d(prof["count"])[i]
-        sel = np.isfinite(u) & (cnt > 0) & (z <= s.depth)
-        # U is the mean velocity of all fluid particles, Q / H, over the last window (the
-        # profile's bins stop at H and would leave out the fastest particles above it); in the
-        # crest datum less the flow below the crests, over H (`jaxsph.datum.bulk_velocity`,
-        # what the measured U is: equal to the mean in the bed datum)
-        ubar = window_mean(t_all[:, i], u_all[:, i], window)
-        full = np.isfinite(u) & (cnt > 0)
-        ubar, factor = _over_datum(s, ubar, z[full], u[full])
-        mae, mae_rel = _accuracy(s, z[sel], u[sel])
-        steady, _, _ = diagnostics.steady_state(t_all[:, i], u_all[:, i], window)
-        prof_i = {k: np.atleast_2d(prof[k])[i][sel].tolist()
-                  for k in ("z", "u", "dudz", "tau_xz", "nu_t", "reynolds_xz")}
-        rows.append({"U_model": ubar, "mae": mae, "mae_rel": mae_rel, "steady": bool(steady),
-                     "profile": prof_i,
-                     "status": status.describe(int(flags[i])), "particles": int(n_active[i]),
-                     "particle_steps": int(steps[i]) * int(n_active[i]),
-                     "wall_s": wall / len(specs), "sim_time": duration,
-                     "series": [t_all[:, i].tolist(), (factor * u_all[:, i]).tolist()]})
-    return rows
+    out = []
+    for p in reconstructions(tests):
+        try:
+            if dp is not None:
+                check_rows([p], dp)
+            out.append(p)
+        except ValueError as e:
+            print(f"  {p.test_id} left out at d_p = {dp} m: {e}")
+    return out
 
 
-def _over_datum(spec, mean_u, z, u):
-    """(U over H above the spec's datum, its ratio to the fluid's mean velocity mean_u). The
-    rows' U(t) series are stored times this ratio, so that `report`, which takes U from the
-    series, finds the same U (a constant factor leaves the steady test unchanged)."""
-    from jaxsph.datum import bulk_velocity
-
-    ub = float(bulk_velocity(mean_u, z=np.asarray(z, float), u=np.asarray(u, float),
-                             depth=spec.depth, rd=spec.rd, datum=spec.reference))
-    return ub, ub / mean_u
-
-
-def _run_calibration_runs(specs, dp, duration, window, columns):
-    """The 2D runs as the 2D calibration makes them (`calibration.ensemble.run_ensemble`, its
-    default settings with one member: buckets, c_0 = max(6 m/s, 10 u_max) per bucket with the
-    bed-normal gravity scaled to keep c_0 = 16 m/s's compression, the column start, U corrected
-    to its fitted asymptote), so that the chart shows what the calibration's settings buy. U is
-    the same quantity as `_run_2d`'s: over H above the datum, the mean over the last window
-    (here corrected to the fitted asymptote: `EnsembleResult.bulk`)."""
-    import dataclasses
-
-    from calibration.ensemble import DEFAULT_SETTINGS, run_ensemble
-    from jaxsph import status
-
-    s = dataclasses.replace(DEFAULT_SETTINGS, dp=dp, duration=duration, window=window,
-                            members=1, columns=columns or DEFAULT_SETTINGS.columns)
-    t0 = time.perf_counter()
-    res = run_ensemble(specs, s, log=None)
-    wall = time.perf_counter() - t0
-    rows = []
-    for i, spec in enumerate(specs):
-        t, u = np.asarray(res.series[i]["t"], float), np.asarray(res.series[i]["u"])[:, 0]
-        # U over H above the datum, corrected to its asymptote: the calibration's own U
-        ubar = float(res.bulk[i, 0])
-        factor = ubar / window_mean(t, u, window)  # (the series stored in that U, `_over_datum`)
-        prof = res.profile(i)
-        mae, mae_rel = _accuracy(spec, prof["z"], prof["u"])
-        rows.append({"U_model": ubar, "mae": mae, "mae_rel": mae_rel,
-                     "steady": bool(res.ok[i, 0]), "status": status.describe(int(res.flags[i, 0])),
-                     "particles": int(res.particles[i]),
-                     "particle_steps": int(res.steps[i, 0]) * int(res.particles[i]),
-                     "wall_s": wall / len(specs), "sim_time": duration,
-                     "asymptote": float(res.asymptote[i, 0]),
-                     "asymptote_err": float(res.asymptote_err[i, 0]),
-                     "sound_speed": float(res.sound_speed[i]),
-                     "profile": {"z": prof["z"].tolist(), "u": prof["u"].tolist(),
-                                 "dudz": prof["dudz"].tolist(), "tau_xz": prof["tau"].tolist()},
-                     "series": [t.tolist(), (factor * u).tolist()]})
-    return rows
-
-
-def window_mean(t, u, window) -> float:
-    """Mean of a run's depth-mean velocity series over its last `window` seconds."""
-    t, u = np.asarray(t, float), np.asarray(u, float)
-    return float(np.mean(u[t > t[-1] - window]))
-
-
-def child(args) -> None:
-    """One configuration: prints one JSON line per test."""
-    import jax
-
+def _shipped_rd(profiles) -> np.ndarray:
     from jaxsph.cases import calibrated_rd
+
+    return np.array([calibrated_rd(p.test_id) for p in profiles])
+
+
+def _read(path) -> list[dict]:
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def _store(out, name, rows, step):
+    """Replaces `step`'s rows of OUT/name with these (the others kept)."""
+    path = os.path.join(out, name)
+    kept = [r for r in _read(path) if r["step"] != step]
+    write_rows(path, kept + rows)
+    print(f"  wrote {len(rows)} rows of {step} to {path}")
+
+
+def _by_test(out, name, step, key) -> dict:
+    return {r["test_id"]: float(r[key]) for r in _read(os.path.join(out, name))
+            if r["step"] == step and r[key] not in ("", "nan")}
+
+
+def step_ladder(tests, out):
+    """The resolution ladder (the calibration's own, bulk loss): each rung's and the continuum
+    column's calibrated R_d, and the d_p -> 0 limit R_ref."""
+    import jax
+
+    from calibration.resolution import ladder
+
+    profiles = _profiles(tests)
+    jax.clear_caches()
+    c0 = _cpu()
+    res = ladder(profiles, loss="bulk", log=print)
+    cpu = (_cpu() - c0) / len(profiles)
+    ship = _shipped_rd(profiles)
+    rows = []
+    for i, p in enumerate(profiles):
+        row = {"step": "ladder", "test_id": p.test_id, "rd_shipped": ship[i],
+               "rd_continuum": res.continuum[i], "rd_ref": res.limit[i],
+               "rd_ref_err": res.limit_err[i], "cpu_s_per_test": cpu}
+        row.update({f"rd_lattice_{1e3 * d:g}mm": res.lattice[i, j]
+                    for j, d in enumerate(res.dps)})
+        rows.append(row)
+        # the shipped calibration is this ladder's 2 mm rung: a difference means it is stale
+        print(f"  {p.test_id}: shipped R_d / ladder at 2 mm - 1 ="
+              f" {ship[i] / res.at(i, 0.002) - 1:+.2e}")
+    _store(out, "ladder.csv", rows, "ladder")
+
+
+def _column_model(level, dp, profiles):
+    from calibration.models import ColumnModel, column_depth
+    from calibration.resolution import LADDER, rung_configs
+    from jaxsph.columns import ColumnConfig
+
+    if level == "continuum":  # as the ladder's continuum column
+        return ColumnModel(ColumnConfig(model="continuum", dp=0.002,
+                                        max_depth=column_depth(profiles)))
+    return ColumnModel(rung_configs(profiles, sorted({*LADDER, dp}))[dp])
+
+
+def step_column(level, dp, tests, out):
+    """U of a column at the shipped R_d, cold and warm."""
+    import jax
+
+    from calibration.losses import loss_weights
+    from calibration.models import make_targets
+
+    profiles = _profiles(tests, None if level == "continuum" else dp)
+    model = _column_model(level, dp, profiles)
+    model.check(profiles)
+    rd = _shipped_rd(profiles)
+    targets = make_targets(profiles)
+    clock = CompileClock()
+    jax.clear_caches()
+    times = []
+    for _ in range(2):
+        c0, k0 = _cpu(), clock.total
+        ev = model.evaluate(rd, targets, loss_weights("bulk"))
+        times.append((_cpu() - c0, clock.total - k0))
+    u = np.asarray(ev.metrics["U_model"], float)
+    n = len(profiles)
+    name = "continuum" if level == "continuum" else f"lattice:{dp:g}"
+    rows = [{"step": name, "level": level, "dp": "" if level == "continuum" else dp,
+             "test_id": p.test_id, "rd": rd[i], "U": u[i], "U_data": p.bulk_velocity,
+             "ok": bool(ev.ok[i]), "cpu_cold": times[0][0] / n, "cpu_warm": times[1][0] / n,
+             "compile_s": times[0][1] / n, "tests_in_batch": n}
+            for i, p in enumerate(profiles)]
+    _store(out, "rows.csv", rows, name)
+
+
+def step_2d(kind, dp, tests, out):
+    """U of the 2D solver at the shipped R_d through the calibration's ensemble."""
+    import jax
+
+    from calibration import run_ensemble
     from jaxsph.runner import ChannelSpec
 
-    specs = [ChannelSpec.from_case(t, rd=calibrated_rd(t)) for t in args.tests]
-    level, dp = args.levels[0], args.dps[0]
-    cpu0 = _cpu_s()
-    if level in ("continuum", "lattice"):
-        rows = _run_columns(level, specs, dp, args.scheme)
-    elif args.calibration_runs:
-        if level != "2d-periodic" or args.scheme != "consistent":
-            raise SystemExit("--calibration-runs: the calibration's runs are 2d-periodic, with"
-                             " the consistent scheme")
-        rows = _run_calibration_runs(specs, dp, args.time, args.window, args.columns)
-    else:
-        rows = _run_2d(level, specs, dp, args.time, args.window, args.length, args.integrator,
-                       args.cfl, sph_scheme=args.scheme, columns=args.columns)
-    cpu = (_cpu_s() - cpu0) / len(specs)
-    dudr = _column_sensitivity(specs, dp)
-    rss = _peak_rss_mb()
-    for s, r, g in zip(specs, rows, dudr, strict=True):
-        rd_cal = s.rd + (s.bulk_velocity - r["U_model"]) / g
-        r.update({"test_id": s.test_id, "level": level, "dp": dp,
-                  "length_over_h": (args.length if level == "2d-periodic" and not args.columns
-                                    else ""),
-                  "columns": args.columns if level == "2d-periodic" and args.columns else "",
-                  "sph_scheme": args.scheme if level != "continuum" else "",
-                  "scheme": scheme_name(args) if level.startswith("2d") else "",
-                  "peak_rss_mb": rss, "cpu_s": cpu, "rd": s.rd, "U_data": s.bulk_velocity,
-                  "U_rel_error": (r["U_model"] - s.bulk_velocity) / s.bulk_velocity,
-                  "dudrd": float(g), "rd_cal": float(rd_cal),
-                  "backend": jax.default_backend()})
-        print("ROW " + json.dumps(r), flush=True)
+    profiles = _profiles(tests, dp)
+    rd = _shipped_rd(profiles)
+    specs = [ChannelSpec.from_case(p.test_id, rd=float(r)) for p, r in zip(profiles, rd,
+                                                                              strict=True)]
+    s = _settings(kind, dp)
+    clock = CompileClock()
+    jax.clear_caches()
+    c0 = _cpu()
+    res = run_ensemble(specs, s, log=print, label=f"{kind}:{dp:g}")
+    cpu, comp = _cpu() - c0, clock.total
+    n = len(profiles)
+    name = f"{kind}:{dp:g}"
+    rows = [{"step": name, "level": "2d-periodic", "dp": dp, "test_id": p.test_id, "rd": rd[i],
+             "U": res.summary(i)["U"], "U_data": p.bulk_velocity,
+             "ok": bool(res.ok[i].all()), "cpu_cold": cpu / n, "cpu_warm": (cpu - comp) / n,
+             "compile_s": comp / n, "tests_in_batch": n, "members": s.members,
+             "sim_time": s.duration, "window": s.window,
+             "sound_speed": float(res.sound_speed[i]), "asymptote": s.asymptote}
+            for i, p in enumerate(profiles)]
+    _store(out, "rows.csv", rows, name)
 
 
-def scheme_name(args) -> str:
-    """'' for the spec's scheme (predictor-corrector, C = 0.25), else e.g. 'leapfrog C=1'; the
-    calibration's runs (`--calibration-runs`) are named for their settings."""
-    if getattr(args, "calibration_runs", False):
-        return "calibration runs (c0 rule, asymptote)"
-    if args.integrator == "predictor-corrector" and args.cfl == 0.25:
-        return ""
-    return f"{args.integrator} C={args.cfl:g}"
+def step_cal2d(dp, tests, out):
+    """The 2D calibration at DEFAULT_SETTINGS and d_p (calibration.calibrate_2d, bulk loss)."""
+    import jax
+
+    from calibration import calibrate_2d
+    from calibration.ensemble import DEFAULT_SETTINGS
+
+    profiles = _profiles(tests, dp)
+    jax.clear_caches()
+    c0 = _cpu()
+    results = calibrate_2d(profiles, dataclasses.replace(DEFAULT_SETTINGS, dp=dp), log=print)
+    cpu = (_cpu() - c0) / len(profiles)
+    name = f"cal2d:{dp:g}"
+    rows = [{"step": name, "test_id": r.profile.test_id, "R_d": r.rd,
+             "U_model": r.metrics["U_model"], "U_data": r.metrics["U_data"], "ok": r.ok,
+             "cpu_s_per_test": cpu, "note": r.note} for r in results]
+    _store(out, "calibrated_2d.csv", rows, name)
 
 
-def _all_tests():
-    from jaxsph.cases import flume_cases
+def step_check2d(dp, tests, out):
+    """The study's 2D path against the calibration's own runs: run_ensemble at DEFAULT_SETTINGS
+    (three members) at the R_d of each test's reported run in the 2D calibration record at d_p,
+    its U against the record's U_model."""
+    from calibration import run_ensemble
+    from calibration.ensemble import DEFAULT_SETTINGS
+    from jaxsph.runner import ChannelSpec
 
-    return [c.test_id for c in flume_cases()]
-
-
-def measure(args) -> None:
-    out_csv = os.path.join(args.out, "speed_accuracy.csv")
-    series_json = os.path.join(args.out, "speed_accuracy_series.json")
+    record = {r["test_id"]: r for r in _read(RECORDS[("2d", dp)][0])}
+    profiles = [p for p in _profiles(tests, dp) if p.test_id in record]
+    specs = [ChannelSpec.from_case(p.test_id, rd=float(record[p.test_id]["R_d_run"]))
+             for p in profiles]
+    res = run_ensemble(specs, dataclasses.replace(DEFAULT_SETTINGS, dp=dp), log=print,
+                       label=f"check2d:{dp:g}")
+    name = f"check2d:{dp:g}"
     rows = []
-    if args.append and os.path.exists(out_csv):
-        with open(out_csv) as f:
-            rows = list(csv.DictReader(f))
-    series = {}
-    if args.append and os.path.exists(series_json):
-        with open(series_json) as f:
-            series = json.load(f)
-    from jaxsph.cases import get_case
-    from jaxsph.scenes import MIN_ROWS
-
-    for level in args.levels:
-        for dp in args.dps:
-            fine = [t for t in args.tests if round(get_case(t).depth / dp) >= MIN_ROWS]
-            for t in sorted(set(args.tests) - set(fine)):
-                print(f"  {t}: skipped at d_p = {dp} m (fewer than {MIN_ROWS} rows over H)")
-            if not fine:
-                continue
-            groups = [[t] for t in fine] if level == "2d-inflow-outflow" else [fine]
-            for tests in groups:
-                cmd = [sys.executable, __file__, "--child", "--levels", level, "--dps", str(dp),
-                       "--tests", ",".join(tests), "--time", str(args.time), "--window",
-                       str(args.window), "--length", str(args.length), "--integrator",
-                       args.integrator, "--cfl", str(args.cfl), "--scheme", args.scheme]
-                if args.columns:
-                    cmd += ["--columns", str(args.columns)]
-                if args.calibration_runs:
-                    cmd += ["--calibration-runs"]
-                print(f"[{datetime.datetime.now():%H:%M:%S}] {level} d_p = {dp} m,"
-                      f" {len(tests)} test(s)", flush=True)
-                proc = subprocess.run(cmd, capture_output=True, text=True)
-                got = [json.loads(line[4:]) for line in proc.stdout.splitlines()
-                       if line.startswith("ROW ")]
-                if proc.returncode != 0 or not got:
-                    tail = proc.stderr.strip().splitlines()[-3:]
-                    print(f"  failed (rc {proc.returncode}): {' | '.join(tail)}", flush=True)
-                    for t in tests:
-                        rows.append({"test_id": t, "level": level, "dp": dp,
-                                     "length_over_h": "" if args.columns else args.length,
-                                     "columns": args.columns or "", "status":
-                                     "failed: " + " | ".join(tail)})
-                    continue
-                for r in got:
-                    key = f"{r['test_id']}|{level}|{dp}|{_length_label(r)}"
-                    key += f"|{r['scheme']}" if r.get("scheme") else ""
-                    if "series" in r:
-                        series[key] = r.pop("series")
-                    if "profile" in r:  # the last window's profiles (u, du/dz, tau_xz, nu_t)
-                        series[key + "|profile"] = r.pop("profile")
-                    print(f"  {r['test_id']}: U = {r['U_model']:.4f} (data {r['U_data']:.4f},"
-                          f" {100 * r['U_rel_error']:+.1f} %), MAE/U {100 * r['mae_rel']:.1f} %,"
-                          f" steady {r['steady']}, {r['wall_s']:.1f} s, {r['status']}",
-                          flush=True)
-                    rows = [q for q in rows if _config_key(q) != _config_key(r)]  # a rerun
-                    rows.append({k: r.get(k, "") for k in FIELDS})  # supersedes its old row
-                _write(out_csv, rows)
-                with open(series_json, "w") as f:
-                    json.dump(series, f)
+    for i, p in enumerate(profiles):
+        u, ref = res.summary(i)["U"], float(record[p.test_id]["U_model"])
+        rows.append({"step": name, "test_id": p.test_id, "R_d_run": specs[i].rd, "U_study": u,
+                     "U_calibration": ref, "difference": u / ref - 1,
+                     "record": RECORDS[("2d", dp)][0]})
+        print(f"  {p.test_id}: study {u:.6f}, calibration record {ref:.6f}"
+              f" ({100 * (u / ref - 1):+.4f} %)")
+    _store(out, "check_2d.csv", rows, name)
 
 
-def _length_label(r) -> str:
-    """A 2D row's channel length as its keys spell it: L / H, or 'c<columns>' (L = columns d_p)."""
-    if r.get("columns"):
-        return f"c{int(float(r['columns']))}"
-    return str(r.get("length_over_h") or "")
+def calibrated(kind, dp, out) -> tuple[dict, str]:
+    """{test: calibrated R_d} of a level and where it comes from."""
+    if kind in ("continuum", "lattice"):
+        key = "rd_continuum" if kind == "continuum" else f"rd_lattice_{1e3 * dp:g}mm"
+        return _by_test(out, "ladder.csv", "ladder", key), "the resolution ladder (ladder.csv)"
+    made = _by_test(out, "calibrated_2d.csv", f"cal2d:{dp:g}", "R_d") if kind == "2d" else {}
+    if made:
+        return made, f"calibrate_2d at d_p = {dp:g} m (calibrated_2d.csv)"
+    if (kind, dp) in RECORDS:
+        path, how = RECORDS[(kind, dp)]
+        return {r["test_id"]: float(r["R_d"]) for r in _read(path)}, f"{path} ({how})"
+    return {}, "none"
 
 
-def _config_key(r):
-    """What identifies a measured configuration of one test (the simulated time does not)."""
-    lh = r.get("length_over_h") or ""
-    return (r["test_id"], r["level"], float(r["dp"]), float(lh) if lh != "" else "",
-            _length_label(r) if r.get("columns") else "", r.get("sph_scheme") or "",
-            r.get("scheme") or "")
+def summarise(out) -> list[dict]:
+    """Per point: the errors against the reference, per test and their band, and the cost."""
+    rows = _read(os.path.join(out, "rows.csv"))
+    u_ref = {r["test_id"]: float(r["U"]) for r in rows if r["step"] == "continuum"}
+    rd_ref = _by_test(out, "ladder.csv", "ladder", "rd_ref")
+    points = []
+    for step in dict.fromkeys(r["step"] for r in rows):
+        mine = [r for r in rows if r["step"] == step]
+        kind, _, dp = step.partition(":")
+        dp = float(dp) if dp else None
+        rd_cal, rd_from = calibrated(kind, dp, out)
+        u_err = [float(r["U"]) / u_ref[r["test_id"]] - 1 for r in mine if r["test_id"] in u_ref]
+        rd_err = [rd_cal[t] / rd_ref[t] - 1 for t in (r["test_id"] for r in mine)
+                  if t in rd_cal and t in rd_ref]
+        u_data = [float(r["U"]) / float(r["U_data"]) - 1 for r in mine]
+        first = mine[0]
+        points.append({
+            "step": step, "level": first["level"], "dp": first["dp"], "tests": len(mine),
+            "u_err": u_err, "rd_err": rd_err, "rd_tests": len(rd_err), "rd_from": rd_from,
+            "u_err_max": float(np.max(np.abs(u_err))), "u_err_lo": float(np.min(u_err)),
+            "u_err_hi": float(np.max(u_err)),
+            "rd_err_max": float(np.max(np.abs(rd_err))) if rd_err else float("nan"),
+            "rd_err_lo": float(np.min(rd_err)) if rd_err else float("nan"),
+            "rd_err_hi": float(np.max(rd_err)) if rd_err else float("nan"),
+            "u_data_lo": float(np.min(u_data)), "u_data_hi": float(np.max(u_data)),
+            "cpu_cold": float(np.mean([float(r["cpu_cold"]) for r in mine])),
+            "cpu_warm": float(np.mean([float(r["cpu_warm"]) for r in mine])),
+            "row": first})
+    return points
 
 
-def _write(path, rows):
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=FIELDS, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(rows)
+def _label(p) -> str:
+    kind = p["step"].split(":")[0]
+    dp = f" {1e3 * float(p['dp']):g} mm" if p["dp"] else ""
+    name = {"continuum": "continuum column", "lattice": "lattice column", "2d": "2D solver",
+            "2d30": "2D solver"}[kind] + dp
+    return name + ", 30 s at c0 = 16" if kind == "2d30" else name
 
 
-def _num(r, k):
-    try:
-        return float(r[k])
-    except (KeyError, TypeError, ValueError):
-        return float("nan")
-
-
-def _series_key(series, r):
-    """The key of a row's U(t) series in the series file (None if it has none)."""
-    tail = f"|{r['scheme']}" if r.get("scheme") else ""
-    for dp in (r["dp"], float(r["dp"])):  # keys were written with the child's float formatting
-        key = f"{r['test_id']}|{r['level']}|{dp}|{_length_label(r)}" + tail
-        if key in series:
-            return key
-    return None
-
-
-def _series(series, r):
-    key = _series_key(series, r)
-    return series[key] if key else None
-
-
-def is_steady(r) -> bool:
-    return str(r.get("steady")) == "True"
-
-
-def reference_2d(rows):
-    """The reference of each test: its finest 2D run that passed the 2 % steady test at its end
-    (the longer run where two share a d_p). Transient 2D runs are never a reference."""
-    finest = {}
-    for r in rows:
-        if not (r["level"].startswith("2d") and is_steady(r) and np.isfinite(_num(r, "U_model"))):
-            continue
-        t = r["test_id"]
-        key = (_num(r, "dp"), -_num(r, "sim_time"))
-        if t not in finest or key < (_num(finest[t], "dp"), -_num(finest[t], "sim_time")):
-            finest[t] = r
-    return finest
-
-
-def summarise(rows):
-    """One row per (level, d_p, L/H or columns, 2D scheme, time stepping): mean cost and errors
-    over its tests, and each test's U and R_cal differences from the finest steady 2D result
-    of that test (`reference_2d`), over the tests where the row itself is steady (`vs_tests`
-    of them; a transient run's U is a snapshot, not the level's answer). Every U is the row's own: a
-    column's steady value, a 2D run's mean over its last window."""
-    ok = [r for r in rows if r.get("status") == "ok"]
-    finest = reference_2d(ok)
-    groups = {}
-    for r in ok:
-        groups.setdefault((r["level"], _num(r, "dp"), r["length_over_h"], r.get("columns") or "",
-                           r.get("sph_scheme") or "", r.get("scheme") or ""), []).append(r)
-    out = []
-    for (level, dp, lh, cols, sph, scheme), rs in sorted(
-            groups.items(), key=lambda kv: (LEVELS.index(kv[0][0]), -kv[0][1], kv[0][5])):
-        # the error of a level is that of its steady answers: transient rows are left out
-        ref = [(r, finest[r["test_id"]]) for r in rs if r["test_id"] in finest and is_steady(r)]
-        d_u = [abs(_num(r, "U_model") - _num(f, "U_model")) / _num(f, "U_model") for r, f in ref]
-        d_rd = [abs(_num(r, "rd_cal") - _num(f, "rd_cal")) for r, f in ref]
-        out.append({
-            "level": level, "dp": dp, "length_over_h": lh,
-            "columns": int(float(cols)) if cols else "", "sph_scheme": sph, "scheme": scheme,
-            "tests": len(rs),
-            "sim_time": float(np.max([_num(r, "sim_time") for r in rs])),
-            "wall_s_per_test": float(np.mean([_num(r, "wall_s") for r in rs])),
-            "cpu_s_per_test": float(np.mean([_num(r, "cpu_s") for r in rs])),
-            "particle_steps_per_test": float(np.mean([_num(r, "particle_steps") for r in rs])),
-            "peak_rss_mb": float(np.max([_num(r, "peak_rss_mb") for r in rs])),
-            "U_err_vs_data_mean": float(np.mean([abs(_num(r, "U_rel_error")) for r in rs])),
-            "mae_rel_mean": float(np.mean([_num(r, "mae_rel") for r in rs])),
-            "U_diff_vs_finest_2d_max": float(np.max(d_u)) if d_u else float("nan"),
-            "rd_cal_diff_vs_finest_2d_mm": 1e3 * float(np.max(d_rd)) if d_rd else float("nan"),
-            "vs_tests": len(d_u),
-            "steady_fraction": float(np.mean([is_steady(r) for r in rs])),
-        })
-    return out, finest
-
-
-def stress_shares(test_id, prof, lo=0.2, hi=0.8, dp=None, sph_scheme="k17"):
-    """Mid-depth (lo < z/H < hi) means of the SPS stress and of the resolved Reynolds stress as
-    fractions of the linear total stress g S0 (z_s - z) that a steady uniform flow must carry
-    (z_s = H for k17; for the consistent scheme its mirror plane H + dz/2,
-    `ghosts.surface_elevation`, so that the water the particles hold is weighed), and the
-    mid-depth eddy viscosity [m^2/s]. NaN where the profile lacks a quantity."""
-    from jaxsph.cases import get_case
-    from jaxsph.diagnostics import linear_stress
-    from jaxsph.ghosts import surface_elevation
-
-    case = get_case(test_id)
-    z_s = (float(surface_elevation(case.depth, dp)) if sph_scheme == "consistent"
-           else case.depth)
-    z = np.asarray(prof["z"], float)
-    sel = (z > lo * case.depth) & (z < hi * case.depth)
-    total = linear_stress(z[sel], depth=z_s, slope=case.slope)
-
-    def share(key):
-        if key not in prof:
-            return float("nan")
-        return float(np.mean(np.asarray(prof[key], float)[sel] / total))
-
-    return {"sps_share": share("tau_xz"), "reynolds_share": share("reynolds_xz"),
-            "nu_t_mid": (float(np.mean(np.asarray(prof["nu_t"], float)[sel])) if "nu_t" in prof
-                         else float("nan"))}
-
-
-def resolution_table(rows, series):
-    """The 2D periodic runs of each test by d_p: U, its error against the measured U, the
-    linearised calibrated R_d, whether it was steady, and the mid-depth stress shares."""
-    out = []
-    for r in rows:
-        if r.get("status") != "ok" or r["level"] != "2d-periodic":
-            continue
-        key = _series_key(series, r)
-        row = {"test_id": r["test_id"], "dp": _num(r, "dp"), "length_over_h": r["length_over_h"],
-               "scheme": r.get("scheme") or "spec", "sim_time": _num(r, "sim_time"),
-               "steady": is_steady(r), "U": _num(r, "U_model"),
-               "U_rel_error": _num(r, "U_rel_error"), "rd": _num(r, "rd"),
-               "rd_cal": _num(r, "rd_cal")}
-        prof = series.get(key + "|profile") if key else None
-        row.update(stress_shares(r["test_id"], prof, dp=_num(r, "dp"),
-                                 sph_scheme=r.get("sph_scheme") or "k17") if prof else
-                   {"sps_share": float("nan"), "reynolds_share": float("nan"),
-                    "nu_t_mid": float("nan")})
-        out.append(row)
-    return sorted(out, key=lambda q: (q["test_id"], q["scheme"], -q["dp"]))
-
-
-def pareto(points):
-    """Indices of the points not dominated in (cost, error), both smaller-is-better."""
-    idx = []
-    for i, (c, e) in enumerate(points):
-        if not any((c2 <= c and e2 <= e) and (c2 < c or e2 < e) for c2, e2 in points):
-            idx.append(i)
-    return sorted(idx, key=lambda i: points[i][0])
-
-
-def reference_spread(out, spread_from=None):
-    """The relative realisation spread of the 2D reference and where it comes from; (0, '') if
-    nothing measured it.
-
-    Without `spread_from`: the standard deviation / mean of U of the ensembles of
-    `rd_sweep_2d.py --members` under `out` (the largest if there are several). With it, a
-    `consistency.py` results CSV: the largest |U_disordered - U_column start| / U_column start
-    over its pairs of runs that differ only by the start (jitter 0 against jitter > 0)."""
-    import glob
-
-    best, where = 0.0, ""
-    if spread_from is not None:
-        with open(spread_from) as f:
-            rows = [r for r in csv.DictReader(f) if r.get("status") == "ok"]
-
-        def same(r):
-            return tuple(r[k] for k in ("case", "scheme", "integrator", "cfl", "dp", "time",
-                                        "variant"))
-
-        starts = {same(r): r for r in rows if float(r["jitter"]) == 0}
-        for r in rows:
-            ref = starts.get(same(r))
-            if float(r["jitter"]) > 0 and ref is not None:
-                d = abs(_num(r, "U") / _num(ref, "U") - 1)
-                if d > best:
-                    best = d
-                    where = (f"{os.path.basename(spread_from)}: {r['case']} at d_p ="
-                             f" {1e3 * _num(r, 'dp'):g} mm, {_num(r, 'time'):g} s, from the"
-                             f" column start and from a {r['jitter']} d_p disordered start (the"
-                             f" largest of the pairs there)")
-        return best, where
-    for path in sorted(glob.glob(os.path.join(out, "rd_sweep_*_ensemble.csv"))):
-        with open(path) as f:
-            rows = list(csv.DictReader(f))
-        groups = {}
-        for r in rows:
-            groups.setdefault(r["rd"], []).append(_num(r, "U_model"))
-        for rd, us in groups.items():
-            if len(us) > 1 and np.std(us, ddof=1) / np.mean(us) > best:
-                best = float(np.std(us, ddof=1) / np.mean(us))
-                where = (f"{os.path.basename(path)}: {len(us)} realisations of"
-                         f" {rows[0]['test_id']} at d_p = {1e3 * _num(rows[0], 'dp'):g} mm,"
-                         f" R_d = {1e3 * float(rd):g} mm")
-    return best, where
-
-
-FIGURE_GROUPS = {  # legend label: marker, colour, whether the d_p series is joined by a line
-    "continuum column": dict(marker="o", color="C0", line=True),
-    "lattice column": dict(marker="s", color="C1", line=True),
-    "2D periodic, 40-80 s, leapfrog C = 1": dict(marker="^", color="C2", line=True),
-    "2D periodic, 30 s, leapfrog C = 1, 10 columns": dict(marker="^", color="C2", line=True),
-    "2D periodic, 6-10 s transients": dict(marker="D", color="0.45", line=False),
-    "2D inflow/outflow, 6 s": dict(marker="v", color="C3", line=False),
-}
-
-
-def _figure_group(s) -> str:
-    """The legend group of a summary row of the speed-accuracy figure."""
-    if s["level"] in ("continuum", "lattice"):
-        return f"{s['level']} column"
-    if s["level"] == "2d-inflow-outflow":
-        return "2D inflow/outflow, 6 s"
-    if s["scheme"] == "leapfrog C=1" and float(s["sim_time"]) >= 40:
-        return "2D periodic, 40-80 s, leapfrog C = 1"
-    if s["scheme"] == "leapfrog C=1" and float(s["sim_time"]) >= 30 and s.get("columns"):
-        return "2D periodic, 30 s, leapfrog C = 1, 10 columns"
-    return "2D periodic, 6-10 s transients"
-
-
-def report(args) -> None:
-    with open(os.path.join(args.out, "speed_accuracy.csv")) as f:
-        rows = list(csv.DictReader(f))
-    series_path = os.path.join(args.out, "speed_accuracy_series.json")
-    series = {}
-    if os.path.exists(series_path):
-        with open(series_path) as f:
-            series = json.load(f)
-    from jaxsph.diagnostics import steady_state
-
-    for r in rows:  # one steady test and one U for all 2D runs, from their U(t) series
-        s = _series(series, r) if r["level"].startswith("2d") else None
-        if s is not None:
-            r["steady"] = steady_state(s[0], s[1], args.window)[0]  # windows end at the end
-            g = _num(r, "dudrd")
-            if not np.isfinite(g):  # rows written before dU/dR_d was stored
-                g = (_num(r, "U_data") - _num(r, "U_model")) / (_num(r, "rd_cal") - _num(r, "rd"))
-            u = window_mean(s[0], s[1], args.window)  # Q / H over the last window
-            r["U_model"], r["U_rel_error"] = u, (u - _num(r, "U_data")) / _num(r, "U_data")
-            r["rd_cal"] = _num(r, "rd") + (_num(r, "U_data") - u) / g
-    summary, finest = summarise(rows)
-    path = os.path.join(args.out, "speed_accuracy_summary.csv")
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(summary[0]))
-        w.writeheader()
-        w.writerows(summary)
-    machine = (f"{platform.machine()} CPU, {os.cpu_count()} cores"
-               if not args.machine else args.machine)
+def chart(points, path):
+    """One figure: each point's U error and R_d error (mean, bar: the tests' range) against its
+    CPU-s per test, cold (filled) and warm (open)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4.8))
-    metrics = (("U_diff_vs_finest_2d_max", "max over the tests of |U - U_ref| / U_ref",
-                "(a) depth-mean velocity against the finest 2D run"),
-               ("mae_rel_mean", "mean over the tests of MAE(u) / U",
-                "(b) profile against the log-law reconstruction"))
-    handles = {}
-    for a, (key, label, title) in zip(ax, metrics, strict=True):
-        groups = {}
-        for s in summary:
-            if np.all(np.isfinite([s["cpu_s_per_test"], s[key]])):
-                groups.setdefault(_figure_group(s), []).append(s)
-        for group, members in groups.items():
-            style = FIGURE_GROUPS[group]
-            members.sort(key=lambda s: s["dp"])
-            x = [s["cpu_s_per_test"] for s in members]
-            y = [s[key] for s in members]
-            if style["line"] and len(members) > 1:
-                a.plot(x, y, color=style["color"], lw=0.8, alpha=0.6)
-            for s, xi, yi in zip(members, x, y, strict=True):
-                steady = s["steady_fraction"] == 1.0
-                h = a.scatter(xi, yi, marker=style["marker"], s=36, color=style["color"],
-                              facecolors=style["color"] if steady else "none")
-                handles.setdefault(group, h)
-                a.annotate(f"{1e3 * s['dp']:g}", (xi, yi), fontsize=7, xytext=(4, 2),
-                           textcoords="offset points", color=style["color"])
-        a.set_xscale("log")
-        a.set_xlabel("CPU seconds per test (compilation included)")
-        a.set_ylabel(label)
-        a.set_title(title, fontsize=10)
-        a.grid(alpha=0.3)
-    hollow = ax[0].scatter([], [], marker="o", color="grey", facecolors="none")
-    fig.legend([handles[g] for g in FIGURE_GROUPS if g in handles] + [hollow],
-               [g for g in FIGURE_GROUPS if g in handles]
-               + ["hollow: not steady in every test"],
-               loc="lower center", ncol=3, fontsize=8, frameon=False,
-               title="numbers by the markers: d_p in mm", title_fontsize=8,
-               bbox_to_anchor=(0.5, -0.12))
-    by_kind = {}  # the finest 2D result of each test, grouped by what it is
-    for t, r in sorted(finest.items()):
-        scheme = f" ({r['scheme']})" if r.get("scheme") else ""
-        by_kind.setdefault(f"2D d_p {1e3 * _num(r, 'dp'):g} mm{scheme}, steady at"
-                           f" t = {_num(r, 'sim_time'):g} s", []).append(t)
-    ref = "; ".join((ts[0] if len(ts) == 1 else f"{len(ts)} tests") + ": " + kind
-                    for kind, ts in by_kind.items()) or "-"
-    print(f"U_ref of panel (a), the finest steady 2D run of each test: {ref}")
-    sph = sorted({r["sph_scheme"] or "k17" for r in rows if r["level"].startswith("2d")
-                  and "sph_scheme" in r} or {"k17"})  # (rows before the option were k17's)
-    fig.suptitle(f"Cost against accuracy of the model levels (2D: the {', '.join(sph)} scheme);"
-                 f" {machine}",
-                 fontsize=11)
-    fig.savefig(os.path.join(args.out, "speed_accuracy.png"), dpi=120, bbox_inches="tight")
-    convergence_figure(rows, series, args.out)
-    steady_figure(rows, series, args.out, args.window)
-    res = resolution_table(rows, series)
-    if res:
-        from common import write_rows  # benchmarks/common.py
-
-        write_rows(os.path.join(args.out, "speed_accuracy_resolution.csv"), res)
-        print("2D periodic runs by d_p (shares of g H S0 (1 - z/H) over 0.2 < z/H < 0.8):")
-        for q in res:
-            print(f"  {q['test_id']} {1e3 * q['dp']:g} mm {q['scheme']:>16} t={q['sim_time']:g} s"
-                  f" steady={q['steady']!s:5} U={q['U']:.4f} ({100 * q['U_rel_error']:+.1f} %)"
-                  f" R_cal={1e3 * q['rd_cal']:.1f} mm SPS {q['sps_share']:.2f}"
-                  f" Reynolds {q['reynolds_share']:.2f}")
-    print(f"wrote {path} and speed_accuracy.png")
-    for s in summary:
-        print(json.dumps(s))
-    if args.fidelity_out:
-        bounds = [{"level": s["level"], "dp": s["dp"], "length_over_h": s["length_over_h"],
-                   "columns": s["columns"], "sph_scheme": s["sph_scheme"], "scheme": s["scheme"],
-                   "cpu_s_per_test": s["cpu_s_per_test"],
-                   "error_bound": s["U_diff_vs_finest_2d_max"], "tests": s["vs_tests"],
-                   **({"sim_time": s["sim_time"], "window": args.window}
-                      if s["level"].startswith("2d") else {})}
-                  for s in summary if np.isfinite(s["U_diff_vs_finest_2d_max"])]
-        spread, spread_from = reference_spread(args.out, args.spread_from)
-        doc = {"source": "python benchmarks/speed_accuracy.py --report (this file is its output)",
-               "measured": f"{datetime.date.today()}, {machine}",
-               "error": "max over the measured tests of |U - U_2D,finest| / U_2D,finest,"
-                        " U the depth-mean velocity (a 2D run's mean over its last window,"
-                        " after it passed the 2 % steady test); reference: the finest steady"
-                        " 2D run of each test: " + ref,
-               "reference_spread": spread,
-               "reference_spread_from": spread_from,
-               "levels": bounds}
-        with open(args.fidelity_out, "w") as f:
-            json.dump(doc, f, indent=1)
-        print(f"wrote {args.fidelity_out}")
-
-
-def steady_figure(rows, series, out, window):
-    """U(t) / U_measured of every long 2D periodic run (at least four windows), one panel per
-    (d_p, scheme), each run's averaging window drawn thick: the evidence that the averaging
-    window is steady (solid line: passed the 2 % test against the window before; dashed: did
-    not)."""
-    import matplotlib.pyplot as plt
-
-    panels = {}
-    for r in rows:
-        s = _series(series, r)
-        if (r["level"] == "2d-periodic" and r.get("status") == "ok" and s is not None
-                and _num(r, "sim_time") >= 4 * window):
-            panels.setdefault((-_num(r, "dp"), r.get("scheme") or "spec scheme"), []).append((r, s))
-    if not panels:
-        return
-    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.2), squeeze=False)
-    for ax, ((neg_dp, scheme), runs) in zip(axes[0], sorted(panels.items()), strict=True):
-        for i, (r, (t, u)) in enumerate(sorted(runs, key=lambda q: q[0]["test_id"])):
-            t, u = np.asarray(t), np.asarray(u) / _num(r, "U_data")
-            colour = plt.get_cmap("tab20")(i % 20)
-            ax.plot(t, u, color=colour, lw=0.8, ls="-" if is_steady(r) else "--",
-                    label=r["test_id"])
-            last = t > t[-1] - window  # the averaging window, thick
-            ax.plot(t[last], u[last], color=colour, lw=2.5)
-        ax.axhline(1.0, color="k", lw=0.8)
-        n_ok = sum(is_steady(r) for r, _ in runs)
-        ax.set_title(f"2D periodic, d_p = {-1e3 * neg_dp:g} mm, {scheme}: {n_ok} of {len(runs)}"
-                     f" steady\n(2 %, {window:g} s windows; thick: the last)", fontsize=9)
-        ax.set_xlabel("simulated time [s] (from the lattice column's steady state)")
-        ax.set_ylabel("U / U measured")
-        ax.legend(fontsize=6, ncol=2)
-    fig.savefig(os.path.join(out, "speed_accuracy_steady.png"), dpi=120, bbox_inches="tight")
-
-
-def convergence_figure(rows, series, out):
-    """Depth-mean velocity against time of every 2D run, with the columns' steady values."""
-    import matplotlib.pyplot as plt
-
-    n2d = {}
-    for r in rows:
-        if r["level"].startswith("2d") and r.get("status") == "ok":
-            n2d[r["test_id"]] = n2d.get(r["test_id"], 0) + 1
-    tests = sorted(t for t, k in n2d.items() if k >= 3)  # the tests with a resolution study
-    if not tests:
-        return
-    fig, axes = plt.subplots(1, len(tests), figsize=(6 * len(tests), 4), squeeze=False)
-    for ax, tid in zip(axes[0], tests, strict=True):
-        for r in rows:
-            if r["test_id"] != tid or r.get("status") != "ok":
+    fig, axes = plt.subplots(1, 2, figsize=(12.5, 5), sharex=True)
+    colours = {"continuum": "k", "lattice": "tab:blue", "2d": "tab:red", "2d30": "tab:orange"}
+    markers = {None: "o", 0.005: "v", 0.004: "s", 0.003: "^", 0.002: "D", 0.001: "P"}
+    for ax, key, what in ((axes[0], "u_err", "U at the shipped R_d / U_ref - 1"),
+                          (axes[1], "rd_err", "calibrated R_d / R_ref - 1")):
+        for p in points:
+            if not p[key]:
                 continue
-            s = _series(series, r)
-            lab = f"{r['level']} {1e3 * _num(r, 'dp'):g} mm"
-            if r["level"].startswith("2d") and s is not None:
-                lh = f", L = {float(r['length_over_h']):g} H" if r["length_over_h"] else ""
-                lh += f", {r['scheme']}" if r.get("scheme") else ""
-                ax.plot(s[0], s[1], label=lab + lh, color=plt.get_cmap("tab20")(len(ax.lines) % 20))
-            elif r["level"] == "lattice":
-                ax.axhline(_num(r, "U_model"), ls=":", lw=1, color="grey")
-        ax.axhline(_num(next(r for r in rows if r["test_id"] == tid), "U_data"), color="k",
-                   ls="--", label="measured U")
-        ax.set_title(f"{tid}: 2D from the lattice column start (dotted: lattice columns, all"
-                     " d_p)", fontsize=9)
-        ax.set_xlabel("simulated time [s]")
-        ax.set_ylabel("depth-mean velocity [m/s]")
-        ax.legend(fontsize=7)
-    fig.savefig(os.path.join(out, "speed_accuracy_convergence.png"), dpi=120,
-                bbox_inches="tight")
+            c = colours[p["step"].split(":")[0]]
+            m = markers[float(p["dp"]) if p["dp"] else None]
+            lo, hi, mean = 100 * min(p[key]), 100 * max(p[key]), 100 * float(np.mean(p[key]))
+            for x, face, label in ((p["cpu_cold"], c, _label(p)), (p["cpu_warm"], "white", None)):
+                ax.plot([x, x], [lo, hi], color=c, lw=1.2, alpha=0.6)
+                ax.plot([x], [mean], m, color=c, mfc=face, ms=7, label=label)
+            ax.plot([p["cpu_warm"], p["cpu_cold"]], [mean, mean], ":", color=c, lw=0.8)
+        ax.axhline(0, color="0.6", lw=0.8)
+        ax.set_xscale("log")
+        ax.set_xlabel("CPU-s per test (filled: cold, with compilation; open: warm)")
+        ax.set_ylabel(f"{what} [%]")
+        ax.grid(alpha=0.3)
+    axes[0].set_title("U against the continuum column at the same R_d\n(mean; bar: the tests'"
+                      " range)", fontsize=10)
+    axes[1].set_title("the level's calibrated R_d against the ladder's d_p -> 0 limit\n(mean;"
+                      " bar: the tests' range)", fontsize=10)
+    axes[1].legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    print(f"  wrote {path}")
+
+
+def code_defaults() -> dict:
+    from jaxsph.fidelity import code_defaults as defaults
+
+    return defaults()
+
+
+def fidelity_table(points, out) -> dict:
+    """jaxsph/data/fidelity.json: one entry per point (jaxsph/fidelity.py reads it)."""
+    entries = []
+    for p in points:
+        kind = p["step"].split(":")[0]
+        e = {"level": p["level"], "dp": float(p["dp"]) if p["dp"] else 0.002,
+             "cpu_s_per_test": p["cpu_cold"], "cpu_s_per_test_warm": p["cpu_warm"],
+             "error_bound": p["u_err_max"], "u_error_range": [p["u_err_lo"], p["u_err_hi"]],
+             "tests": p["tests"]}
+        if p["rd_err"]:
+            e.update(rd_error_bound=p["rd_err_max"], rd_error_range=[p["rd_err_lo"],
+                                                                     p["rd_err_hi"]],
+                     rd_tests=p["rd_tests"], rd_from=p["rd_from"])
+        if kind in ("2d", "2d30"):
+            s = _settings(kind, float(p["dp"]))
+            e.update(columns=s.columns, sph_scheme=s.scheme,
+                     scheme=f"{s.integrator} C={s.cfl:g}", sim_time=s.duration,
+                     window=s.window, members=s.members,
+                     sound_speed="rule" if s.sound_speed is None else s.sound_speed,
+                     compression_sound_speed=s.compression_sound_speed, asymptote=s.asymptote,
+                     init="column")
+        entries.append(e)
+    finest = min((p for p in points if p["level"] == "lattice"), key=lambda p: float(p["dp"]))
+    check = (f"the lattice column at {1e3 * float(finest['dp']):g} mm is within"
+             f" {100 * finest['u_err_lo']:+.2f} to {100 * finest['u_err_hi']:+.2f} % of it in U"
+             f" over {finest['tests']} tests")
+    return {
+        "source": f"python benchmarks/speed_accuracy.py --report (from {out}/rows.csv)",
+        "measured": f"{datetime.date.today()}, {platform.machine()} CPU; the rows, their commands"
+                    f" and code: {out}/SOURCE.md",
+        "defaults": code_defaults(),
+        "reference": "the converged model of each test at its shipped R_d"
+                     " (jaxsph/data/calibrated.json): in U the continuum column, in R_d the"
+                     " resolution ladder's d_p -> 0 limit",
+        "reference_check": check,
+        "error": "error_bound: max over the tests of |U / U_ref - 1|, U over H above the datum at"
+                 " the shipped R_d",
+        "rd_error": "rd_error_bound: max over the tests of |R_d,cal / R_ref - 1|, R_d,cal the"
+                    " level's own calibrated R_d (bulk loss)",
+        "levels": entries,
+    }
+
+
+def report(out):
+    points = summarise(out)
+    chart(points, os.path.join(out, "speed_accuracy.png"))
+    summary = [{"point": p["step"], "label": _label(p), "tests": p["tests"],
+                "U_err_lo": p["u_err_lo"], "U_err_hi": p["u_err_hi"],
+                "U_err_max": p["u_err_max"], "rd_tests": p["rd_tests"],
+                "rd_err_lo": p["rd_err_lo"], "rd_err_hi": p["rd_err_hi"],
+                "rd_err_max": p["rd_err_max"], "U_vs_data_lo": p["u_data_lo"],
+                "U_vs_data_hi": p["u_data_hi"], "cpu_cold_per_test": p["cpu_cold"],
+                "cpu_warm_per_test": p["cpu_warm"], "rd_from": p["rd_from"]} for p in points]
+    write_rows(os.path.join(out, "summary.csv"), summary)
+    for s in summary:
+        print(f"  {s['label']:34s} {s['tests']:2d} tests  U {100 * s['U_err_lo']:+.2f} .."
+              f" {100 * s['U_err_hi']:+.2f} %  R_d {100 * s['rd_err_lo']:+.2f} .."
+              f" {100 * s['rd_err_hi']:+.2f} % ({s['rd_tests']})  CPU-s/test cold"
+              f" {s['cpu_cold_per_test']:.3g} warm {s['cpu_warm_per_test']:.3g}")
+    with open("jaxsph/data/fidelity.json", "w") as f:
+        json.dump(fidelity_table(points, out), f, indent=1)
+        f.write("\n")
+    print("  wrote jaxsph/data/fidelity.json")
+
+
+def run_step(step, tests, out):
+    kind, _, dp = step.partition(":")
+    dp = float(dp) if dp else None
+    t0 = time.perf_counter()
+    print(f"{step}: {len(tests)} tests")
+    if kind == "ladder":
+        step_ladder(tests, out)
+    elif kind == "continuum":
+        step_column("continuum", None, tests, out)
+    elif kind == "lattice":
+        step_column("lattice", dp, tests, out)
+    elif kind in ("2d", "2d30"):
+        step_2d(kind, dp, tests, out)
+    elif kind == "cal2d":
+        step_cal2d(dp, tests, out)
+    elif kind == "check2d":
+        step_check2d(dp, tests, out)
+    else:
+        raise SystemExit(f"unknown step {step!r}; expected ladder, continuum, lattice:DP, 2d:DP,"
+                         " 2d30:DP, cal2d:DP or check2d:DP")
+    print(f"{step}: {time.perf_counter() - t0:.0f} s wall")
+
+
+def quick(committed):
+    """Two tests, against the committed rows: U within U_TOL, R_d within RD_TOL."""
+    out = os.path.join("/tmp", f"speed_accuracy_quick_{os.getpid()}")
+    c0 = _cpu()
+    for step in QUICK_STEPS:
+        run_step(step, list(QUICK_TESTS), out)
+    bad = 0
+    print(f"--quick against {committed} (U within {100 * U_TOL:g} %, R_d within"
+          f" {100 * RD_TOL:g} %):")
+    for name, step, key, tol in (("rows.csv", "continuum", "U", U_TOL),
+                                 ("rows.csv", "lattice:0.004", "U", U_TOL),
+                                 ("rows.csv", "2d:0.005", "U", U_TOL),
+                                 ("ladder.csv", "ladder", "rd_ref", RD_TOL),
+                                 ("ladder.csv", "ladder", "rd_lattice_4mm", RD_TOL),
+                                 ("calibrated_2d.csv", "cal2d:0.005", "R_d", RD_TOL)):
+        new, old = _by_test(out, name, step, key), _by_test(committed, name, step, key)
+        for t in QUICK_TESTS:
+            if t not in old:
+                print(f"  {step:14s} {key:15s} {t}: no committed row")
+                bad += 1
+                continue
+            d = new[t] / old[t] - 1
+            ok = abs(d) <= tol
+            bad += not ok
+            print(f"  {step:14s} {key:15s} {t}: {new[t]:.6g} against {old[t]:.6g}"
+                  f" ({100 * d:+.3f} %) {'ok' if ok else 'DIFFERS'}")
+    print(f"--quick: {_cpu() - c0:.0f} CPU-s; {'all reproduced' if not bad else f'{bad} differ'}")
+    return 1 if bad else 0
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--levels", default="continuum,lattice")
-    ap.add_argument("--dps", default="0.005,0.004,0.003,0.002")
-    ap.add_argument("--tests", default="all")
-    ap.add_argument("--time", type=float, default=40.0, help="2D: simulated seconds")
-    ap.add_argument("--window", type=float, default=5.0,
-                    help="2D: averaging window and the steady test's window [s]")
-    ap.add_argument("--length", type=float, default=4.0, help="2D periodic: L / H")
-    ap.add_argument("--columns", type=int, default=None,
-                    help="2D periodic: instead of --length, L = COLUMNS x d_p")
-    ap.add_argument("--scheme", default="consistent", choices=["consistent", "k17"],
-                    help="2D scheme (default consistent, the solver's default)")
-    ap.add_argument("--spread-from", default=None, metavar="CSV",
-                    help="--report: take the 2D reference's realisation spread from the"
-                         " column-start and disordered-start pairs of this consistency.csv"
-                         " (default: the rd_sweep_*_ensemble.csv under --out)")
-    ap.add_argument("--integrator", default="predictor-corrector",
-                    help="2D: predictor-corrector (the spec's) or leapfrog")
-    ap.add_argument("--cfl", type=float, default=0.25, help="2D: Courant number")
-    ap.add_argument("--calibration-runs", action="store_true",
-                    help="2D periodic: run as the 2D calibration's stages do (its default"
-                         " settings, one member; --integrator and --cfl are then its own)")
-    ap.add_argument("--out", default="benchmarks/results")
-    ap.add_argument("--append", action="store_true", help="add rows to the existing CSV")
-    ap.add_argument("--report", action="store_true", help="chart and summarise the CSV")
-    ap.add_argument("--machine", default=None, help="machine description for the chart")
-    ap.add_argument("--fidelity-out", default="jaxsph/data/fidelity.json")
-    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("steps", nargs="*", help="ladder, continuum, lattice:DP, 2d:DP, 2d30:DP,"
+                                             " cal2d:DP, check2d:DP (run in order)")
+    ap.add_argument("--tests", default=None, help="comma-separated test ids (default: all twelve)")
+    ap.add_argument("--out", default=OUT)
+    ap.add_argument("--report", action="store_true", help="chart, summary.csv, fidelity.json")
+    ap.add_argument("--quick", action="store_true",
+                    help=f"{', '.join(QUICK_STEPS)} on {', '.join(QUICK_TESTS)}, compared with"
+                         " the committed rows under --out")
     args = ap.parse_args(argv)
-    args.levels = args.levels.split(",")
-    args.dps = [float(v) for v in args.dps.split(",")]
-    bad = [v for v in args.levels if v not in LEVELS]
-    if bad:
-        ap.error(f"unknown level(s) {bad}; choose from {', '.join(LEVELS)}")
-    args.tests = _all_tests() if args.tests == "all" else args.tests.split(",")
-    os.makedirs(args.out, exist_ok=True)
-    if args.child:
-        child(args)
-    elif args.report:
-        report(args)
-    else:
-        measure(args)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # as jaxsph calibrate: columns in float64
+    if args.quick:
+        return quick(args.out)
+    from jaxsph.cases import flume_cases
+
+    tests = (args.tests.split(",") if args.tests else [c.test_id for c in flume_cases()])
+    for step in args.steps:
+        run_step(step, tests, args.out)
+    if args.report:
+        report(args.out)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
