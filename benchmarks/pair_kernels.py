@@ -33,7 +33,7 @@ from step_throughput import clean_warm_chunk, machine, make_scene
 import jaxsph
 from jaxsph import neighbors
 from jaxsph.integrate import init_carry, make_chunk
-from jaxsph.physics import rates
+from jaxsph.physics import pairs as rates  # (the pair sums and gathers: physics.pairs)
 
 
 def _indexed(a, j):

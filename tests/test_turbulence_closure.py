@@ -156,3 +156,22 @@ def test_sps_stress_gradient_is_finite_at_zero_strain():
     values = jax.jit(jax.vmap(txz_of_gradient))(jnp.concatenate([g0 + shifts, g0 - shifts]))
     fd = (values[:4] - values[4:]) / (2 * eps)
     np.testing.assert_allclose(np.asarray(grad_fn(g0)), np.asarray(fd), rtol=1e-7, atol=1e-12)
+
+
+@pytest.mark.parametrize("model", TURBULENCE_MODELS)
+def test_pair_eddy_viscosity_per_pair_equals_the_closure_to_float32_round_off(model):
+    # the pair pass's rearranged closure (one division, no square root) against
+    # pair_eddy_viscosity, in float32 as a run computes it: strains from 0 (a dummy wall) to
+    # 10^3 1/s, midpoints below the bed (the no-slip wall's mirror), inside and above the flow
+    from jaxsph.physics.turbulence import pair_eddy_viscosity, pair_eddy_viscosity_per_pair
+
+    rng = np.random.default_rng(0)
+    f32 = np.float32
+    sa = np.where(rng.random(4000) < 0.1, 0.0, 10.0 ** rng.uniform(-15, 3, 4000)).astype(f32)
+    sb = (10.0 ** rng.uniform(-15, 3, 4000)).astype(f32)
+    z = rng.uniform(-0.2 * DEPTH, 1.2 * DEPTH, 4000).astype(f32)
+    kw = dict(depth=f32(DEPTH), dp=DP, wake=f32(0.2), cs=0.15)
+    ref = pair_eddy_viscosity(model, sa, sb, z, **kw)
+    got = pair_eddy_viscosity_per_pair(model, sa, sb, z, **kw)
+    assert got.dtype == ref.dtype == np.float32 and np.all(np.isfinite(got))
+    np.testing.assert_allclose(got, ref, rtol=2e-6, atol=0)  # a few float32 ulps

@@ -6,6 +6,10 @@ Two passes over the neighbour list per evaluation:
    SPS stress follow;
 2. the momentum sum: pressure, laminar viscosity and SPS stress in one pass, since all three are
    m_b F_ab times a pair vector, plus gravity and roughness drag.
+
+The pair machinery is `physics.pairs`, the gradient and density terms `physics.gradients` and
+`physics.density`, the momentum budgets `physics.budgets`; their public names are importable from
+here too.
 """
 
 from __future__ import annotations
@@ -16,27 +20,47 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from jaxsph import ghosts, kernels
-from jaxsph.neighbors import NeighborList, minimum_image, take
+from jaxsph import ghosts
+from jaxsph.neighbors import NeighborList
 from jaxsph.physics import pressure, roughness, turbulence, viscosity
+from jaxsph.physics.density import (  # noqa: F401 (re-exported)
+    density_diffusion_term,
+    extrapolated_bed_density,
+    shepard_density,
+    shepard_of_fluid,
+)
+from jaxsph.physics.gradients import (  # noqa: F401 (re-exported)
+    corrected,
+    correction_matrix,
+    correction_terms,
+    velocity_gradient,
+    velocity_gradient_terms,
+)
+from jaxsph.physics.pairs import (  # noqa: F401 (re-exported)
+    CPU_TILE,
+    Pairs,
+    Tiles,
+    _fused_sums,
+    materialised,
+    pair_geometry,
+    pair_geometry_of,
+    pair_sum,
+    pair_sums,
+    take,
+    tile_size,
+)
 from jaxsph.state import BED, FLUID, Config, Params, State, Tags, buffer_mask
 
+_BUDGETS = ("layer_shear_stress", "plane_shear_stress")
 
-class Pairs(NamedTuple):
-    """Pair geometry of one evaluation, neighbour-major [K, N] each (the sums over neighbours run
-    along the leading axis, so the particle axis stays contiguous and vectorises); invalid pairs
-    have f = 0, which zeroes every pair term."""
 
-    j: jax.Array  # neighbour index, clamped into range
-    rx: jax.Array  # x_a - x_b (minimum image)
-    rz: jax.Array  # z_a - z_b
-    r2: jax.Array  # |r_ab|^2
-    f: jax.Array  # F_ab, grad_a W_ab = F_ab r_ab; zero outside the support or for padding
-    valid: jax.Array  # bool, a real neighbour within the kernel support
+def __getattr__(name):
+    # the budgets use compute_rates, so they are imported from here lazily (no import cycle)
+    if name in _BUDGETS:
+        from jaxsph.physics import budgets
 
-    def of(self, a):
-        """a_b [K, N] of a per-slot array a [N + G] (`take`)."""
-        return take(a, self.j)
+        return getattr(budgets, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class Rates(NamedTuple):
@@ -49,102 +73,6 @@ class Rates(NamedTuple):
     tau: jax.Array  # [N, 3] SPS stress / rho: xx, xz, zz
     drag: jax.Array  # [N, 2] roughness drag acceleration
     grad_c: jax.Array | None = None  # [N, 2] sum_b V_b grad_a W_ab (scheme "consistent")
-
-
-def pair_sum(x):
-    """sum_b x_ab of a pair array [K, N]: the sum over its neighbour axis, as a matrix-vector
-    product with ones. jnp.sum(x, 0), a reduction over the leading axis, is 20 times slower on
-    the CPU once N exceeds about 2 x 10^4 (measured: 7 ns against 0.35 ns per pair at
-    N = 4 x 10^4, benchmarks/step_throughput.py), and a tree of row additions makes XLA fuse and
-    recompute whole pair expressions inside each sum (a predictor-corrector step 9 times slower
-    at N = 10^4). Used for the tangents of `pair_sums`."""
-    return jnp.ones(x.shape[0], x.dtype) @ x
-
-
-def _fused_sums(xs):
-    zeros = tuple(jnp.zeros((), x.dtype) for x in xs)
-
-    def add(a, b):
-        return tuple(p + q for p, q in zip(a, b, strict=True))
-
-    return lax.reduce(tuple(xs), zeros, add, (0,))
-
-
-@jax.custom_jvp
-def pair_sums(*xs):
-    """(sum_b x_ab for x in xs): the neighbour sums of several pair arrays [K, N] as one
-    variadic reduction, which XLA compiles into a single loop that computes every pair array
-    from its inputs (gathers included) and accumulates all the sums, so that no pair array is
-    written to memory. Each `pair_sum` instead materialises its operand, and the gathers its
-    operands share, as [K, N] arrays (measured on this project's CPU: ten sums of one pass over
-    2.4 x 10^5 pairs 0.69 to 0.87 of the products' time, benchmarks/pair_sum_forms.py; a whole
-    predictor-corrector step 0.69 to 0.90, benchmarks/pair_kernels.py). The tangents are
-    summed by `pair_sum`, since a generic reduction has no transpose (reverse-mode gradients
-    then run through its products with ones)."""
-    return _fused_sums(xs)
-
-
-@pair_sums.defjvp
-def _pair_sums_jvp(primals, tangents):
-    return pair_sums(*primals), tuple(pair_sum(t) for t in tangents)
-
-
-def materialised(x):
-    """x [M, ...], computed and stored before the pass that gathers it. XLA otherwise fuses a
-    neighbour-slot array's expression into the pair loop that gathers it; a concatenation (the
-    ghosts' copies of their sources) then puts a branch and a second gather into every pair's
-    arithmetic (measured on this project's CPU, benchmarks/diagnostics/step_terms.py
-    --gathers: a three-sum pair loop over 2.4 x 10^5 pairs 2 to 2.7 times as long gathering
-    from a concatenation as from a stored array). A scatter is not fused into its consumers;
-    `lax.optimization_barrier` does not keep XLA's CPU compiler from fusing (measured: as slow
-    as the concatenation). The values are x's, bit for bit."""
-    return jnp.zeros_like(x).at[jnp.arange(x.shape[0])].set(x, unique_indices=True,
-                                                           indices_are_sorted=True)
-
-
-def pair_geometry(pos, nbrs: NeighborList, length, cfg: Config, pos_nb=None) -> Pairs:
-    """Pair geometry of the list's targets `pos` [N, 2]; their neighbours' indices run over
-    `pos_nb` [N + G, 2] (the particles and their surface ghosts), by default `pos` itself."""
-    return pair_geometry_of(pos, nbrs.idx, length, cfg, pos_nb)
-
-
-def pair_geometry_of(pos, idx, length, cfg: Config, pos_nb=None) -> Pairs:
-    """`pair_geometry` of targets `pos` [n, 2] with neighbour indices idx [K, n] (a tile of a
-    list)."""
-    pos_nb = pos if pos_nb is None else pos_nb
-    n = pos_nb.shape[0]
-    j = jnp.minimum(idx, n - 1)  # [K, n]
-    x, z = pos[:, 0], pos[:, 1]
-    rx = minimum_image(x - take(pos_nb[:, 0], j), length, cfg.periodic)
-    rz = z - take(pos_nb[:, 1], j)
-    r2 = rx * rx + rz * rz
-    h = cfg.h
-    valid = (idx < n) & (r2 < (kernels.SUPPORT * h) ** 2)
-    r = jnp.sqrt(jnp.where(valid, r2, h * h))  # guarded: padding pairs may sit at r = 0
-    f = jnp.where(valid, kernels.grad_factor(r, h), 0.0)
-    return Pairs(j=j, rx=rx, rz=rz, r2=r2, f=f, valid=valid)
-
-
-def velocity_gradient_terms(vel, volume, pairs: Pairs, vel_nb=None):
-    """The pair arrays whose neighbour sums are (du_i/dx_j)_a = sum_b V_b (u_b - u_a)_i
-    (grad_a W_ab)_j, V_b = m_b / rho_b, in the order du/dx, du/dz, dw/dx, dw/dz.
-
-    vel [N, 2] of the targets; vel_nb and volume those of the neighbour slots (vel_nb default
-    vel). Returns the four arrays and the pair velocity differences u_b - u_a."""
-    vel_nb = vel if vel_nb is None else vel_nb
-    u, w = vel[:, 0], vel[:, 1]
-    du = pairs.of(vel_nb[:, 0]) - u
-    dw = pairs.of(vel_nb[:, 1]) - w
-    wgt = pairs.of(volume) * pairs.f
-    gx, gz = wgt * pairs.rx, wgt * pairs.rz
-    return [du * gx, du * gz, dw * gx, dw * gz], du, dw
-
-
-def velocity_gradient(vel, volume, pairs: Pairs, vel_nb=None):
-    """(du_i/dx_j)_a as [N, 4] (du/dx, du/dz, dw/dx, dw/dz; `velocity_gradient_terms`), and
-    the pair velocity differences u_b - u_a."""
-    terms, du, dw = velocity_gradient_terms(vel, volume, pairs, vel_nb)
-    return jnp.stack(pair_sums(*terms), -1), du, dw
 
 
 def compute_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config,
@@ -163,152 +91,6 @@ def drift_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cf
     is stable, instead of by simultaneous explicit updates, which amplify it.
     """
     return _rates(state, tags, nbrs, params, cfg, dt, bed_slots=bed_slots)
-
-
-def correction_terms(volume, pairs: Pairs):
-    """The pair arrays whose neighbour sums are M_a = sum_b V_b (x_b - x_a) (x) grad_a W_ab
-    (xx, xz, zz; M is symmetric since grad W is along r), for `correction_matrix`."""
-    wgt = -pairs.of(volume) * pairs.f
-    return [wgt * pairs.rx * pairs.rx, wgt * pairs.rx * pairs.rz, wgt * pairs.rz * pairs.rz]
-
-
-def correction_matrix(mxx, mxz, mzz, apply):
-    """Kernel gradient correction L_a = M_a^-1 (Bonet & Lok 1999) from the sums of
-    `correction_terms`, as [N, 3] (L_xx, L_xz, L_zz).
-
-    L sum_b V_b (phi_b - phi_a) grad_a W_ab is then exact for any linear phi, on any arrangement.
-    Where `apply` is False, or M is ill-conditioned (det M < 0.25 where a complete support gives
-    about 1: an isolated particle), L is the identity, so the raw sum is used; the switch is a
-    `where`, which gradients pass through.
-    """
-    det = mxx * mzz - mxz * mxz
-    ok = apply & (det > 0.25)
-    inv = 1.0 / jnp.where(ok, det, 1.0)
-    one = jnp.ones_like(det)
-    return jnp.stack([jnp.where(ok, mzz * inv, one), jnp.where(ok, -mxz * inv, 0.0),
-                      jnp.where(ok, mxx * inv, one)], -1)
-
-
-def corrected(corr, gx, gz):
-    """L (gx, gz) for a raw gradient sum (gx, gz) [N] each."""
-    return corr[:, 0] * gx + corr[:, 1] * gz, corr[:, 1] * gx + corr[:, 2] * gz
-
-
-def density_diffusion_term(rho, rho_nb, volume, pairs: Pairs, params: Params, cfg: Config):
-    """The pair array whose neighbour sum is the delta-SPH density diffusion D_a = 2 delta h c_0
-    sum_b psi_ab (x_b - x_a).grad_a W_ab V_b / |x_ab|^2 (Molteni & Colagrossi 2009, Antuono et
-    al. 2010), with the hydrostatic part of the density difference taken out, psi_ab =
-    (rho_b - rho_a) - (rho^H_b - rho^H_a) (Fourtakas et al. 2019), so that a hydrostatic column
-    is not diffused towards uniform density; rho^H_b - rho^H_a = rho_0 g_n (z_a - z_b) / c_0^2
-    for P = c_0^2 (rho - rho_0). Since grad_a W_ab = F_ab r_ab, (x_b - x_a).grad_a W_ab / |r|^2
-    = -F_ab."""
-    g_n = -params.gravity[..., 1]
-    psi = (pairs.of(rho_nb) - rho) - cfg.rho0 * g_n * pairs.rz / cfg.sound_speed**2
-    return -2.0 * cfg.delta * cfg.h * cfg.sound_speed * pairs.of(volume) * psi * pairs.f
-
-
-def extrapolated_bed_density(rho, rho_nb, fluid_nb, pairs: Pairs, params: Params, cfg: Config,
-                             vel_nb=None):
-    """Config.bed_density = "extrapolated": each bed particle's density from its fluid
-    neighbours, rho_w = sum_f W_wf (rho_f + rho_0 g_n (z_f - z_w) / c_0^2) / sum_f W_wf (the wall
-    pressure of Adami, Hu & Adams 2012 for P = c_0^2 (rho - rho_0), with the body force's
-    bed-normal part only: along a flat bed the pressure of a uniform flow does not vary).
-    Particles without fluid neighbours keep `rho`. Returns [N] densities (fluid ones unchanged
-    here; the caller picks the bed's).
-
-    With vel_nb (Config.wall = "noslip") also returns the no-slip wall's velocities [N, 2],
-    u_w = 2 v_wall - sum_f W_wf u_f / sum_f W_wf with v_wall = 0 (Adami et al. 2012): the fluid's
-    velocity reversed into the bed, so that the no-slip plane lies on the wall's surface, midway
-    between the first fluid and the first bed row, instead of on the bed row itself."""
-    g_n = -params.gravity[..., 1]
-    inside = pairs.valid & pairs.of(fluid_nb)
-    w = jnp.where(inside, kernels.w(jnp.sqrt(jnp.where(inside, pairs.r2, cfg.h**2)), cfg.h), 0.0)
-    # pairs.rz = z_w - z_f: the fluid particle's density carried down by -rz
-    carried = pairs.of(rho_nb) - cfg.rho0 * g_n * pairs.rz / cfg.sound_speed**2
-    terms = [w, w * carried]
-    if vel_nb is not None:
-        terms += [w * pairs.of(vel_nb[:, 0]), w * pairs.of(vel_nb[:, 1])]
-    sums = pair_sums(*terms)
-    den = sums[0]
-    some = den > 0
-    safe = jnp.where(some, den, 1.0)
-    rho_w = jnp.where(some, sums[1] / safe, rho)
-    if vel_nb is None:
-        return rho_w
-    return rho_w, -jnp.stack([jnp.where(some, sums[2] / safe, 0.0),
-                              jnp.where(some, sums[3] / safe, 0.0)], -1)
-
-
-def shepard_of_fluid(values_nb, fluid_nb, pairs: Pairs, cfg: Config):
-    """sum_f W_af v_f / sum_f W_af over the fluid neighbours of each target (0 where none), for
-    values v [N + G] over the neighbour slots: the no-slip wall's strain rate (Config.sps =
-    "laplacian"), even into the bed."""
-    inside = pairs.valid & pairs.of(fluid_nb)
-    w = jnp.where(inside, kernels.w(jnp.sqrt(jnp.where(inside, pairs.r2, cfg.h**2)), cfg.h), 0.0)
-    den, num = pair_sums(w, w * pairs.of(values_nb))
-    return jnp.where(den > 0, num / jnp.where(den > 0, den, 1.0), 0.0)
-
-
-CPU_TILE = 8192  # largest tile of targets on the CPU (Config.tile = None)
-
-
-def tile_size(cfg: Config, n: int) -> int:
-    """Targets per tile of a rate evaluation of n targets (0: one tile of all).
-
-    Config.tile, if set, is the largest tile. By default on the CPU, up to 1.5 CPU_TILE targets
-    are one tile (measured: 10^4 particles run as fast in one tile as any tiling, their pair
-    arrays still fit the cache), and more are split into the fewest tiles of at most CPU_TILE
-    of equal size (so that padding stays below 8 slots a tile). Other backends get one tile: a
-    GPU wants the whole array in one kernel.
-    """
-    if cfg.tile is not None:
-        largest = cfg.tile
-    elif jax.default_backend() == "cpu" and n > 1.5 * CPU_TILE:
-        largest = CPU_TILE
-    else:
-        return 0
-    if largest <= 0 or n <= largest:
-        return 0
-    count = -(-n // largest)
-    return 8 * -(-n // (8 * count))
-
-
-class Tiles:
-    """Evaluation of per-target functions over tiles of the targets of a neighbour list.
-
-    `map(fn, **arrays)` calls fn with a dict of the targets' arrays (leading axis the targets)
-    and "idx", the [K, tile] slice of the list, for each tile in turn (`lax.map`), and joins
-    the per-target outputs. The pair arrays of one tile ([K, tile] each; 8192 targets make
-    0.8 MB per array) stay in the CPU's cache; for the whole list they do not beyond about 10^4
-    particles, and the evaluation becomes bound by memory bandwidth (measured, leapfrog step:
-    4.5 ms at 10^4 particles, 158 ms untiled against 110 ms in tiles at 1.6 x 10^5). The pair
-    geometry is recomputed in each pass of a tile rather than stored for all pairs. With size 0,
-    or one tile's worth of targets, fn sees all targets at once.
-    """
-
-    def __init__(self, idx, pos_nb_count: int, size: int):
-        self.idx, self.n = idx, idx.shape[1]
-        self.size = size if 0 < size < self.n else 0
-        if self.size:
-            self.count = -(-self.n // self.size)
-            pad = self.count * self.size - self.n
-            k = idx.shape[0]
-            idx = jnp.pad(idx, ((0, 0), (0, pad)), constant_values=pos_nb_count)
-            self.idx_tiles = idx.reshape(k, self.count, self.size).transpose(1, 0, 2)
-
-    def map(self, fn, **arrays):
-        if not self.size:
-            return fn({**arrays, "idx": self.idx})
-        pad = self.count * self.size - self.n
-
-        def tiled(a):
-            a = jnp.pad(a, [(0, pad)] + [(0, 0)] * (a.ndim - 1))
-            return a.reshape((self.count, self.size) + a.shape[1:])
-
-        xs = {k: tiled(a) for k, a in arrays.items()}
-        xs["idx"] = self.idx_tiles
-        out = lax.map(fn, xs)
-        return jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[: self.n], out)
 
 
 def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config, dt,
@@ -466,10 +248,8 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
         tau_fluid_nb = tau_fluid if not ghosts_on else jnp.concatenate(
             [tau_fluid, tau_fluid[src] * jnp.asarray(ghosts.TAU_PARITY, tau.dtype)])
 
-        def bed_tau(t):
-            pairs = geometry(t)
-            return jnp.stack([shepard_of_fluid(tau_fluid_nb[:, c], fluid_nb, pairs, cfg)
-                              for c in range(3)], -1)
+        def bed_tau(t):  # the three components in one pass
+            return shepard_of_fluid(tau_fluid_nb, fluid_nb, geometry(t), cfg)
 
         tau_sum = jnp.where(solid[:, None], over_bed(bed_tau), tau_fluid)
     else:
@@ -618,91 +398,3 @@ def acceleration_terms(state: State, tags: Tags, nbrs: NeighborList, params: Par
     """Each particle's acceleration by term: a dict of [N, 2] arrays "pressure", "sps",
     "laminar" and "drag" (fluid particles; gravity, params.gravity, is the rest of Rates.acc)."""
     return _rates(state, tags, nbrs, params, cfg, None, split=True)[2]
-
-
-def layer_shear_stress(state: State, tags: Tags, nbrs: NeighborList, params: Params,
-                       cfg: Config, planes):
-    """The shear stress each term carries into the layer of fluid above each plane, for any
-    scheme: tau_k(z0) / rho_0 = -sum_{a fluid, z_a >= z0} m a_x^k / (rho_0 L), the x-force per
-    unit bed length that term k exerts on the fluid above z0, reversed (what that fluid exerts on
-    the rest). For pairwise antisymmetric forces (scheme "k17") the forces within the layer cancel
-    and this is `plane_shear_stress`; the corrected pressure term of scheme "consistent" is not
-    pairwise, and this is the form in which its budget still closes: a steady uniform flow has
-    sum_k tau_k(z0) + the Reynolds stress = g_x (mass above z0) / (rho_0 L), "weight_above".
-
-    Returns a dict of [P] arrays: "pressure", "sps", "laminar", "drag" and "weight_above".
-    """
-    terms = acceleration_terms(state, tags, nbrs, params, cfg)
-    fluid = (tags.kind == FLUID) & tags.active
-    z = state.pos[:, 1]
-    planes = jnp.asarray(planes, z.dtype)
-    above = fluid[None, :] & (z[None, :] >= planes[:, None])  # [P, N]
-    scale = params.mass / (cfg.rho0 * params.length)
-    out = {k: -scale * jnp.sum(jnp.where(above, a[None, :, 0], 0.0), 1) for k, a in terms.items()}
-    out["weight_above"] = params.gravity[0] * scale * jnp.sum(above, 1)
-    return out
-
-
-def shepard_density(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config):
-    """Shepard filter rho_a = sum_b m_b W_ab / sum_b (m_b / rho_b) W_ab, the sums including b = a.
-
-    Applied to fluid and bed particles; buffer particles keep their density. With surface
-    ghosts the sums include them.
-    """
-    ext = ghosts.extend(state, tags, nbrs, params, cfg)[0] if cfg.ghost_capacity else state
-    pos, _, rho = state
-    pairs = pair_geometry(pos, nbrs, params.length, cfg, ext.pos)
-    h = cfg.h
-    wab = jnp.where(pairs.valid, kernels.w(jnp.sqrt(jnp.where(pairs.valid, pairs.r2, 0.0)), h), 0.0)
-    w0 = kernels.w(jnp.zeros((), rho.dtype), h)
-    sum_w, sum_v = pair_sums(wab, wab / pairs.of(ext.rho))
-    num = w0 + sum_w  # uniform mass: m cancels
-    den = w0 / rho + sum_v
-    apply = tags.active & ((tags.kind == FLUID) | (tags.kind == BED))
-    return jnp.where(apply, num / den, rho)
-
-
-def plane_shear_stress(state: State, tags: Tags, nbrs: NeighborList, params: Params,
-                       cfg: Config, planes):
-    """The shear stress that the pair forces carry across horizontal planes, by term.
-
-    For each plane z0 (an array [P]), the x-force per unit bed length that the fluid particles
-    at z >= z0 exert, through the pair terms of the momentum equation, on every particle below
-    z0, divided by rho_0: tau_xz / rho [m^2/s^2] in the Irving-Kirkwood (plane-crossing) sense.
-    A steady uniform flow must carry the weight of the water above each plane along the slope
-    this way and by advection (the Reynolds stress, `diagnostics.ProfileObserver`), so the sum
-    tells where the momentum goes. On a lattice, pressure carries no shear stress (its pair forces
-    cancel by symmetry); on a disordered arrangement it can.
-
-    Returns a dict of [P] arrays: "pressure", "sps", "laminar" (the three pair terms) and
-    "weight_above", g_x times the fluid mass above the plane per unit length over rho_0 (what a
-    steady flow's total stress must equal).
-    """
-    if cfg.ghost_capacity or cfg.consistent:
-        raise ValueError("plane_shear_stress sums pairwise forces of the k17 scheme without"
-                         " ghosts; use layer_shear_stress for this configuration")
-    pos, vel, rho = state
-    fluid = (tags.kind == FLUID) & tags.active
-    pairs = pair_geometry(pos, nbrs, params.length, cfg)
-    tau = compute_rates(state, tags, nbrs, params, cfg).tau  # tau / rho, as in the momentum sum
-    m = params.mass
-    j = pairs.j
-    p_r2 = pressure.equation_of_state(rho, rho0=cfg.rho0, c0=cfg.sound_speed) / (rho * rho)
-    sxx, sxz = tau[:, 0] / rho, tau[:, 1] / rho
-    vc = viscosity.laminar_pair_coefficient(rho, rho[j], pairs.r2, nu=params.nu,
-                                            eta2=cfg.eta2_factor * cfg.h**2)
-    du = vel[j, 0] - vel[:, 0]
-    scale = m * m * pairs.f / (cfg.rho0 * params.length)  # force on a from b, per L rho_0
-    force = {
-        "pressure": -scale * (p_r2 + p_r2[j]) * pairs.rx,
-        "sps": scale * ((sxx + sxx[j]) * pairs.rx + (sxz + sxz[j]) * pairs.rz),
-        "laminar": -scale * vc * du,
-    }
-    z = pos[:, 1]
-    planes = jnp.asarray(planes, z.dtype)
-    above = fluid[None, :] & (z[None, :] >= planes[:, None])  # [P, N]: a above the plane
-    below = z[j][None] < planes[:, None, None]  # [P, K, N]: its neighbour b below
-    cross = above[:, None, :] & below & pairs.valid[None]
-    out = {k: -jnp.sum(jnp.where(cross, f[None], 0.0), (1, 2)) for k, f in force.items()}
-    out["weight_above"] = params.gravity[0] * m * jnp.sum(above, 1) / (cfg.rho0 * params.length)
-    return out
