@@ -6,6 +6,7 @@ Run by hand (not part of the test suite):
     python benchmarks/step_throughput.py --sizes 2000 10000 40000 --repeats 5 --blocks 2
     python benchmarks/step_throughput.py --sizes 10000 --integrators predictor-corrector leapfrog
     python benchmarks/step_throughput.py --reorder off on --order shuffled   # side by side
+    python benchmarks/step_throughput.py --sizes 10000 --integrators leapfrog --repeats 20
 
 One step is one full predictor-corrector step, i.e. two evaluations of the rates (Eqs. 16, 17)
 (or, with --integrators leapfrog, one kick-drift-kick step with one evaluation),
@@ -20,8 +21,19 @@ on / off times each size with and without `Config.reorder` (cell-ordered particl
 is fixed (H = 50 mm, 25 fluid rows over 3 bed rows) and the length L is chosen to hit each size,
 so every size has the same work per particle and the fitted exponent measures the scaling alone.
 
+Each size is run with the default scheme's near-bed discretisation and with the spec-era options
+(--near-bed; spec-era: the dummy wall, the divergence form of the SPS term, 1-point drag and the
+bed datum, which has fewer fluid rows than the default crest datum: 9 996 particles against
+12 138 at the same target), interleaved in one process: every round runs `--chunks` chunks of
+each in turn, since this machine's speed drifts up to 2 times within minutes, and the ratio of
+their particle-steps/s is the median of the rounds' ratios. The cost per pair is the process's
+CPU time per step over the pairs within the kernel support times the rate evaluations per step
+(the pair passes, the neighbour build's share and the per-particle work together), to set
+against the ~10 ns per pair that one pass's pair arithmetic costs in XLA's scalar CPU loops
+(benchmarks/diagnostics/step_terms.py).
+
 Compilation is excluded: each size is compiled once (`compiled_chunk`) and run once as a warm-up;
-then `--chunks` chunks are timed, `--repeats` times, and the median is reported.
+then `--chunks` chunks are timed, `--repeats` rounds, and the median is reported.
 """
 
 from __future__ import annotations
@@ -49,6 +61,10 @@ U0 = 0.5  # m/s, initial uniform streamwise velocity
 
 
 EVALUATIONS = {"predictor-corrector": 2, "leapfrog": 1}  # rate evaluations per step
+NEAR_BED = {  # Config.wall, sps, drag_points and the channel's datum
+    "default": {},  # the default scheme's own: no-slip wall, Laplacian form, 2-point drag, crest
+    "spec-era": dict(wall="dummy", sps="divergence", drag_points=1, datum="bed"),
+}
 
 
 def make_scene(target: int, integrator: str = "predictor-corrector", scheme: str = "consistent",
@@ -121,6 +137,44 @@ def time_steps(scene, *, blocks: int, chunks: int, repeats: int):
     return per_step, np.array(times) / (chunks * steps_per_chunk), cfg, compile_s
 
 
+def pair_count(state, tags, params, cfg) -> int:
+    """Pairs within the kernel support of the active particles (their surface ghosts among the
+    neighbours), in the cell order a chunk keeps."""
+    from jaxsph.physics.pairs import pair_geometry
+
+    nbrs = jax.jit(ghosts.build, static_argnums=3)(state.pos, tags, params, cfg)
+    ext = ghosts.extend(state, tags, nbrs, params, cfg)[0] if cfg.ghost_capacity else state
+    valid = pair_geometry(state.pos, nbrs, params.length, cfg, ext.pos).valid
+    return int(np.sum(np.asarray(valid) & np.asarray(tags.active)[None]))
+
+
+def time_interleaved(scenes, *, blocks: int, chunks: int, repeats: int):
+    """Seconds per step (wall and process CPU) of each scene's chunks, the scenes run in turn
+    in every round. Returns per scene (wall [repeats], cpu [repeats], cfg, compile s, pairs)."""
+    runs = []
+    for scene in scenes:
+        tags, params = scene.tags, scene.params
+        carry0 = init_carry(scene.state, tags, params, 1.0e6)  # t_left: never the limit
+        fn, warm, cfg, compile_s = clean_warm_chunk(scene.cfg, blocks, carry0, params)
+        runs.append(dict(fn=fn, warm=warm, cfg=cfg, compile_s=compile_s, params=params,
+                         wall=[], cpu=[], pairs=pair_count(warm.state, warm.tags, params, cfg)))
+    for _ in range(repeats):
+        for r in runs:
+            steps = chunks * blocks * r["cfg"].shepard_every
+            carry = r["warm"]
+            c0, t0 = time.process_time(), time.perf_counter()
+            for _ in range(chunks):
+                carry = r["fn"](carry, r["params"])
+            _ready(carry)
+            r["wall"].append((time.perf_counter() - t0) / steps)
+            r["cpu"].append((time.process_time() - c0) / steps)
+            if int(carry.flags) or int(carry.steps) != blocks * r["cfg"].shepard_every:
+                raise RuntimeError(f"timed chunk was not clean: "
+                                   f"{status.describe(int(carry.flags))}")
+    return [(np.array(r["wall"]), np.array(r["cpu"]), r["cfg"], r["compile_s"], r["pairs"])
+            for r in runs]
+
+
 def time_pieces(scene, cfg, repeats: int):
     """Median seconds of one neighbour build, one compute_rates evaluation, one Shepard filter."""
     build = jax.jit(ghosts.build, static_argnums=3)
@@ -185,38 +239,54 @@ def main(argv=None):
                     help="the particles' initial slot order (default: shuffled)")
     ap.add_argument("--reorder", nargs="+", default=["on"], choices=("on", "off"),
                     help="Config.reorder settings, each size timed with each (side by side)")
+    ap.add_argument("--near-bed", nargs="+", default=list(NEAR_BED), choices=list(NEAR_BED),
+                    help="near-bed options, interleaved in one process (the ratio is to the "
+                         "last; default: default spec-era)")
     args = ap.parse_args(argv)
 
     print(machine())
-    print(f"scene    : periodic channel, H = {DEPTH} m, d_p = {DP} m, {ROWS} rows (3 bed), "
-          f"mixing length + drag, u0 = {U0} m/s, scheme {args.scheme}, slots {args.order}")
-    print(f"timing   : {args.chunks} chunks x {args.blocks} x 30 steps, median of "
-          f"{args.repeats}; compile excluded")
+    print(f"scene    : periodic channel, H = {DEPTH} m, d_p = {DP} m, {ROWS} rows (3 bed) in the"
+          f" bed datum, mixing length + drag, u0 = {U0} m/s, scheme {args.scheme}, slots "
+          f"{args.order}; near bed: " + "; ".join(f"{k} {NEAR_BED[k] or 'the scheme default'}"
+                                                  for k in args.near_bed))
+    print(f"timing   : {args.chunks} chunks x {args.blocks} x 30 steps per round, the variants in"
+          f" turn, median of {args.repeats} rounds; compile excluded")
     print()
-    print(f"{'integrator':>19} {'reorder':>7} {'N':>7} {'L [m]':>7} {'K':>4} {'compile s':>9} "
-          f"{'ms/step':>9} {'spread':>13} {'particle-steps/s':>17} {'per evaluation':>15}")
+    print(f"{'integrator':>19} {'reorder':>7} {'near bed':>8} {'N':>7} {'L [m]':>7} {'K':>4} "
+          f"{'pairs':>7} {'compile s':>9} {'ms/step':>8} {'spread':>13} {'p-steps/s':>10} "
+          f"{'ratio':>6} {'CPU ns/pair':>11}")
     ns, per_steps = {}, {}
     for target in args.sizes:
         for integrator in args.integrators:  # side by side at each size: the load is shared
             for reorder in args.reorder:
-                scene = make_scene(target, integrator, args.scheme, args.order,
-                                   reorder=reorder == "on")
-                n = scene.n_particles
-                per_step, all_t, cfg, compile_s = time_steps(
-                    scene, blocks=args.blocks, chunks=args.chunks, repeats=args.repeats
-                )
-                ns.setdefault((integrator, reorder), []).append(n)
-                per_steps.setdefault((integrator, reorder), []).append(per_step)
-                spread = f"{1e3 * all_t.min():.2f}-{1e3 * all_t.max():.2f}"
-                print(f"{integrator:>19} {reorder:>7} {n:>7d} {float(scene.params.length):>7.3f} "
-                      f"{cfg.max_neighbors:>4d} {compile_s:>9.1f} {1e3 * per_step:>9.3f} "
-                      f"{spread:>13} {n / per_step:>17.3e} "
-                      f"{EVALUATIONS[integrator] * n / per_step:>15.3e}", flush=True)
-    for (integrator, reorder), sizes in ns.items():
+                scenes = [make_scene(target, integrator, args.scheme, args.order,
+                                     reorder=reorder == "on", **NEAR_BED[nb])
+                          for nb in args.near_bed]
+                out = time_interleaved(scenes, blocks=args.blocks, chunks=args.chunks,
+                                       repeats=args.repeats)
+                base_n, base_wall = scenes[-1].n_particles, out[-1][0]
+                for nb, scene, (wall, cpu, cfg, compile_s, pairs) in zip(
+                        args.near_bed, scenes, out, strict=True):
+                    n = scene.n_particles
+                    per_step = float(np.median(wall))
+                    ns.setdefault((integrator, reorder, nb), []).append(n)
+                    per_steps.setdefault((integrator, reorder, nb), []).append(per_step)
+                    # particle-steps/s over the last variant's, the median of the rounds' ratios
+                    ratio = float(np.median((n / wall) / (base_n / base_wall)))
+                    ns_pair = 1e9 * float(np.median(cpu)) / (EVALUATIONS[integrator] * pairs)
+                    spread = f"{1e3 * wall.min():.2f}-{1e3 * wall.max():.2f}"
+                    print(f"{integrator:>19} {reorder:>7} {nb:>8} {n:>7d} "
+                          f"{float(scene.params.length):>7.3f} {cfg.max_neighbors:>4d} "
+                          f"{pairs:>7d} {compile_s:>9.1f} {1e3 * per_step:>8.3f} {spread:>13} "
+                          f"{n / per_step:>10.3e} {ratio:>6.3f} {ns_pair:>11.1f}", flush=True)
+    for (integrator, reorder, nb), sizes in ns.items():
         if len(sizes) >= 2:
-            slope, _ = np.polyfit(np.log(sizes), np.log(per_steps[integrator, reorder]), 1)
-            print(f"\n{integrator}, reorder {reorder}: cost per step ~ N^{slope:.3f} (log-log"
-                  f" least squares over {len(sizes)} sizes; 1 = linear)")
+            slope, _ = np.polyfit(np.log(sizes), np.log(per_steps[integrator, reorder, nb]), 1)
+            print(f"\n{integrator}, reorder {reorder}, {nb}: cost per step ~ N^{slope:.3f} "
+                  f"(log-log least squares over {len(sizes)} sizes; 1 = linear)")
+    print(f"\nratio: particle-steps/s over {args.near_bed[-1]}'s, the median over the "
+          f"{args.repeats} rounds of each round's ratio; CPU ns/pair: the process's CPU time per "
+          "step over the pairs within the support and the rate evaluations per step")
 
     scene = make_scene(args.pieces_size, scheme=args.scheme, order=args.order)
     t_build, t_rates, t_shepard, kmax = time_pieces(scene, scene.cfg, args.repeats)

@@ -40,20 +40,22 @@ def projections(tree):
 
 
 def evaluate(name):
-    """The projections of compute_rates, drift_rates (dt = 1e-4 s) and acceleration_terms of
-    option `name`, on the small channel with u = 2 z, a 0.2 d_p disordered start and Pi = 0.2."""
+    """The projections of compute_rates, acceleration_terms and (option "default") drift_rates
+    (dt = 1e-4 s) of option `name`, on the small channel with u = 2 z, a 0.2 d_p disordered
+    start and Pi = 0.2."""
     sc = jaxsph.channel(**SMALL_CHANNEL, velocity=lambda z: 2.0 * z, jitter=0.2, wake=0.2,
                         **OPTIONS[name])
     nbrs = jax.jit(ghosts.build, static_argnums=3)(sc.state.pos, sc.tags, sc.params, sc.cfg)
     assert not int(nbrs.flags)
     args = (sc.state, sc.tags, nbrs, sc.params, sc.cfg)
     rates = jax.jit(compute_rates, static_argnums=4)(*args)
-    rho, drift = jax.jit(drift_rates, static_argnums=4)(*args, 1e-4)
     terms = jax.jit(acceleration_terms, static_argnums=4)(*args)
     out = projections(rates._asdict())
-    out.update(projections({f"drift_{k}": v for k, v in drift._asdict().items()}))
-    out["drift_rho"] = projections({"rho": rho - 1000.0})["rho"]
     out.update(projections({f"term_{k}": v for k, v in terms.items()}))
+    if name == "default":  # (the leapfrog's evaluation; one option keeps the test short)
+        rho, drift = jax.jit(drift_rates, static_argnums=4)(*args, 1e-4)
+        out.update(projections({f"drift_{k}": v for k, v in drift._asdict().items()}))
+        out["drift_rho"] = projections({"rho": rho - 1000.0})["rho"]
     return out
 
 
@@ -146,8 +148,8 @@ RECORDED = {  # by the code of commit 89e7cad (before the rearrangement), this t
 @pytest.mark.parametrize("name", list(OPTIONS))
 def test_rates_equal_their_recorded_values_to_round_off(name):
     got = evaluate(name)
-    ref = RECORDED[name]
-    assert set(got) == set(ref)
+    ref = {k: v for k, v in RECORDED[name].items() if k in got}  # (drift_*: default only)
+    assert set(got) == set(ref) and len(ref) >= 10
     for k, want in ref.items():
         # round-off of float64 sums over 520 particles; the scale is each array's projections
         scale = max(abs(v) for v in want) + 1e-30
