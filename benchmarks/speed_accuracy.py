@@ -6,7 +6,8 @@ converged model, on the twelve flume tests, with the calibration's own code.
     python benchmarks/speed_accuracy.py 2d:0.005 2d:0.004 2d:0.003 2d:0.002   # the 2D solver
     python benchmarks/speed_accuracy.py cal2d:0.005       # a calibrated 2D R_d no record has
     python benchmarks/speed_accuracy.py cal2d:0.003 --tests S004H40,S004H70,S002H80
-    python benchmarks/speed_accuracy.py 2d30:0.004 --tests S004H50,S002H80   # 30 s at c_0 = 16
+    python benchmarks/speed_accuracy.py 2d30:0.004        # 30 s runs at c_0 = 16 m/s
+    python benchmarks/speed_accuracy.py 2d64:0.004 --tests S004H50,S002H80   # in float64
     python benchmarks/speed_accuracy.py check2d:0.004 --tests S004H40,S002H80  # one 2D path
     python benchmarks/speed_accuracy.py --report   # chart, summary, jaxsph/data/fidelity.json
     python benchmarks/speed_accuracy.py --quick           # two tests against the committed rows
@@ -27,15 +28,15 @@ configurations; their calibrated R_d are the ladder's). `2d:DP` runs the 2D solv
 `calibration.run_ensemble` at `calibration.ensemble.DEFAULT_SETTINGS` with d_p = DP and one
 member (a setting varied on purpose: the calibration's three members differ by under 0.01 % in
 U and would triple the cost); `2d30:DP` the same at the settings before the calibration's
-(30 s, the last 5 s averaged, c_0 = 16 m/s with full gravity, no asymptote fit). A 2D level's
+(30 s, the last 5 s averaged, c_0 = 16 m/s with full gravity, no asymptote fit); `2d64:DP` in
+float64 (not in fidelity.json: `jaxsph run` and `calibrate` choose no width). A 2D level's
 calibrated R_d is `calibration.calibrate_2d` at DEFAULT_SETTINGS (three members), from the record
 named in RECORDS or from a `cal2d:DP` step.
 
 **Cost.** CPU seconds of this process (user + system) per test, a point's tests run as one
 batch: cold, the first evaluation after `jax.clear_caches()` (compilation included); warm, the
-same evaluation again (columns), or cold minus the compilation time that JAX reports (2D: one
-run per point is what the CPU allows; JAX reports wall seconds, so warm is an upper bound where
-compilation used more than one thread).
+same evaluation again (columns; 2D steps with --warm), else cold less the wall seconds JAX
+reports compiling: on a shared CPU a lower bound (at 4 mm 4.0 against 7.2 run again).
 """
 
 from __future__ import annotations
@@ -102,8 +103,10 @@ def _settings(kind: str, dp: float, members: int = 1):
     if kind == "2d30":  # the settings before the calibration's (docs/results.md, cost)
         s = dataclasses.replace(s, duration=30.0, window=5.0, sound_speed=16.0,
                                 compression_sound_speed=None, asymptote=False)
+    elif kind == "2d64":
+        s = dataclasses.replace(s, dtype="float64")
     elif kind != "2d":
-        raise ValueError(f"unknown 2D level {kind!r}; expected 2d or 2d30")
+        raise ValueError(f"unknown 2D level {kind!r}; expected 2d, 2d30 or 2d64")
     return s
 
 
@@ -217,8 +220,9 @@ def step_column(level, dp, tests, out):
     _store(out, "rows.csv", rows, name)
 
 
-def step_2d(kind, dp, tests, out):
-    """U of the 2D solver at the shipped R_d through the calibration's ensemble."""
+def step_2d(kind, dp, tests, out, warm=False):
+    """U of the 2D solver at the shipped R_d through the calibration's ensemble (warm: run it
+    again, its programs compiled, for the warm cost)."""
     import jax
 
     from calibration import run_ensemble
@@ -234,14 +238,22 @@ def step_2d(kind, dp, tests, out):
     c0 = _cpu()
     res = run_ensemble(specs, s, log=print, label=f"{kind}:{dp:g}")
     cpu, comp = _cpu() - c0, clock.total
+    if warm:
+        c0 = _cpu()
+        run_ensemble(specs, s, log=None)
+        cpu_warm, how = _cpu() - c0, "run again"
+    else:
+        cpu_warm, how = cpu - comp, "cold less compilation (a lower bound)"
     n = len(profiles)
     name = f"{kind}:{dp:g}"
     rows = [{"step": name, "level": "2d-periodic", "dp": dp, "test_id": p.test_id, "rd": rd[i],
              "U": res.summary(i)["U"], "U_data": p.bulk_velocity,
-             "ok": bool(res.ok[i].all()), "cpu_cold": cpu / n, "cpu_warm": (cpu - comp) / n,
-             "compile_s": comp / n, "tests_in_batch": n, "members": s.members,
+             "ok": bool(res.ok[i].all()), "cpu_cold": cpu / n, "cpu_warm": cpu_warm / n,
+             "warm_is": how, "compile_s": comp / n, "tests_in_batch": n, "members": s.members,
              "sim_time": s.duration, "window": s.window,
-             "sound_speed": float(res.sound_speed[i]), "asymptote": s.asymptote}
+             "sound_speed": float(res.sound_speed[i]), "asymptote": s.asymptote,
+             "asymptote_correction": res.summary(i)["asymptote"],
+             "asymptote_err": res.summary(i)["asymptote_err"]}
             for i, p in enumerate(profiles)]
     _store(out, "rows.csv", rows, name)
 
@@ -339,9 +351,8 @@ def summarise(out) -> list[dict]:
 def _label(p) -> str:
     kind = p["step"].split(":")[0]
     dp = f" {1e3 * float(p['dp']):g} mm" if p["dp"] else ""
-    name = {"continuum": "continuum column", "lattice": "lattice column", "2d": "2D solver",
-            "2d30": "2D solver"}[kind] + dp
-    return name + ", 30 s at c0 = 16" if kind == "2d30" else name
+    name = {"continuum": "continuum column", "lattice": "lattice column"}.get(kind, "2D solver")
+    return name + dp + {"2d30": ", 30 s at c0 = 16", "2d64": ", float64"}.get(kind, "")
 
 
 def chart(points, path):
@@ -353,7 +364,8 @@ def chart(points, path):
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(12.5, 5), sharex=True)
-    colours = {"continuum": "k", "lattice": "tab:blue", "2d": "tab:red", "2d30": "tab:orange"}
+    colours = {"continuum": "k", "lattice": "tab:blue", "2d": "tab:red", "2d30": "tab:orange",
+               "2d64": "tab:purple"}
     markers = {None: "o", 0.005: "v", 0.004: "s", 0.003: "^", 0.002: "D", 0.001: "P"}
     for ax, key, what in ((axes[0], "u_err", "U at the shipped R_d / U_ref - 1"),
                           (axes[1], "rd_err", "calibrated R_d / R_ref - 1")):
@@ -393,6 +405,8 @@ def fidelity_table(points, out) -> dict:
     entries = []
     for p in points:
         kind = p["step"].split(":")[0]
+        if kind == "2d64":
+            continue
         e = {"level": p["level"], "dp": float(p["dp"]) if p["dp"] else 0.002,
              "cpu_s_per_test": p["cpu_cold"], "cpu_s_per_test_warm": p["cpu_warm"],
              "error_bound": p["u_err_max"], "u_error_range": [p["u_err_lo"], p["u_err_hi"]],
@@ -401,6 +415,8 @@ def fidelity_table(points, out) -> dict:
             e.update(rd_error_bound=p["rd_err_max"], rd_error_range=[p["rd_err_lo"],
                                                                      p["rd_err_hi"]],
                      rd_tests=p["rd_tests"], rd_from=p["rd_from"])
+        e["cpu_s_per_test_warm_is"] = p["row"].get("warm_is") or (
+            "cold less compilation (a lower bound)" if kind.startswith("2d") else "run again")
         if kind in ("2d", "2d30"):
             s = _settings(kind, float(p["dp"]))
             e.update(columns=s.columns, sph_scheme=s.scheme,
@@ -453,7 +469,7 @@ def report(out):
     print("  wrote jaxsph/data/fidelity.json")
 
 
-def run_step(step, tests, out):
+def run_step(step, tests, out, warm=False):
     kind, _, dp = step.partition(":")
     dp = float(dp) if dp else None
     t0 = time.perf_counter()
@@ -464,15 +480,15 @@ def run_step(step, tests, out):
         step_column("continuum", None, tests, out)
     elif kind == "lattice":
         step_column("lattice", dp, tests, out)
-    elif kind in ("2d", "2d30"):
-        step_2d(kind, dp, tests, out)
+    elif kind in ("2d", "2d30", "2d64"):
+        step_2d(kind, dp, tests, out, warm)
     elif kind == "cal2d":
         step_cal2d(dp, tests, out)
     elif kind == "check2d":
         step_check2d(dp, tests, out)
     else:
         raise SystemExit(f"unknown step {step!r}; expected ladder, continuum, lattice:DP, 2d:DP,"
-                         " 2d30:DP, cal2d:DP or check2d:DP")
+                         " 2d30:DP, 2d64:DP, cal2d:DP or check2d:DP")
     print(f"{step}: {time.perf_counter() - t0:.0f} s wall")
 
 
@@ -509,9 +525,11 @@ def quick(committed):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("steps", nargs="*", help="ladder, continuum, lattice:DP, 2d:DP, 2d30:DP,"
-                                             " cal2d:DP, check2d:DP (run in order)")
+                                             " 2d64:DP, cal2d:DP, check2d:DP (in order)")
     ap.add_argument("--tests", default=None, help="comma-separated test ids (default: all twelve)")
     ap.add_argument("--out", default=OUT)
+    ap.add_argument("--warm", action="store_true",
+                    help="2D steps: run each ensemble twice, the second for the warm CPU-s")
     ap.add_argument("--report", action="store_true", help="chart, summary.csv, fidelity.json")
     ap.add_argument("--quick", action="store_true",
                     help=f"{', '.join(QUICK_STEPS)} on {', '.join(QUICK_TESTS)}, compared with"
@@ -526,7 +544,7 @@ def main(argv=None):
 
     tests = (args.tests.split(",") if args.tests else [c.test_id for c in flume_cases()])
     for step in args.steps:
-        run_step(step, tests, args.out)
+        run_step(step, tests, args.out, args.warm)
     if args.report:
         report(args.out)
     return 0
