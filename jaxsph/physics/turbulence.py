@@ -106,11 +106,31 @@ def pair_eddy_viscosity(model: str, strain_a, strain_b, z_mid, *, depth, dp, wak
     return eddy_viscosity(model, strain, jnp.abs(z_mid), depth=depth, dp=dp, wake=wake, cs=cs)
 
 
+# cos(y) = sum_k (-1)^k y^2k / (2k)!, k = 0..9: the first omitted term, y^20 / 20!, is below
+# 4e-15 for |y| <= pi / 2 (float64's round-off; float32's would need k <= 6)
+_COS_TAYLOR = tuple((-1.0) ** k / float(np.prod(np.arange(1, 2 * k + 1))) for k in range(10))
+
+
+def sin_pi(xi):
+    """sin(pi xi) for xi in [0, 1] as a polynomial, cos(pi (xi - 1/2)) to degree 18 (error
+    below 4e-15: equal to jnp.sin to round-off in float32 and float64). In a pair loop jnp.sin
+    is a call to the C library per pair, which keeps XLA's CPU loop scalar and costs about 7 ns
+    a pair on this project's CPU (measured: a three-sum loop over 2.4 x 10^5 pairs 37 us, with
+    one sine 1.7 ms); the polynomial is multiplications and additions."""
+    y = np.pi * (xi - 0.5)
+    y2 = y * y
+    out = _COS_TAYLOR[-1]
+    for c in _COS_TAYLOR[-2::-1]:
+        out = out * y2 + c
+    return out
+
+
 def pair_eddy_viscosity_per_pair(model: str, strain_a, strain_b, z_mid, *, depth, dp, wake=0.0,
                                  cs=0.15, eps=1e-30):
     """`pair_eddy_viscosity` rearranged for a pair pass: the same closure (equal to round-off)
-    with one division and no square root per pair, since in a pass over all pairs each of them
-    costs as much as the rest of the pair's arithmetic. For the mixing length,
+    with one division, no square root and no call to the C library's sine per pair (`sin_pi`),
+    since in a pass over all pairs each of them costs as much as the rest of the pair's
+    arithmetic. For the mixing length,
     l_m^2 = kappa^2 H^2 (1 - xi) xi^2 / (1 + pi Pi xi sin(pi xi))^2 (Eq. 9 squared, its 1 / xi
     taken into the numerator), and with the harmonic mean's 2 S_a S_b / (S_a + S_b) the two
     denominators are one. xi = |z_mid| / H as a product with 1 / H (a scalar)."""
@@ -118,7 +138,7 @@ def pair_eddy_viscosity_per_pair(model: str, strain_a, strain_b, z_mid, *, depth
         xi = jnp.abs(z_mid) * (1.0 / depth)
         inside = (xi > 0.0) & (xi < 1.0)
         xi_s = jnp.where(inside, xi, 0.5)
-        den = 1.0 + np.pi * wake * xi_s * jnp.sin(np.pi * xi_s)
+        den = 1.0 + np.pi * wake * xi_s * sin_pi(xi_s)
         num = (KAPPA * depth) ** 2 * (1.0 - xi_s) * xi_s * xi_s * 2.0 * strain_a * strain_b
         nu = num / (den * den * jnp.maximum(strain_a + strain_b, eps))
         return jnp.where(inside, nu, 0.0)
