@@ -178,14 +178,18 @@ def time_interleaved(scenes, *, blocks: int, chunks: int, repeats: int):
 def time_pieces(scene, cfg, repeats: int):
     """Median seconds of one neighbour build, one compute_rates evaluation, one Shepard filter."""
     build = jax.jit(ghosts.build, static_argnums=3)
-    rates = jax.jit(compute_rates, static_argnums=4)
+    rates = jax.jit(compute_rates, static_argnums=(4, 5))
     shepard = jax.jit(shepard_density, static_argnums=4)
     st, tags, params = scene.state, scene.tags, scene.params
+    # the chunk's own order and bed slots: with the extrapolated bed, the bed first and its
+    # passes over the bed's slots alone (make_chunk's bed_first)
+    bed_slots = cfg.bed_slots if cfg.reorder and cfg.bed_extrapolated else 0
     if cfg.reorder:  # the slots in the cell order a chunk keeps them in
-        order = neighbors.cell_order(st.pos, tags.active, params.length, cfg)
+        bed = (tags.kind == jaxsph.BED) & tags.active if bed_slots else None
+        order = neighbors.cell_order(st.pos, tags.active, params.length, cfg, bed)
         st, tags = jax.tree.map(lambda a: a[order], st), jax.tree.map(lambda a: a[order], tags)
     nbrs = jax.block_until_ready(build(st.pos, tags, params, cfg))
-    jax.block_until_ready(rates(st, tags, nbrs, params, cfg))
+    jax.block_until_ready(rates(st, tags, nbrs, params, cfg, bed_slots))
     calls = 10
 
     def med(f):
@@ -199,7 +203,7 @@ def time_pieces(scene, cfg, repeats: int):
         return float(np.median(out))
 
     t_build = med(lambda: build(st.pos, tags, params, cfg))
-    t_rates = med(lambda: rates(st, tags, nbrs, params, cfg))
+    t_rates = med(lambda: rates(st, tags, nbrs, params, cfg, bed_slots))
     jax.block_until_ready(shepard(st, tags, nbrs, params, cfg))
     t_shepard = med(lambda: shepard(st, tags, nbrs, params, cfg))
     return t_build, t_rates, t_shepard, int(nbrs.max_count)
@@ -291,8 +295,8 @@ def main(argv=None):
     scene = make_scene(args.pieces_size, scheme=args.scheme, order=args.order)
     t_build, t_rates, t_shepard, kmax = time_pieces(scene, scene.cfg, args.repeats)
     cfg = scene.cfg
-    print(f"\npieces at N = {scene.n_particles} (median of {args.repeats} x 10 calls, jitted "
-          "alone, slots in cell order):")
+    print(f"\npieces at N = {scene.n_particles}, default near bed (median of {args.repeats} x 10"
+          " calls, jitted alone, slots in the chunk's cell order, bed first):")
     print(f"  neighbour build      : {1e3 * t_build:8.3f} ms  (largest count {kmax}, K = "
           f"{cfg.max_neighbors}, cell capacity {cfg.cell_capacity})")
     print(f"  compute_rates (once) : {1e3 * t_rates:8.3f} ms")
