@@ -175,3 +175,31 @@ def test_pair_eddy_viscosity_per_pair_equals_the_closure_to_float32_round_off(mo
     got = pair_eddy_viscosity_per_pair(model, sa, sb, z, **kw)
     assert got.dtype == ref.dtype == np.float32 and np.all(np.isfinite(got))
     np.testing.assert_allclose(got, ref, rtol=2e-6, atol=0)  # a few float32 ulps
+
+
+def test_pair_eddy_viscosity_per_pair_has_a_finite_derivative_where_both_strains_vanish():
+    # reverse mode through the pair pass's closure in float32 (the calibration's 2D gradient):
+    # a pair of two zero strains (bed particles, padded slots) gives nu = 0 and a zero, not NaN,
+    # derivative with respect to its midpoint and the depth, which reach the positions; where
+    # the strains are positive the derivative is the closure's
+    from jaxsph.physics.turbulence import pair_eddy_viscosity, pair_eddy_viscosity_per_pair
+
+    f32 = np.float32
+    sa = jnp.asarray([0.0, 0.0, 1e-15, 3.0, 40.0], f32)
+    sb = jnp.asarray([0.0, 5.0, 1e-15, 3.0, 0.5], f32)
+    z = jnp.asarray([0.01, 0.02, 0.03, -0.004, 0.045], f32)
+
+    def total(fn, argnums):
+        return jax.grad(lambda a, b, zz, d: jnp.sum(fn("mixing-length", a, b, zz, depth=d, dp=DP,
+                                                          wake=f32(0.2))),
+                        argnums=argnums)(sa, sb, z, f32(DEPTH))
+
+    dz, ddepth = total(pair_eddy_viscosity_per_pair, (2, 3))
+    assert np.all(np.isfinite(dz)) and np.isfinite(ddepth)
+    assert dz[0] == 0.0  # (both strains zero)
+    da, db, dz_ref, _ = total(pair_eddy_viscosity, (0, 1, 2, 3))
+    da_new, db_new = total(pair_eddy_viscosity_per_pair, (0, 1))
+    # (float32 derivatives of differently arranged formulas: measured up to 1.5e-5 apart)
+    np.testing.assert_allclose(dz[2:], dz_ref[2:], rtol=1e-4)
+    np.testing.assert_allclose(da_new[2:], da[2:], rtol=1e-4)
+    np.testing.assert_allclose(db_new[2:], db[2:], rtol=1e-4)

@@ -140,8 +140,13 @@ def pair_eddy_viscosity_per_pair(model: str, strain_a, strain_b, z_mid, *, depth
         xi_s = jnp.where(inside, xi, 0.5)
         den = 1.0 + np.pi * wake * xi_s * sin_pi(xi_s)
         num = (KAPPA * depth) ** 2 * (1.0 - xi_s) * xi_s * xi_s * 2.0 * strain_a * strain_b
-        nu = num / (den * den * jnp.maximum(strain_a + strain_b, eps))
-        return jnp.where(inside, nu, 0.0)
+        # where both strains vanish (the bed's and the padded slots' zeros) nu = 0 and so is its
+        # derivative: a denominator of eps would square to 0 in float32 in reverse mode, and
+        # the NaN it gives would reach the positions and the depth through z_mid and xi
+        s = strain_a + strain_b
+        some = inside & (s > eps)
+        nu = num / (den * den * jnp.where(some, s, 1.0))
+        return jnp.where(some, nu, 0.0)
     elif model == "smagorinsky":
         return (cs * dp) ** 2 * harmonic_mean(strain_a, strain_b, eps)
     elif model == "none":
