@@ -114,9 +114,9 @@ _COS_TAYLOR = tuple((-1.0) ** k / float(np.prod(np.arange(1, 2 * k + 1))) for k 
 def sin_pi(xi):
     """sin(pi xi) for xi in [0, 1] as a polynomial, cos(pi (xi - 1/2)) to degree 18 (error
     below 4e-15: equal to jnp.sin to round-off in float32 and float64). In a pair loop jnp.sin
-    is a call to the C library per pair, which keeps XLA's CPU loop scalar and costs about 7 ns
-    a pair on this project's CPU (measured: a three-sum loop over 2.4 x 10^5 pairs 37 us, with
-    one sine 1.7 ms); the polynomial is multiplications and additions."""
+    is a call to the C library per pair, about 6 ns a pair on this project's CPU (measured,
+    benchmarks/diagnostics/step_terms.py --gathers: a three-sum loop over 2.4 x 10^5 pairs
+    0.10 ms, with one jnp.sin 1.5 ms, with this polynomial 0.52 ms)."""
     y = np.pi * (xi - 0.5)
     y2 = y * y
     out = _COS_TAYLOR[-1]
