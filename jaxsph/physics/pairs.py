@@ -80,7 +80,7 @@ def materialised(x):
     neighbour-slot array's expression into the pair loop that gathers it; a concatenation (the
     ghosts' copies of their sources) then puts a branch and a second gather into every pair's
     arithmetic (measured on this project's CPU, benchmarks/diagnostics/step_terms.py
-    --gathers: a three-sum pair loop over 2.4 x 10^5 pairs 2 to 2.7 times as long gathering
+    --gathers: a three-sum pair loop over 2.4 x 10^5 pairs 1.8 to 2 times as long gathering
     from a concatenation as from a stored array). A scatter is not fused into its consumers;
     `lax.optimization_barrier` does not keep XLA's CPU compiler from fusing (measured: as slow
     as the concatenation). The values are x's, bit for bit."""
