@@ -20,7 +20,8 @@ pairs within the kernel support (one evaluation per leapfrog step), per core use
 --gathers times instead one pair loop (three sums over 24 x 10^4 pairs of a gathered array)
 whose neighbour-slot array is an argument, a concatenation of the particles' values and the
 ghosts' copies computed in the same program (as the Laplacian form's strain rates were), the
-same behind `lax.optimization_barrier`, or behind `rates.materialised` (a scatter).
+same behind `lax.optimization_barrier`, or behind `rates.materialised` (a scatter); and the
+same three sums without a gather, with a `jnp.sin` in one of them, or with `turbulence.sin_pi`.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
@@ -40,6 +42,7 @@ from jaxsph import ghosts, neighbors  # noqa: E402
 from jaxsph.integrate import init_carry  # noqa: E402
 from jaxsph.neighbors import take  # noqa: E402
 from jaxsph.physics.rates import compute_rates, materialised, pair_geometry, pair_sums  # noqa: E402
+from jaxsph.physics.turbulence import sin_pi  # noqa: E402
 from jaxsph.state import BED  # noqa: E402
 
 SPEC_ERA = {"wall": "dummy", "sps": "divergence", "drag_points": 1, "datum": "bed"}
@@ -113,6 +116,11 @@ def gather_forms(rounds):
         "concatenation": (lambda *c: loop(slots(*c)), (s, keep, src)),
         "barrier": (lambda *c: loop(jax.lax.optimization_barrier(slots(*c))), (s, keep, src)),
         "materialised": (lambda *c: loop(materialised(slots(*c))), (s, keep, src)),
+        # the pair loop's arithmetic with a sine: jnp.sin (a C-library call per pair) against
+        # turbulence.sin_pi, and without the gather
+        "no gather": (lambda b: pair_sums(a * b, a + b, a * b * b), (a,)),
+        "jnp.sin": (lambda b: pair_sums(a * jnp.sin(3.0 * b), a + b, a * b * b), (a,)),
+        "sin_pi": (lambda b: pair_sums(a * sin_pi(b), a + b, a * b * b), (a,)),
     }
     fns = {name: jax.jit(f) for name, (f, _) in forms.items()}
     best = dict.fromkeys(forms, np.inf)
