@@ -1,15 +1,20 @@
-"""The 2D calibration's run settings against the settings before issue 27, on the calibration's
-own runs, beside the speed-accuracy study's 2D path at those settings before (issue 27).
+"""The 2D calibration's run settings against the settings before them (30 s at c_0 = 16 m/s),
+on the calibration's own runs, beside the speed-accuracy study's former 2D runner at those
+settings (the record `benchmarks/results/calibration_settings/`).
 
     python benchmarks/diagnostics/calibration_settings_vs_study.py STUDY_CSV
 
 STUDY_CSV: a speed_accuracy.csv holding, for the twelve tests at 4 mm in 10 columns, the study's
-2D rows at the settings before (`--levels 2d-periodic --dps 0.004 --time 30 --window 5
---columns 10 --integrator leapfrog --cfl 1`, scheme "leapfrog C=1") and the calibration's runs
-(`... --time 8 --window 4 --columns 10 --calibration-runs`). This script runs the calibration's
-own ensemble (`calibration.ensemble.run_ensemble`, one member) at the settings before: 30 s at
-c_0 = 16 m/s with full gravity, averaged over the last 5 s, no asymptote fit; and prints each
-test's U (over H above the datum, at the shipped crest R_d) for the three.
+2D rows at the settings before and at the calibration's, as the study's own 2D runner wrote
+them at commit 20bd5c6 (`git show 20bd5c6:benchmarks/speed_accuracy.py`; its options
+`--levels 2d-periodic --dps 0.004 --time 30 --window 5 --columns 10 --integrator leapfrog
+--cfl 1`, scheme "leapfrog C=1", and `... --time 8 --window 4 --columns 10
+--calibration-runs`). That runner is gone: today's benchmarks/speed_accuracy.py runs its 2D
+level through the calibration's ensemble, so the difference this script showed (up to 0.89 % in
+U, S004H40) no longer arises. The script runs the calibration's own ensemble
+(`calibration.ensemble.run_ensemble`, one member) at the settings before: 30 s at c_0 = 16 m/s
+with full gravity, averaged over the last 5 s, no asymptote fit; and prints each test's U (over
+H above the datum, at the shipped crest R_d) for the three.
 """
 
 import csv
