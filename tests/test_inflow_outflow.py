@@ -313,12 +313,11 @@ def test_volume_flux_balances_to_half_a_percent_over_four_seconds(long_run):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="measured 0.60 % over the last 3 s of a 4 s run (stations 0.2721, "
-                          "0.2705, 0.2717 m/s); the paper's 0.5 % needs a longer average",
-                   strict=False)
 def test_flow_is_uniform_to_half_a_percent_over_four_seconds(long_run):
-    """Records the k17 open channel's uniformity over the shared 4 s run (expected to miss the
-    paper's 0.5 %: see the xfail's reason)."""
+    """Guards the k17 open channel's uniformity over the shared 4 s run: the three stations' mean
+    velocities over the last 3 s differ by less than the paper's 0.5 % (measured 0.36 % on
+    fc0b0e2: stations 0.2527, 0.2533, 0.2536 m/s; it was an expected failure at 0.60 % when the
+    test was written, and has passed since)."""
     scene, res = long_run
     prof = dg.profiles(res.accum["inner"]["inner"], scene.params)
     assert dg.uniformity(prof["station_u"]) < 0.005, prof["station_u"]
