@@ -10,10 +10,10 @@ Run by hand (not part of the test suite), from the repository:
 
 The earlier commit runs from a detached `git worktree` of it (removed afterwards), today's code
 from this checkout, each as `python -c "from jaxsph.cli import main; ..."` with its own tree first
-on PYTHONPATH. CPU-s is user + system time of the child process (`resource.getrusage`). Writes
-OUT/<label>_<dp>/ (each run's calibration.csv, fit.json, figures, log) and appends one line per run
-and one comparison line (the largest relative difference in R_d and U_model over the tests) to
-OUT/summary.txt.
+on PYTHONPATH. CPU-s is user + system time of the child process (`resource.getrusage`). Keeps
+each run's calibration.csv and log as OUT/<label>_<dp>.csv and .log (the rest of its outputs, in
+a temporary folder, are dropped) and appends one line per run and one comparison line (the largest
+relative difference in R_d and U_model over the tests) to OUT/summary.txt.
 """
 
 from __future__ import annotations
@@ -69,6 +69,7 @@ def main(argv=None):
                     help="run today's code first (default: the commit's first)")
     ap.add_argument("extra", nargs="*", help="further options for jaxsph calibrate (after --)")
     args = ap.parse_args(argv)
+    args.out = os.path.abspath(args.out)  # (the runs start in a temporary folder)
     os.makedirs(args.out, exist_ok=True)
     head = subprocess.check_output(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"],
                                    text=True).strip()
@@ -85,10 +86,14 @@ def main(argv=None):
         outputs = {}
         summary = open(os.path.join(args.out, "summary.txt"), "a")
         for label, tree in runs:
-            out = os.path.join(args.out, f"{label}_{args.dp * 1000:g}mm")
-            shutil.rmtree(out, ignore_errors=True)
+            kept = os.path.join(args.out, f"{label}_{args.dp * 1000:g}mm")
+            out = tempfile.mkdtemp(prefix="jaxsph_calibration_")
             wall, cpu = timed_calibration(tree, args.dp, out, args.extra)
-            outputs[label] = os.path.join(out, "calibration.csv")
+            shutil.copy(os.path.join(out, "calibration.csv"), kept + ".csv")
+            shutil.copy(out + ".log", kept + ".log")
+            shutil.rmtree(out)
+            os.remove(out + ".log")
+            outputs[label] = kept + ".csv"
             line = (f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())} {label} d_p = "
                     f"{args.dp} m: wall {wall:.1f} s, CPU {cpu:.1f} s ({cpu / 60:.2f} CPU-min)")
             print(line, flush=True)
