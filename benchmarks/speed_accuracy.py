@@ -5,7 +5,7 @@ converged model, on the twelve flume tests, with the calibration's own code.
         lattice:0.002 lattice:0.001                       # the reference and the columns
     python benchmarks/speed_accuracy.py 2d:0.005 2d:0.004 2d:0.003 2d:0.002   # the 2D solver
     python benchmarks/speed_accuracy.py cal2d:0.005       # a calibrated 2D R_d no record has
-    python benchmarks/speed_accuracy.py cal2d:0.003 --tests S004H40,S004H70,S002H80
+    python benchmarks/speed_accuracy.py cal2d:0.003
     python benchmarks/speed_accuracy.py 2d30:0.004        # 30 s runs at c_0 = 16 m/s
     python benchmarks/speed_accuracy.py 2d64:0.004 --tests S004H50,S002H80   # in float64
     python benchmarks/speed_accuracy.py check2d:0.004 --tests S004H40,S002H80  # one 2D path
