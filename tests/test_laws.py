@@ -171,7 +171,8 @@ def test_the_shipped_laws_load_and_were_fitted_to_all_twelve_tests():
 
 def test_a_prediction_has_finite_intervals_whatever_the_callers_float_width():
     """`jaxsph run` works in float32; the law's column and its dU/dR_d are taken in float64
-    (the column's implicit gradient is NaN in float32)."""
+    (in float32 the column's implicit gradient was NaN until `turbulence.harmonic_mean` was
+    made reverse-mode safe; tests/test_turbulence_closure.py tests that)."""
     import jax
 
     from calibration.predict import load_law, predict_flow

@@ -203,3 +203,38 @@ def test_pair_eddy_viscosity_per_pair_has_a_finite_derivative_where_both_strains
     np.testing.assert_allclose(dz[2:], dz_ref[2:], rtol=1e-4)
     np.testing.assert_allclose(da_new[2:], da[2:], rtol=1e-4)
     np.testing.assert_allclose(db_new[2:], db[2:], rtol=1e-4)
+
+
+@pytest.mark.parametrize("model", ["mixing-length", "smagorinsky"])
+@pytest.mark.parametrize("per_pair", [False, True], ids=["closure", "per-pair"])
+def test_pair_eddy_viscosity_has_a_zero_derivative_where_both_strains_vanish_in_float32(model,
+                                                                                        per_pair):
+    # both forms of the pair closure (the 2D pass's and the columns') and both models, reverse
+    # mode in float32: at S_a = S_b = 0 the harmonic mean is 0 and so is its derivative with
+    # respect to every input (a maximum-guarded division gave NaN here), and away from it the
+    # derivative is the harmonic mean's own, 2 S_b^2 / (S_a + S_b)^2 times the closure's factor
+    from jaxsph.physics.turbulence import (harmonic_mean, pair_eddy_viscosity,
+                                           pair_eddy_viscosity_per_pair)
+
+    fn = pair_eddy_viscosity_per_pair if per_pair else pair_eddy_viscosity
+    f32 = np.float32
+    sa = jnp.asarray([0.0, 0.0, 2.0], f32)
+    sb = jnp.asarray([0.0, 5.0, 3.0], f32)
+    z = jnp.asarray([0.01, 0.02, 0.03], f32)
+
+    def total(a, b, zz, d):
+        return jnp.sum(fn(model, a, b, zz, depth=d, dp=DP, wake=f32(0.2)))
+
+    grads = jax.grad(total, argnums=(0, 1, 2, 3))(sa, sb, z, f32(DEPTH))
+    assert all(np.all(np.isfinite(g)) for g in grads)
+    da, db, dz, _ = (np.asarray(g) for g in grads)
+    assert da[0] == db[0] == dz[0] == 0.0
+    hm_da, hm_db = jax.grad(lambda a, b: jnp.sum(harmonic_mean(a, b)), argnums=(0, 1))(sa, sb)
+    np.testing.assert_array_equal(np.asarray(hm_da)[0], 0.0)
+    np.testing.assert_allclose(np.asarray(hm_da)[1:], 2 * sb[1:] ** 2 / (sa[1:] + sb[1:]) ** 2,
+                               rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(hm_db)[1:], 2 * sa[1:] ** 2 / (sa[1:] + sb[1:]) ** 2,
+                               rtol=1e-6)
+    # the closure's factor: nu_t / harmonic mean at the third pair, the same for da
+    factor = fn(model, sa[2:], sb[2:], z[2:], depth=f32(DEPTH), dp=DP, wake=f32(0.2)) / 2.4
+    np.testing.assert_allclose(da[2], factor[0] * 2 * 9 / 25, rtol=1e-5)

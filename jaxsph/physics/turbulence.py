@@ -91,8 +91,14 @@ def sps_stress_over_rho(nu_t, dudx, dudz, dwdx, dwdz):
 
 
 def harmonic_mean(a, b, eps=1e-30):
-    """2 a b / (a + b) of non-negative a, b (0 where either is 0)."""
-    return 2.0 * a * b / jnp.maximum(a + b, eps)
+    """2 a b / (a + b) of non-negative a, b (0 where either is 0, and where a + b <= eps).
+
+    The division is guarded with two `where`s, not by max(a + b, eps): in float32 eps^2
+    underflows to 0, and reverse mode through the maximum at a = b = 0 gives 0 / 0 = NaN (the
+    bed's and the padded slots' zero strains), which would reach every input of the closure."""
+    s = a + b
+    some = s > eps
+    return jnp.where(some, 2.0 * a * b / jnp.where(some, s, 1.0), 0.0)
 
 
 def pair_eddy_viscosity(model: str, strain_a, strain_b, z_mid, *, depth, dp, wake=0.0, cs=0.15):
