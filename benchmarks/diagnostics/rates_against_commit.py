@@ -47,9 +47,11 @@ def rates_of_commit(commit: str):
 
 
 def compile_with(mod, size, options):
-    """prepare() (step_terms) with mod's rate functions traced into the chunk; the caches are
-    cleared first, so that no program of the other code is reused."""
-    jax.clear_caches()
+    """prepare() (step_terms) with mod's rate functions traced into the chunk; the chunk cache
+    is cleared first, so that no program of the other code is reused. Not `jax.clear_caches()`:
+    it makes every program compiled before it trace again at its next call, and a chunk traced
+    again reads the integrator's rate functions of that moment (today's): until 2026-12-24 this
+    script compared today's code with itself for every variant but the last compiled."""
     sys.modules["jaxsph.simulate"]._compiled_chunk.cache_clear()
     integrate.compute_rates, integrate.drift_rates = mod.compute_rates, mod.drift_rates
     step_terms.compute_rates = mod.compute_rates
