@@ -7,6 +7,7 @@ Run by hand (not part of the test suite):
     python benchmarks/diagnostics/step_terms.py
     python benchmarks/diagnostics/step_terms.py --size 10000 --rounds 10
     python benchmarks/diagnostics/step_terms.py --gathers   # the pair loop's gather forms
+    taskset -c 0 python benchmarks/diagnostics/step_terms.py --closure   # where nu_ab is made
 
 Each variant is the step benchmark's scene (`benchmarks/step_throughput.py`: periodic channel,
 H = 50 mm, d_p = 2 mm, the consistent scheme, slots shuffled, cell order on) with about --size
@@ -22,6 +23,12 @@ whose neighbour-slot array is an argument, a concatenation of the particles' val
 ghosts' copies computed in the same program (as the Laplacian form's strain rates were), the
 same behind `lax.optimization_barrier`, or behind `rates.materialised` (a scatter); and the
 same three sums without a gather, with a `jnp.sin` in one of them, or with `turbulence.sin_pi`.
+
+--closure times one pair loop of the Laplacian form's kind (four sums over 24 x 10^4 pairs, two
+of them scaled by the pair's eddy viscosity, `turbulence.pair_eddy_viscosity_per_pair` with
+the wake term on) with the closure inside the fused reduction, with it made beforehand as its
+own pair array (`rates.materialised`: an elementwise loop, which XLA's CPU code vectorises), and
+with a product of the two strains in its place (the loop's cost without the closure).
 """
 
 from __future__ import annotations
@@ -134,14 +141,62 @@ def gather_forms(rounds):
     return best
 
 
+def closure_forms(rounds):
+    """Best seconds of one pair loop per place of its eddy-viscosity closure (the docstring)."""
+    from jaxsph.physics.turbulence import pair_eddy_viscosity_per_pair
+
+    k, n = 24, 10000
+    rng = np.random.default_rng(0)
+    j = jnp.asarray(np.clip(np.arange(n)[None, :] + rng.integers(-60, 60, (k, n)), 0, n - 1),
+                    jnp.int32)
+    x = jnp.asarray(np.arange(n) * 1e-3 + rng.random(n) * 1e-4, jnp.float32)
+    z, u, w, strain = (jnp.asarray(rng.random(n), jnp.float32) for _ in range(4))
+
+    def loop(x, z, u, w, strain, where):
+        xb, zb, ub, wb, sb = (take(a, j) for a in (x, z, u, w, strain))
+        if where == "none":
+            nu = strain * sb
+        else:
+            nu = pair_eddy_viscosity_per_pair("mixing-length", strain, sb, z - 0.5 * (z - zb),
+                                              depth=jnp.float32(2.0), dp=0.002,
+                                              wake=jnp.float32(0.2))
+            nu = materialised(nu) if where == "materialised" else nu
+        rx = x - xb
+        return jnp.stack(pair_sums(nu * (ub - u) * rx, nu * (wb - w) * rx, rx * rx,
+                                   (zb - z) * rx))
+
+    fns = {w: jax.jit(lambda *a, w=w: loop(*a, w)) for w in ("fused", "materialised", "none")}
+    args = (x, z, u, w, strain)
+    np.testing.assert_array_equal(np.asarray(fns["fused"](*args)),
+                                  np.asarray(fns["materialised"](*args)))
+    best = dict.fromkeys(fns, np.inf)
+    for f in fns.values():
+        jax.block_until_ready(f(*args))
+    for _ in range(rounds):
+        for name, f in fns.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(*args))
+            best[name] = min(best[name], time.perf_counter() - t0)
+    return best, k * n
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--size", type=int, default=10000)
     ap.add_argument("--rounds", type=int, default=10)
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     ap.add_argument("--gathers", action="store_true", help="time the pair loop's gather forms")
+    ap.add_argument("--closure", action="store_true",
+                    help="time the pair loop with its eddy-viscosity closure fused or not")
     args = ap.parse_args(argv)
     print(machine())
+    if args.closure:
+        best, pairs = closure_forms(10 * args.rounds)
+        print("(fused and materialised: the same sums, bit for bit)")
+        for name, t in best.items():
+            print(f"{name:>14}: {1e6 * t:7.0f} us (best of {10 * args.rounds}), "
+                  f"{1e9 * t / pairs:5.2f} ns per pair")
+        return
     if args.gathers:
         best = gather_forms(10 * args.rounds)
         for name, t in best.items():

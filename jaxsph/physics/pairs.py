@@ -83,7 +83,10 @@ def materialised(x):
     --gathers: a three-sum pair loop over 2.4 x 10^5 pairs 1.8 to 2 times as long gathering
     from a concatenation as from a stored array). A scatter is not fused into its consumers;
     `lax.optimization_barrier` does not keep XLA's CPU compiler from fusing (measured: as slow
-    as the concatenation). The values are x's, bit for bit."""
+    as the concatenation). A pair array [K, n] made so is computed by an elementwise loop, which
+    XLA's CPU code vectorises, where inside the fused reduction (`pair_sums`) the same
+    arithmetic runs as scalar code (the pair eddy viscosity: 1.3 against 6.8 ns per pair,
+    benchmarks/diagnostics/step_terms.py --closure). The values are x's, bit for bit."""
     return jnp.zeros_like(x).at[jnp.arange(x.shape[0])].set(x, unique_indices=True,
                                                            indices_are_sorted=True)
 

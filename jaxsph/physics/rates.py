@@ -297,9 +297,14 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
             # division costs several multiplications)
             rho_sum = t["rho"] + pairs.of(rho_nb)
             q = pairs.r2 / (rho_sum * (pairs.r2 + cfg.eta2_factor * cfg.h**2))
-            nu_pair = turbulence.pair_eddy_viscosity_per_pair(
+            # the pair's eddy viscosity as a pair array of its own, computed before the fused
+            # sums: XLA's CPU code vectorises an elementwise loop but not the reduction's, in
+            # which the closure's ~45 operations per pair cost 6.8 ns against 1.3 ns here (the
+            # values bit for bit the same; measured, benchmarks/diagnostics/step_terms.py
+            # --closure; a whole default step 1.2 times as fast)
+            nu_pair = materialised(turbulence.pair_eddy_viscosity_per_pair(
                 cfg.turbulence, t["strain"], pairs.of(strain_nb), t["pos"][:, 1] - 0.5 * pairs.rz,
-                depth=params.depth, dp=cfg.dp, wake=params.wake, cs=params.cs)
+                depth=params.depth, dp=cfg.dp, wake=params.wake, cs=params.cs))
             coef = -mf * 4.0 * q * (params.nu + nu_pair)
             visc = [coef * du, coef * dw,
                     -pairs.of(volume_new_nb) * pairs.f * q * rho_sum * pairs.rz * pairs.rz]
