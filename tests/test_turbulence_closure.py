@@ -213,8 +213,11 @@ def test_pair_eddy_viscosity_has_a_zero_derivative_where_both_strains_vanish_in_
     # mode in float32: at S_a = S_b = 0 the harmonic mean is 0 and so is its derivative with
     # respect to every input (a maximum-guarded division gave NaN here), and away from it the
     # derivative is the harmonic mean's own, 2 S_b^2 / (S_a + S_b)^2 times the closure's factor
-    from jaxsph.physics.turbulence import (harmonic_mean, pair_eddy_viscosity,
-                                           pair_eddy_viscosity_per_pair)
+    from jaxsph.physics.turbulence import (
+        harmonic_mean,
+        pair_eddy_viscosity,
+        pair_eddy_viscosity_per_pair,
+    )
 
     fn = pair_eddy_viscosity_per_pair if per_pair else pair_eddy_viscosity
     f32 = np.float32

@@ -85,7 +85,7 @@ def materialised(x):
     `lax.optimization_barrier` does not keep XLA's CPU compiler from fusing (measured: as slow
     as the concatenation). A pair array [K, n] made so is computed by an elementwise loop, which
     XLA's CPU code vectorises, where inside the fused reduction (`pair_sums`) the same
-    arithmetic runs as scalar code (the pair eddy viscosity: 1.3 against 6.8 ns per pair,
+    arithmetic runs as scalar code (the pair eddy viscosity: 1.3 against 7.0 ns per pair,
     benchmarks/diagnostics/step_terms.py --closure). The values are x's, bit for bit."""
     return jnp.zeros_like(x).at[jnp.arange(x.shape[0])].set(x, unique_indices=True,
                                                            indices_are_sorted=True)

@@ -299,9 +299,10 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
             q = pairs.r2 / (rho_sum * (pairs.r2 + cfg.eta2_factor * cfg.h**2))
             # the pair's eddy viscosity as a pair array of its own, computed before the fused
             # sums: XLA's CPU code vectorises an elementwise loop but not the reduction's, in
-            # which the closure's ~45 operations per pair cost 6.8 ns against 1.3 ns here (the
+            # which the closure's ~45 operations per pair cost 7.0 ns against 1.3 ns here (the
             # values bit for bit the same; measured, benchmarks/diagnostics/step_terms.py
-            # --closure; a whole default step 1.2 times as fast)
+            # --closure; a default step at 10^4 particles 1.25 times as fast, on the
+            # calibration's scenes of a few hundred 1.03 to 1.08: bucket_against_commit.py)
             nu_pair = materialised(turbulence.pair_eddy_viscosity_per_pair(
                 cfg.turbulence, t["strain"], pairs.of(strain_nb), t["pos"][:, 1] - 0.5 * pairs.rz,
                 depth=params.depth, dp=cfg.dp, wake=params.wake, cs=params.cs))
