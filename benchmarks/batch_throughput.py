@@ -34,7 +34,13 @@ import jax
 import numpy as np
 import step_throughput as st
 
-from calibration.ensemble import EnsembleSettings, best_cuts, bucket_batch, channel_particles
+from calibration.ensemble import (
+    DEFAULT_SETTINGS,
+    EnsembleSettings,
+    best_cuts,
+    bucket_batch,
+    channel_particles,
+)
 from jaxsph.batch import over_members
 from jaxsph.cases import SPHERE_DIAMETER, flume_cases
 from jaxsph.integrate import init_carry, make_chunk
@@ -45,11 +51,27 @@ def compiled(cfg, mode, blocks):
     return jax.jit(over_members(make_chunk(cfg, blocks), mode=mode))
 
 
+def warm_bucket(batch, mode="map"):
+    """A batch's one-block chunk compiled for `mode` and run clean once from its start
+    (`step_throughput.clean_warm_chunk`): (fn, warm carry, cfg, seconds of the last attempt)."""
+    carry0 = jax.vmap(init_carry, in_axes=(0, 0, 0, None))(batch.state, batch.tags,
+                                                          batch.params, 1e6)
+    return st.clean_warm_chunk(batch.cfg, 1, carry0, batch.params,
+                               compile=lambda cfg: compiled(cfg, mode, 1))
+
+
+def calibration_buckets(dp=0.004):
+    """(settings, batches): the twelve tests' buckets as the calibration cuts them,
+    `calibration.ensemble.DEFAULT_SETTINGS` at d_p."""
+    specs = [ChannelSpec.from_case(c.test_id) for c in flume_cases()]
+    settings = dataclasses.replace(DEFAULT_SETTINGS, dp=dp)
+    sizes = [channel_particles(sp, settings) for sp in specs]
+    return settings, [bucket_batch(group, specs, settings, SPHERE_DIAMETER)
+                      for group in best_cuts(sizes, settings.buckets)]
+
+
 def time_bucket(batch, mode, chunks, repeats):
-    init = jax.vmap(init_carry, in_axes=(0, 0, 0, None))
-    carry0 = init(batch.state, batch.tags, batch.params, 1e6)
-    fn, warm, cfg, compile_s = st.clean_warm_chunk(
-        batch.cfg, 1, carry0, batch.params, compile=lambda cfg: compiled(cfg, mode, 1))
+    fn, warm, cfg, compile_s = warm_bucket(batch, mode)
     times = []
     for _ in range(repeats):
         carry = warm

@@ -19,7 +19,6 @@ the number of XLA operations than the pair arithmetic, unlike `step_throughput.p
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import sys
 import time
@@ -30,24 +29,17 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.dirname(__file__))
 import rates_against_commit as rac  # noqa: E402
-from batch_throughput import compiled  # noqa: E402
-from step_throughput import clean_warm_chunk, machine  # noqa: E402
+from batch_throughput import calibration_buckets, warm_bucket  # noqa: E402
+from step_throughput import machine  # noqa: E402
 
 import jaxsph.integrate as integrate  # noqa: E402
-from calibration.ensemble import DEFAULT_SETTINGS, best_cuts, bucket_batch, channel_particles  # noqa: E402
-from jaxsph.cases import SPHERE_DIAMETER, flume_cases  # noqa: E402
-from jaxsph.integrate import init_carry  # noqa: E402
-from jaxsph.runner import ChannelSpec  # noqa: E402
 
 
 def compile_bucket(mod, batch):
     """The bucket's chunk traced with mod's rate functions, and its warm carry."""
-    carry0 = jax.vmap(init_carry, in_axes=(0, 0, 0, None))(batch.state, batch.tags,
-                                                          batch.params, 1e6)
     integrate.compute_rates, integrate.drift_rates = mod.compute_rates, mod.drift_rates
     try:
-        fn, warm, cfg, _ = clean_warm_chunk(batch.cfg, 1, carry0, batch.params,
-                                            compile=lambda c: compiled(c, "map", 1))
+        fn, warm, cfg, _ = warm_bucket(batch, "map")
     finally:
         integrate.compute_rates = rac.today.compute_rates
         integrate.drift_rates = rac.today.drift_rates
@@ -62,13 +54,9 @@ def main(argv=None):
     args = ap.parse_args(argv)
     print(machine())
     earlier = rac.rates_of_commit(args.commit)
-    specs = [ChannelSpec.from_case(c.test_id) for c in flume_cases()]
-    settings = dataclasses.replace(DEFAULT_SETTINGS, dp=args.dp)
-    sizes = [channel_particles(sp, settings) for sp in specs]
-    buckets = []
-    for group in best_cuts(sizes, settings.buckets):
-        batch = bucket_batch(group, specs, settings, SPHERE_DIAMETER)
-        buckets.append((batch, compile_bucket(earlier, batch), compile_bucket(rac.today, batch)))
+    settings, batches = calibration_buckets(args.dp)
+    buckets = [(batch, compile_bucket(earlier, batch), compile_bucket(rac.today, batch))
+               for batch in batches]
     for _ in range(args.rounds):
         for _, a, b in buckets:
             for r in (a, b):

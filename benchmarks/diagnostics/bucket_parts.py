@@ -34,7 +34,6 @@ Run by hand, from the repository:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import sys
 import time
@@ -44,16 +43,12 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from batch_throughput import compiled  # noqa: E402
-from step_throughput import clean_warm_chunk, machine  # noqa: E402
+from batch_throughput import calibration_buckets, warm_bucket  # noqa: E402
+from step_throughput import machine  # noqa: E402
 
-from calibration.ensemble import DEFAULT_SETTINGS, best_cuts, bucket_batch, channel_particles  # noqa: E402
 from jaxsph import ghosts, neighbors  # noqa: E402
-from jaxsph.cases import SPHERE_DIAMETER, flume_cases  # noqa: E402
-from jaxsph.integrate import init_carry  # noqa: E402
 from jaxsph.neighbors import NeighborList  # noqa: E402
 from jaxsph.physics.rates import compute_rates  # noqa: E402
-from jaxsph.runner import ChannelSpec  # noqa: E402
 from jaxsph.state import BED, State, Tags  # noqa: E402
 
 
@@ -150,12 +145,9 @@ def timed(fn, *args):
 
 def measure(batch, args):
     """One bucket's row of the table (`main`)."""
-    carry0 = jax.vmap(init_carry, in_axes=(0, 0, 0, None))(batch.state, batch.tags,
-                                                          batch.params, 1e6)
-    f_step, warm, cfg, _ = clean_warm_chunk(batch.cfg, 1, carry0, batch.params,
-                                            compile=lambda c: compiled(c, "map", 1))
-    state, tags = in_cell_order(warm.state, warm.tags, p0_of(batch.params), cfg)
+    f_step, warm, cfg, _ = warm_bucket(batch, "map")
     p0 = p0_of(batch.params)
+    state, tags = in_cell_order(warm.state, warm.tags, p0, cfg)
     m = batch.size
     params = jax.tree.map(lambda a: jnp.broadcast_to(a, (m,) + a.shape), p0)
     nbrs = jax.vmap(lambda p, t: ghosts.build(p, t, p0, cfg))(state.pos, tags)
@@ -164,9 +156,8 @@ def measure(batch, args):
                      args.repeat)
     f_vmap = repeated(jax.vmap(one), args.repeat)
     st, tg, nb, order = joined(state, tags, nbrs, cfg.bed_slots)
-    cfg_j = dataclasses.replace(cfg, capacity=m * cfg.capacity,
-                                ghost_capacity=m * cfg.ghost_capacity,
-                                bed_slots=m * cfg.bed_slots)
+    cfg_j = cfg.replace(capacity=m * cfg.capacity, ghost_capacity=m * cfg.ghost_capacity,
+                        bed_slots=m * cfg.bed_slots)
     f_flat = repeated(lambda s, t, nb: compute_rates(s, t, nb, p0, cfg_j,
                                                      cfg_j.bed_slots).acc, args.repeat)
     a_map = np.asarray(f_map(state, tags, nbrs, params))
@@ -197,14 +188,10 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=10, help="evaluations per timed call")
     args = ap.parse_args(argv)
     print(machine())
-    specs = [ChannelSpec.from_case(c.test_id) for c in flume_cases()]
-    settings = dataclasses.replace(DEFAULT_SETTINGS, dp=args.dp)
-    sizes = [channel_particles(sp, settings) for sp in specs]
+    settings, batches = calibration_buckets(args.dp)
     print(f"\nd_p = {args.dp} m, {settings.columns} columns, {settings.members} members per test;"
           f" medians of {args.rounds} interleaved rounds")
-    rows = []
-    for i, group in enumerate(best_cuts(sizes, settings.buckets)):
-        rows.append((i,) + measure(bucket_batch(group, specs, settings, SPHERE_DIAMETER), args))
+    rows = [(i,) + measure(batch, args) for i, batch in enumerate(batches)]
     print("\nms per step, per build, per rate evaluation; speeds against map")
     print("bucket members slots | step | build every  share | rates map  share | vmap (speed)"
           " | joined (speed) | joined step (speed) | max |a_joined - a_map|")
