@@ -84,15 +84,18 @@ def select(pos, tags: Tags, params: Params, cfg: Config):
     return src, band[src], flag
 
 
-def mirror_positions(pos_src, params: Params, cfg: Config):
-    z_s = surface_elevation(params.depth, cfg.dp, cfg.noslip)
+def mirror_positions(pos_src, params: Params, cfg: Config, src=None):
+    """The ghosts' positions of sources at pos_src; with one depth per particle (a stacked
+    system, `jaxsph.stacked`) each source's own, `src` their slots."""
+    depth = params.depth if jnp.ndim(params.depth) == 0 else params.depth[src]
+    z_s = surface_elevation(depth, cfg.dp, cfg.noslip)
     return jnp.stack([pos_src[:, 0], 2.0 * z_s - pos_src[:, 1]], -1)
 
 
 def extend(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config):
     """The state and tags with the ghosts of `nbrs` appended (N + G slots)."""
     src = nbrs.ghost_src
-    gpos = mirror_positions(state.pos[src], params, cfg)
+    gpos = mirror_positions(state.pos[src], params, cfg, src)
     gvel = state.vel[src]
     grho = 2.0 * cfg.rho0 - state.rho[src]
     ext = State(jnp.concatenate([state.pos, gpos]), jnp.concatenate([state.vel, gvel]),
@@ -106,24 +109,42 @@ def mirror_density(rho, src, cfg: Config):
     return jnp.concatenate([rho, 2.0 * cfg.rho0 - rho[src]])
 
 
-def build(pos, tags: Tags, params: Params, cfg: Config) -> NeighborList:
-    """The neighbour list of the particles and, with ghost slots, of their surface ghosts."""
+def _listed(pos, src, params: Params, cfg: Config, lift):
+    """The positions a list is built from: the particles' and, with ghost slots (src not None),
+    their ghosts'; with `lift` [N] (a stacked system, `jaxsph.stacked`) each raised by its
+    member's lift, so that no pair joins two members; and the period."""
+    pos_e = pos if src is None else jnp.concatenate(
+        [pos, mirror_positions(pos[src], params, cfg, src)])
+    if lift is not None:
+        up = lift if src is None else jnp.concatenate([lift, lift[src]])
+        pos_e = pos_e.at[:, 1].add(up)
+    return pos_e, params.length
+
+
+def build(pos, tags: Tags, params: Params, cfg: Config, lift=None) -> NeighborList:
+    """The neighbour list of the particles and, with ghost slots, of their surface ghosts
+    (lift: `_listed`)."""
     if not cfg.ghost_capacity:
-        return neighbors.build(pos, tags.active, params.length, cfg)
+        pos_e, length = _listed(pos, None, params, cfg, lift)
+        return neighbors.build(pos_e, tags.active, length, cfg)
     src, gact, flag = select(pos, tags, params, cfg)
-    pos_e = jnp.concatenate([pos, mirror_positions(pos[src], params, cfg)])
-    nb = neighbors.build(pos_e, jnp.concatenate([tags.active, gact]), params.length, cfg,
+    pos_e, length = _listed(pos, src, params, cfg, lift)
+    nb = neighbors.build(pos_e, jnp.concatenate([tags.active, gact]), length, cfg,
                          n_targets=pos.shape[0])
     return nb._replace(flags=nb.flags | flag, ghost_src=src, ghost_active=gact)
 
 
-def skin_flag(pos, keep, nbrs: NeighborList, params: Params, cfg: Config):
+def skin_flag(pos, keep, nbrs: NeighborList, params: Params, cfg: Config, lift=None,
+              member=None, members: int = 1):
     """neighbors.skin_flag over the particles and their ghosts (a ghost moves as its source does,
     mirrored, which a common shift of the particles alone does not cover). The list's ref_pos
-    holds all N + G slots."""
+    holds all N + G slots. lift: `_listed`; member, members: a flag per member
+    (`neighbors.skin_flag`), a ghost in its source's member."""
     if not cfg.ghost_capacity:
-        return neighbors.skin_flag(pos, nbrs, keep, params.length, cfg)
+        pos_e, length = _listed(pos, None, params, cfg, lift)
+        return neighbors.skin_flag(pos_e, nbrs, keep, length, cfg, member, members)
     src = nbrs.ghost_src
-    pos_e = jnp.concatenate([pos, mirror_positions(pos[src], params, cfg)])
+    pos_e, length = _listed(pos, src, params, cfg, lift)
     keep_e = jnp.concatenate([keep, nbrs.ghost_active & keep[src]])
-    return neighbors.skin_flag(pos_e, nbrs, keep_e, params.length, cfg)
+    member_e = None if member is None else jnp.concatenate([member, member[src]])
+    return neighbors.skin_flag(pos_e, nbrs, keep_e, length, cfg, member_e, members)

@@ -238,24 +238,33 @@ def build(pos, active, length, cfg: Config, n_targets: int | None = None) -> Nei
     )
 
 
-def skin_flag(pos, nbrs: NeighborList, active, length, cfg: Config):
+def skin_flag(pos, nbrs: NeighborList, active, length, cfg: Config, member=None,
+              members: int = 1):
     """status.SKIN_EXCEEDED if the list may have missed a pair within 2h.
 
     For any common shift c, |r_ab(now)| >= |r_ab(built)| - |d_a - c| - |d_b - c| (d the
     displacements since the build), so the list stays complete while max |d - c| < skin / 2.
     Taking c as the midrange of the displacements (not zero) means a uniform drift, such as the
     bulk flow of a channel, costs nothing: only the spread of the displacements counts.
+    With `member` (int [N], each slot's member of a stacked system, `jaxsph.stacked`) each
+    member has its own shift, since each drifts at its own bulk velocity; a flag per member.
     """
     dx = minimum_image(pos[:, 0] - nbrs.ref_pos[:, 0], length, cfg.periodic)
     dz = pos[:, 1] - nbrs.ref_pos[:, 1]
 
+    def extreme(fn, seg, d):
+        return fn(d) if member is None else seg(d, member, members)[member]
+
     def centred(d):
-        hi = jnp.max(jnp.where(active, d, -jnp.inf))
-        lo = jnp.min(jnp.where(active, d, jnp.inf))
+        hi = extreme(jnp.max, jax.ops.segment_max, jnp.where(active, d, -jnp.inf))
+        lo = extreme(jnp.min, jax.ops.segment_min, jnp.where(active, d, jnp.inf))
         return jnp.where(active, d - 0.5 * (hi + lo), 0.0)
 
     cx, cz = centred(dx), centred(dz)
-    moved2 = jnp.max(cx * cx + cz * cz)
+    if member is None:
+        moved2 = jnp.max(cx * cx + cz * cz)
+    else:
+        moved2 = jax.ops.segment_max(cx * cx + cz * cz, member, members)
     return jnp.where(moved2 > (0.5 * cfg.skin * cfg.dp) ** 2, status.SKIN_EXCEEDED, 0).astype(
         jnp.int32
     )

@@ -77,7 +77,7 @@ class Rates(NamedTuple):
 
 def compute_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config,
                   bed_slots: int = 0):
-    """Evaluates Eqs. 16 and 17 for every particle (see `_rates`; bed_slots: `_bed_density`)."""
+    """Evaluates Eqs. 16 and 17 for every particle (see `_rates`)."""
     return _rates(state, tags, nbrs, params, cfg, None, bed_slots=bed_slots)[1]
 
 
@@ -96,6 +96,12 @@ def drift_rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cf
 def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Config, dt,
            split: bool = False, bed_slots: int = 0):
     """Evaluates Eqs. 16 and 17 for every particle; with dt, also advances the density (above).
+
+    bed_slots: the bed particles are in the first bed_slots slots, where the extrapolated bed
+    is evaluated (`integrate.make_step`); 0: anywhere.
+    Any parameter but the period L may be one value per particle ([N], body_force [N, 2]; dt
+    too): the members of a stacked system (`jaxsph.stacked`), with no pair between members,
+    so that a pair term takes its target's values, which are its neighbour's too.
 
     Fluid particles get the full momentum equation; bed (dummy) particles get only the continuity
     equation (their velocity is zero and fixed) and carry no SPS stress (the spec's **Choice**);
@@ -133,22 +139,32 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
     fluid = (tags.kind == FLUID) & tags.active
     solid = (tags.kind == BED) & tags.active
     buffer = buffer_mask(tags)
-    m = params.mass
+    # parameters with one value per particle go into the passes as the tiles' own fields
+    pfields = {"param_" + k: v for k, v in params._asdict().items()
+               if jnp.ndim(v) > (k == "body_force")}
+    m_nb = params.mass
+    if jnp.ndim(m_nb) and ghosts_on:
+        m_nb = jnp.concatenate([params.mass, params.mass[src]])
     tiles = Tiles(nbrs.idx, pos_nb_count=ext.rho.shape[0], size=tile_size(cfg, n))
 
+    def at(t):
+        """The parameters of a tile's targets."""
+        return params._replace(**{k[6:]: t[k] for k in pfields})
+
     def geometry(t):
-        return pair_geometry_of(t["pos"], t["idx"], params.length, cfg, ext.pos)
+        return pair_geometry_of(t["pos"], t["idx"], at(t).length, cfg, ext.pos)
 
     def over_bed(fn, *args):
         """fn(tile) over the bed's slots: the first bed_slots slots, where the chunk's cell
         order puts the bed (falling back to every slot if a bed particle lies beyond them)."""
         def everywhere(*a):
-            return tiles.map(lambda t: fn(t, *a), pos=pos, rho=rho_in)
+            return tiles.map(lambda t: fn(t, *a), pos=pos, rho=rho_in, **pfields)
 
         def in_head(*a):
             head = Tiles(nbrs.idx[:, :bed_slots], pos_nb_count=ext.rho.shape[0],
                          size=tile_size(cfg, bed_slots))
-            part = head.map(lambda t: fn(t, *a), pos=pos[:bed_slots], rho=rho_in[:bed_slots])
+            part = head.map(lambda t: fn(t, *a), pos=pos[:bed_slots], rho=rho_in[:bed_slots],
+                            **{k: v[:bed_slots] for k, v in pfields.items()})
             full = everywhere_shape(part)
             return jax.tree.map(lambda f, v: f.at[:bed_slots].set(v), full, part)
 
@@ -167,7 +183,7 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
             [water, jnp.zeros(src.shape, bool)])
 
         def bed_fields(t):
-            return extrapolated_bed_density(t["rho"], ext.rho, fluid_nb, geometry(t), params, cfg,
+            return extrapolated_bed_density(t["rho"], ext.rho, fluid_nb, geometry(t), at(t), cfg,
                                             vel_nb=ext.vel if cfg.noslip else None)
 
         fields = over_bed(bed_fields)
@@ -179,7 +195,7 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
                 [jnp.where(solid[:, None], vel_bed, vel), ext.vel[n:]]))
 
     # pass 1: velocity gradient -> continuity and SPS stress
-    volume_nb = m / ext.rho
+    volume_nb = m_nb / ext.rho
 
     def pass1(t):  # every neighbour sum of the pass in one fused reduction (`pair_sums`)
         pairs = geometry(t)
@@ -189,7 +205,7 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
             terms += correction_terms(volume_nb, pairs) + [wgt * pairs.rx, wgt * pairs.rz]
             if cfg.delta > 0:
                 terms.append(density_diffusion_term(t["rho"], ext.rho, volume_nb, pairs,
-                                                    params, cfg))
+                                                    at(t), cfg))
         sums = pair_sums(*terms)
         out = {"grad_u": jnp.stack(sums[:4], -1)}
         if cfg.consistent:
@@ -203,14 +219,14 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
                 out["diffusion"] = sums[9]
         return out
 
-    one = tiles.map(pass1, pos=pos, vel=vel, rho=rho, fluid=fluid)
+    one = tiles.map(pass1, pos=pos, vel=vel, rho=rho, fluid=fluid, **pfields)
     grad_u, grad_c, corr = one["grad_u"], one.get("grad_c"), one.get("corr")
     evolves = fluid if cfg.bed_extrapolated else fluid | solid  # (an extrapolated bed: set above)
     drho = jnp.where(evolves, -rho * (grad_u[:, 0] + grad_u[:, 3]), 0.0)
     if "diffusion" in one:
         drho = drho + jnp.where(fluid, one["diffusion"], 0.0)
     rho_nb = ext.rho
-    if dt is not None:
+    if dt is not None:  # (dt [N] for a stacked system)
         rho = rho + dt * drho  # drho is zero where the density does not evolve
         rho_nb = ghosts.mirror_density(rho, src, cfg) if ghosts_on else rho
     strain = turbulence.strain_rate_magnitude(*grad_u.T)
@@ -277,14 +293,15 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
     sxx_nb = tau_nb[:, 0] * inv_rho_nb - p_r2_nb
     sxz_nb = tau_nb[:, 1] * inv_rho_nb
     szz_nb = tau_nb[:, 2] * inv_rho_nb - p_r2_nb
-    volume_new_nb = m / rho_nb  # (after the density update)
+    volume_new_nb = m_nb / rho_nb  # (after the density update)
 
     def pass2(t):
         pairs = geometry(t)
+        pt = at(t)
         sv = t["s"]
         du = pairs.of(ext.vel[:, 0]) - t["vel"][:, 0]  # u_b - u_a; u_ab = -du
         dw = pairs.of(ext.vel[:, 1]) - t["vel"][:, 1]
-        mf = m * pairs.f
+        mf = pt.mass * pairs.f
         if laplacian:
             # the laminar and the pair's eddy viscosity (at its midpoint,
             # turbulence.pair_eddy_viscosity) share the laminar coefficient's geometric factor
@@ -305,8 +322,8 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
             # calibration's scenes of a few hundred 1.03 to 1.08: bucket_against_commit.py)
             nu_pair = materialised(turbulence.pair_eddy_viscosity_per_pair(
                 cfg.turbulence, t["strain"], pairs.of(strain_nb), t["pos"][:, 1] - 0.5 * pairs.rz,
-                depth=params.depth, dp=cfg.dp, wake=params.wake, cs=params.cs))
-            coef = -mf * 4.0 * q * (params.nu + nu_pair)
+                depth=pt.depth, dp=cfg.dp, wake=pt.wake, cs=pt.cs))
+            coef = -mf * 4.0 * q * (pt.nu + nu_pair)
             visc = [coef * du, coef * dw,
                     -pairs.of(volume_new_nb) * pairs.f * q * rho_sum * pairs.rz * pairs.rz]
         # every neighbour sum of the pass in one fused reduction (`pair_sums`): the stress and
@@ -324,7 +341,7 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
                          mf * (cxz * pairs.rx + czz * pairs.rz)]
             else:
                 vc = viscosity.laminar_pair_coefficient(
-                    t["rho"], pairs.of(rho_nb), pairs.r2, nu=params.nu,
+                    t["rho"], pairs.of(rho_nb), pairs.r2, nu=pt.nu,
                     eta2=cfg.eta2_factor * cfg.h**2)
                 terms = [mf * (cxx * pairs.rx + cxz * pairs.rz - vc * du),
                          mf * (cxz * pairs.rx + czz * pairs.rz - vc * dw)]
@@ -376,7 +393,7 @@ def _rates(state: State, tags: Tags, nbrs: NeighborList, params: Params, cfg: Co
     if laplacian:
         extra["strain"] = jnp.where(fluid | buffer, strain, 0.0)
     two = tiles.map(pass2, pos=pos, vel=vel, rho=rho, s=s_t, p=p, inv_rho=inv_rho, p_r2=p_r2,
-                    **extra)
+                    **extra, **pfields)
     acc = two["acc"] + params.gravity
     if cfg.consistent:
         acc = acc + two["pressure"]
