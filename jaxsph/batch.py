@@ -47,25 +47,46 @@ class Batch:
         return take(self.state), take(self.tags), take(self.params)
 
 
-def member_mapping() -> str:
-    """How a batch's members are mapped: "vmap" (one vectorised program over all members) on
-    accelerators, "map" (`lax.map`, one member after the other inside the compiled program) on
-    the CPU, unless the environment variable JAXSPH_BATCH says "vmap" or "map". On the CPU the
-    vectorised batch is slower: its gathers and scatters carry a batch dimension, and its pair
-    arrays hold every member at once. Measured on 12 tests x 4 R_d x 3 members at 4 mm
-    (benchmarks/batch_throughput.py): one step of all 144 members 171 ms vectorised, 110 ms one
-    member at a time, and vectorised groups of 15 members twice the time of one at a time.
-    Results are the same either way."""
+def member_mapping(stacked: bool = False) -> str:
+    """How a batch's members are run: "vmap" (one vectorised program over all members) on
+    accelerators; on the CPU "map" (`lax.map`, one member after the other inside the compiled
+    program), or with stacked=True "stacked" (`jaxsph.stacked`: the members one particle system
+    for their lists and rates; what the calibration asks for its buckets). The environment
+    variable JAXSPH_BATCH ("vmap", "map" or "stacked") overrides either.
+
+    On the CPU the vectorised batch is slower: its gathers and scatters carry a batch dimension,
+    and its pair arrays hold every member at once. Measured on 12 tests x 4 R_d x 3 members at
+    4 mm (benchmarks/batch_throughput.py): one step of all 144 members 171 ms vectorised, 110 ms
+    one member at a time. Mapped and vectorised members give the same results to the bit as
+    their single runs; stacked ones the same to float32 round-off (their pair sums in another
+    order), which is why only the calibration, whose buckets it makes faster
+    (benchmarks/stacked_buckets.py), asks for it."""
     mode = os.environ.get("JAXSPH_BATCH", "")
-    if mode not in ("", "vmap", "map"):
-        raise ValueError(f"JAXSPH_BATCH={mode!r}; expected 'vmap' or 'map'")
-    return mode or ("map" if jax.default_backend() == "cpu" else "vmap")
+    if mode not in ("", *MAPPINGS):
+        raise ValueError(f"JAXSPH_BATCH={mode!r}; expected one of {', '.join(MAPPINGS)}")
+    if mode:
+        return mode
+    if jax.default_backend() != "cpu":
+        return "vmap"
+    return "stacked" if stacked else "map"
+
+
+MAPPINGS = ("vmap", "map", "stacked")
+
+
+def stackable(cfg: Config, boundary=None, mode: str | None = None) -> bool:
+    """Whether a batch's chunk runs its members stacked (`jaxsph.stacked`): mode (or
+    `member_mapping`) "stacked", periodic ends and scheme "consistent"; otherwise such a batch
+    is mapped member by member."""
+    return (mode or member_mapping()) == "stacked" and boundary is None and cfg.consistent
 
 
 def over_members(fn, in_axes=0, mode: str | None = None):
     """fn mapped over the leading member axis of its arguments, as `member_mapping` says (or
     `mode`). in_axes: 0 or None per positional argument, as for jax.vmap (None: shared)."""
     mode = mode or member_mapping()
+    if mode == "stacked":  # (a chunk is stacked by `stackable`; anything else is mapped)
+        mode = "map"
     if mode == "vmap":
         return jax.vmap(fn, in_axes=in_axes)
 

@@ -113,8 +113,11 @@ def unstable_flags(state: State, tags: Tags, cfg: Config):
 
 
 def make_step(cfg: Config, bed_slots: int = 0, frozen_dt: bool = False,
-              frozen_positions: bool | str = False):
+              frozen_positions: bool | str = False, stack=None):
     """Returns step(state, tags, nbrs, params, t_left, last) -> (state, dt, rates).
+
+    stack: a `stacked.Stacked` for a batch's members stacked (arrays [M, N, ...], Params and dt
+    [M]): the rates are evaluated on the stacked system and the rest is vmapped over members.
 
     bed_slots: the bed particles are in the first bed_slots slots (the chunk's cell order with
     the bed first), so that the extrapolated bed density is evaluated there only
@@ -161,28 +164,50 @@ def make_step(cfg: Config, bed_slots: int = 0, frozen_dt: bool = False,
         evolving = ((tags.kind == FLUID) | (tags.kind == BED)) & tags.active
         return moving, evolving
 
-    def predictor_corrector(state: State, tags: Tags, nbrs, params: Params, t_left, last=None):
+    each = _each(stack)
+    fp = frozen_positions
+
+    def rates_of(state, tags, nbrs, params):
+        if stack is None:
+            return compute_rates(state, tags, nbrs, params, cfg, bed_slots)
+        return stack.rates(state, tags, nbrs, params, bed_slots)
+
+    def half_step(state: State, tags: Tags, r0, params: Params, t_left):
         moving, evolving = masks(tags)
-        r0 = compute_rates(state, tags, nbrs, params, cfg, bed_slots)
         dt = time_step(state, tags, r0, params, t_left)
-        fp = frozen_positions
-        half = _advance(state, state, r0, moving, evolving, 0.5 * dt, fp)
-        r1 = compute_rates(half, tags, nbrs, params, cfg, bed_slots)
+        return dt, _advance(state, state, r0, moving, evolving, 0.5 * dt, fp)
+
+    def full_step(state: State, half: State, tags: Tags, r1, params: Params, dt):
+        moving, evolving = masks(tags)
         mid = _advance(half, state, r1, moving, evolving, 0.5 * dt, fp)
         new = State(*(2.0 * m - s for m, s in zip(mid, state, strict=True)))
-        return shift(_wrap(new, params, cfg), r1, moving, dt, params, cfg, fp), dt, r1
+        return shift(_wrap(new, params, cfg), r1, moving, dt, params, cfg, fp)
 
-    def leapfrog(state: State, tags: Tags, nbrs, params: Params, t_left, last=None):
+    def predictor_corrector(state: State, tags: Tags, nbrs, params: Params, t_left, last=None):
+        r0 = rates_of(state, tags, nbrs, params)
+        dt, half = each(half_step)(state, tags, r0, params, t_left)
+        r1 = rates_of(half, tags, nbrs, params)
+        return each(full_step)(state, half, tags, r1, params, dt), dt, r1
+
+    def kick_drift(state: State, tags: Tags, params: Params, t_left, last):
         moving, _ = masks(tags)
         dt = time_step(state, tags, last, params, t_left)
         vel = jnp.where(moving[:, None], state.vel + 0.5 * dt * last.acc, state.vel)
-        pos = jnp.where(moving[:, None], state.pos + _moved(dt * vel, frozen_positions),
-                        state.pos)
-        drift = _wrap(State(pos, vel, state.rho), params, cfg)
-        rho, r1 = drift_rates(drift, tags, nbrs, params, cfg, dt, bed_slots)
-        vel = jnp.where(moving[:, None], vel + 0.5 * dt * r1.acc, vel)
-        return shift(drift._replace(vel=vel, rho=rho), r1, moving, dt, params, cfg,
-                     frozen_positions), dt, r1
+        pos = jnp.where(moving[:, None], state.pos + _moved(dt * vel, fp), state.pos)
+        return dt, _wrap(State(pos, vel, state.rho), params, cfg)
+
+    def kick(drift: State, rho, r1, tags: Tags, params: Params, dt):
+        moving, _ = masks(tags)
+        vel = jnp.where(moving[:, None], drift.vel + 0.5 * dt * r1.acc, drift.vel)
+        return shift(drift._replace(vel=vel, rho=rho), r1, moving, dt, params, cfg, fp)
+
+    def leapfrog(state: State, tags: Tags, nbrs, params: Params, t_left, last=None):
+        dt, drift = each(kick_drift)(state, tags, params, t_left, last)
+        if stack is None:
+            rho, r1 = drift_rates(drift, tags, nbrs, params, cfg, dt, bed_slots)
+        else:
+            rho, r1 = stack.drift_rates(drift, tags, nbrs, params, dt, bed_slots)
+        return each(kick)(drift, rho, r1, tags, params, dt), dt, r1
 
     return leapfrog if cfg.integrator == "leapfrog" else predictor_corrector
 
@@ -202,7 +227,7 @@ class Observer(NamedTuple):
 
 
 def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: bool = False,
-               frozen_dt: bool = False, frozen_positions: bool | str = False):
+               frozen_dt: bool = False, frozen_positions: bool | str = False, stack=None):
     """Returns chunk(carry, params, rebuild_every=None) -> carry: n_blocks * shepard_every steps,
     one jit-able body.
 
@@ -229,22 +254,39 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
         forward passes).
       frozen_dt, frozen_positions: the time step, the particles' displacements pass no
         derivative (`make_step`).
+      stack: a `stacked.Stacked`: the chunk of a whole batch (carry and params with a leading
+        member axis), its lists and rates those of the members stacked into one system and the
+        rest vmapped over members (periodic ends, scheme "consistent").
 
     Not jitted here, so that callers can vmap it first; see `simulate.compiled_chunk`.
     """
     block_steps = cfg.shepard_every
+    if stack is not None and (boundary is not None or not cfg.consistent):
+        raise ValueError("members are stacked with periodic ends and scheme 'consistent' only;"
+                         " map them (JAXSPH_BATCH=map) otherwise")
 
     leapfrog = cfg.integrator == "leapfrog"
     reorder = cfg.reorder and boundary is None
     bed_first = reorder and cfg.bed_slots > 0 and cfg.bed_extrapolated
     step = make_step(cfg, bed_slots=cfg.bed_slots if bed_first else 0, frozen_dt=frozen_dt,
-                     frozen_positions=frozen_positions)
+                     frozen_positions=frozen_positions, stack=stack)
+    each = _each(stack)
+
+    def build(c, params):
+        if stack is None:
+            return ghosts.build(c.state.pos, c.tags, params, cfg)
+        return stack.build(c.state.pos, c.tags, params)
 
     def one_step(c, last, nbrs, params):
-        tags = c.tags
         alive = (c.flags & status.UNSTABLE) == 0
         t_left = jnp.where(alive, c.t_left - c.elapsed, 0.0)
-        new, dt, rates = step(c.state, tags, nbrs, params, t_left, last)
+        new, dt, rates = step(c.state, c.tags, nbrs, params, t_left, last)
+        return each(after_step)(c, last, new, dt, rates, params, t_left)
+
+    def after_step(c, last, new, dt, rates, params, t_left):
+        """The step's boundary, status flags and observer (per member)."""
+        tags = c.tags
+        alive = (c.flags & status.UNSTABLE) == 0
         new_tags, bflags, placed = tags, jnp.zeros((), jnp.int32), c.placed
         if boundary is not None:
             new, new_tags, bflags, moved = boundary.apply(new, tags, params, dt)
@@ -270,15 +312,18 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
             accum=accum,
         ), last
 
+    def in_cell_order(c, last, perm, params):
+        """cell order for a new list; perm[i]: the original slot of i"""
+        bed = (c.tags.kind == BED) & c.tags.active if bed_first else None
+        order = neighbors.cell_order(c.state.pos, c.tags.active, params.length, cfg, bed)
+        return _permuted(c, order), _take(last, order), perm[order]
+
     def new_list(c, last, perm, params):
         """The particles in cell order (with cfg.reorder) and their neighbour list; its sizes and
         overflow flags go into the carry."""
-        if reorder:  # cell order for this list; perm[i]: the original slot of i
-            bed = (c.tags.kind == BED) & c.tags.active if bed_first else None
-            order = neighbors.cell_order(c.state.pos, c.tags.active, params.length, cfg, bed)
-            c, last = _permuted(c, order), _take(last, order)
-            perm = perm[order]
-        nbrs = ghosts.build(c.state.pos, c.tags, params, cfg)
+        if reorder:
+            c, last, perm = each(in_cell_order)(c, last, perm, params)
+        nbrs = build(c, params)
         c = c._replace(placed=jnp.zeros_like(c.placed), flags=c.flags | nbrs.flags,
                        max_count=jnp.maximum(c.max_count, nbrs.max_count),
                        max_cell=jnp.maximum(c.max_cell, nbrs.max_cell))
@@ -287,7 +332,11 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
     def end_list(c, nbrs, params):
         """The skin check of a list at the end of its life: did it miss a pair?"""
         keep = c.tags.active & ~c.placed
-        return c._replace(flags=c.flags | ghosts.skin_flag(c.state.pos, keep, nbrs, params, cfg))
+        if stack is None:
+            flag = ghosts.skin_flag(c.state.pos, keep, nbrs, params, cfg)
+        else:
+            flag = stack.skin_flag(c.state.pos, keep, nbrs, params)
+        return c._replace(flags=c.flags | flag)
 
     def block(cl, params, every):
         """shepard_every steps: a new list every `every` steps, then the Shepard filter."""
@@ -322,8 +371,10 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
         carry between chunks keeps its structure); None for the predictor-corrector."""
         if not leapfrog:
             return None
-        nbrs = ghosts.build(c.state.pos, c.tags, params, cfg)
-        return compute_rates(c.state, c.tags, nbrs, params, cfg)
+        nbrs = build(c, params)
+        if stack is None:
+            return compute_rates(c.state, c.tags, nbrs, params, cfg)
+        return stack.rates(c.state, c.tags, nbrs, params)
 
     def chunk(c: Carry, params: Params, rebuild_every=None) -> Carry:
         every = cfg.rebuild_every if rebuild_every is None else rebuild_every
@@ -332,18 +383,20 @@ def make_chunk(cfg: Config, n_blocks: int, observer=None, boundary=None, remat: 
         def body(cl, _):
             return block_fn(cl, params, every), None
 
-        zero_i = jnp.zeros((), jnp.int32)
+        zero_i = jnp.zeros_like(c.steps)
         c = c._replace(
             elapsed=jnp.zeros_like(c.elapsed), steps=zero_i, max_count=zero_i, max_cell=zero_i
         )
-        n = c.tags.active.shape[0]
+        n = c.tags.active.shape[-1]
         if reorder:
-            _check_reorderable(c.accum, n)
-        perm = jnp.arange(n, dtype=jnp.int32) if reorder else None
+            _check_reorderable(c.accum, n, 0 if stack is None else 1)
+        perm = None
+        if reorder:
+            perm = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), c.tags.active.shape)
         (c, _, perm), _ = lax.scan(body, (c, first_rates(c, params), perm), None,
                                    length=n_blocks)
         if reorder:  # back to the original order: slot perm[i] gets particle i
-            c = _permuted(c, jnp.zeros_like(perm).at[perm].set(jnp.arange(n, dtype=jnp.int32)))
+            c = each(_unpermuted)(c, perm)
         return c
 
     return chunk
@@ -366,6 +419,16 @@ def static_config(cfg: Config) -> Config:
     return cfg.replace(rebuild_every=cfg.shepard_every)
 
 
+def _each(stack):
+    """fn itself for one scene, or vmapped over the members of a stacked batch."""
+    return (lambda fn: fn) if stack is None else jax.vmap
+
+
+def _unpermuted(c: Carry, perm) -> Carry:
+    n = perm.shape[0]
+    return _permuted(c, jnp.zeros_like(perm).at[perm].set(jnp.arange(n, dtype=jnp.int32)))
+
+
 def _take(tree, order):
     """Every array of a pytree of per-particle arrays (leading axis N), reordered."""
     return jax.tree.map(lambda a: a[order], tree)
@@ -377,11 +440,11 @@ def _permuted(c: Carry, order) -> Carry:
                       placed=c.placed[order])
 
 
-def _check_reorderable(accum, n: int):
+def _check_reorderable(accum, n: int, axis: int = 0):
     """Config.reorder permutes the particles within a chunk; an observer that keeps an array per
-    particle would see its slots change meaning."""
+    particle (its slot axis `axis`) would see its slots change meaning."""
     for leaf in jax.tree.leaves(accum):
-        if getattr(leaf, "shape", ())[:1] == (n,):
+        if getattr(leaf, "shape", ())[axis:axis + 1] == (n,):
             raise ValueError(
                 "this observer keeps an array per particle, which Config.reorder (the cell"
                 " ordering inside a chunk) would scramble; run with reorder=False")

@@ -21,8 +21,9 @@ import jax
 import numpy as np
 
 from jaxsph import distributed, sharding, status, tangents
-from jaxsph.batch import over_members
+from jaxsph.batch import member_mapping, over_members, stackable
 from jaxsph.integrate import BoundChunk, Carry, Observer, init_carry, make_chunk, static_config
+from jaxsph.stacked import Stacked, check_shared_length
 from jaxsph.state import Config, Params, State, Tags
 
 
@@ -61,12 +62,15 @@ def compiled_chunk(cfg: Config, n_blocks: int, observer, batched: bool, boundary
     """The jitted (and, for a batch, mapped over its members: `batch.over_members`, with
     `mode`) chunk(carry, params) at cfg.rebuild_every. Configurations that differ only in
     rebuild_every share one compiled program: the interval is the chunk's argument."""
+    mode = (mode or member_mapping()) if batched else None  # (resolved before the cache)
     program = _compiled_chunk(static_config(cfg), n_blocks, observer, batched, boundary, mode)
     return BoundChunk(program, np.int32(cfg.rebuild_every))
 
 
 @functools.lru_cache(maxsize=64)
 def _compiled_chunk(cfg: Config, n_blocks: int, observer, batched: bool, boundary, mode):
+    if batched and stackable(cfg, boundary, mode):
+        return jax.jit(make_chunk(cfg, n_blocks, observer, boundary, stack=Stacked(cfg)))
     fn = make_chunk(cfg, n_blocks, observer, boundary)
     if batched:
         fn = over_members(fn, in_axes=(0, 0, None), mode=mode)
@@ -144,6 +148,7 @@ def simulate(
     time_step: str = "frozen",
     positions: str = "followed",
     relax_time: float | None = None,
+    mapping: str | None = None,
 ) -> Result:
     """Advances a scene (or a batch) by `duration` seconds of simulated time.
 
@@ -173,6 +178,9 @@ def simulate(
         within each chunk, the positions' tangent relaxed towards the scene's between chunks:
         `jaxsph.tangents.relax`; keep the chunks short against relax_time).
       relax_time: the relaxed tangent's time scale [s] (None: `tangents.RELAX_TIME`).
+      mapping: how a batch's members are run on one device: "map", "vmap" or "stacked"
+        (`batch.member_mapping`; None: its default). A batch sharded over several devices is
+        vmapped.
     """
     if duration <= 0:
         raise ValueError(f"duration = {duration} s must be positive")
@@ -188,6 +196,8 @@ def simulate(
             scene.state, tags, params, duration
         )
     size = int(np.shape(params.rd)[0]) if batched else 1
+    if batched and stackable(cfg, boundary, mapping):
+        check_shared_length(params)
     tan, dparams = None, None
     if tangent is not None:
         tangents.check_options(time_step, positions)
@@ -250,7 +260,7 @@ def simulate(
         carry = carry._replace(t_left=jax.numpy.asarray(t_left, carry.t_left.dtype))
         # a batch sharded over several devices is vectorised, so that its member axis can be
         # partitioned (a lax.map over members would run them one after the other)
-        mode = "vmap" if mesh is not None else None
+        mode = "vmap" if mesh is not None else mapping
         if tan is None:
             program = compiled_chunk(cfg, blocks_per_chunk, observer, batched, boundary, mode)
         else:

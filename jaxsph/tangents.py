@@ -50,8 +50,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph.batch import over_members
+from jaxsph.batch import member_mapping, over_members, stackable
 from jaxsph.integrate import BoundChunk, Carry, make_chunk, static_config
+from jaxsph.stacked import Stacked
 from jaxsph.state import Params, State
 
 TIME_STEPS = ("frozen", "traced")
@@ -211,13 +212,15 @@ def check_options(time_step: str, positions: str) -> None:
 
 
 def make_tangent_chunk(cfg, n_blocks: int, observer=None, boundary=None,
-                       time_step: str = "frozen", positions: str = "followed"):
+                       time_step: str = "frozen", positions: str = "followed", stack=None):
     """Returns chunk(carry, tangent, params, dparams) -> (carry, tangent): `make_chunk`'s chunk
     and its forward-mode derivative along k directions (tangent and dparams with a leading axis
-    of k). The primal is computed once for all directions."""
+    of k; with `stack`, a stacked batch's chunk, after the member axis). The primal is computed
+    once for all directions."""
     check_options(time_step, positions)
     chunk = make_chunk(cfg, n_blocks, observer, boundary, frozen_dt=time_step == "frozen",
-                       frozen_positions=_FROZEN[positions])
+                       frozen_positions=_FROZEN[positions], stack=stack)
+    axis = 0 if stack is None else 1
 
     def run(carry: Carry, tan: Tangent, params: Params, dparams: Params, rebuild_every=None):
         def f(state, accum, p):
@@ -229,12 +232,12 @@ def make_tangent_chunk(cfg, n_blocks: int, observer=None, boundary=None,
                                           has_aux=True)
             return out, Tangent(dst, dacc)
 
-        if jnp.shape(dparams.rd)[0] == 1:  # one direction: no batching (a smaller program)
-            first = functools.partial(jax.tree.map, lambda a: a[0])
+        if jnp.shape(dparams.rd)[axis] == 1:  # one direction: no batching (a smaller program)
+            first = functools.partial(jax.tree.map, lambda a: jnp.take(a, 0, axis))
             out, t = one(first(tan.state), first(tan.accum), first(dparams))
-            return out, jax.tree.map(lambda a: a[None], t)
-        return jax.vmap(one, in_axes=(0, 0, 0), out_axes=(None, 0))(tan.state, tan.accum,
-                                                                   dparams)
+            return out, jax.tree.map(lambda a: jnp.expand_dims(a, axis), t)
+        return jax.vmap(one, in_axes=(axis, axis, axis), out_axes=(None, axis))(
+            tan.state, tan.accum, dparams)
 
     return run
 
@@ -247,6 +250,7 @@ def compiled_tangent_chunk(cfg, n_blocks: int, observer, batched: bool, boundary
     interval. A relaxed tangent's chunk is the followed one (it relaxes between chunks), and
     shares its compiled program."""
     check_options(time_step, positions)
+    mode = (mode or member_mapping()) if batched else None  # (resolved before the cache)
     program = _compiled_tangent_chunk(static_config(cfg), n_blocks, observer, batched, boundary,
                                       mode, time_step,
                                       "followed" if positions == "relaxed" else positions)
@@ -256,6 +260,9 @@ def compiled_tangent_chunk(cfg, n_blocks: int, observer, batched: bool, boundary
 @functools.lru_cache(maxsize=32)
 def _compiled_tangent_chunk(cfg, n_blocks, observer, batched, boundary, mode, time_step,
                             positions):
+    if batched and stackable(cfg, boundary, mode):
+        return jax.jit(make_tangent_chunk(cfg, n_blocks, observer, boundary, time_step,
+                                          positions, stack=Stacked(cfg)))
     fn = make_tangent_chunk(cfg, n_blocks, observer, boundary, time_step, positions)
     if batched:
         fn = over_members(fn, in_axes=(0, 0, 0, 0, None), mode=mode)
