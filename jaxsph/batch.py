@@ -47,28 +47,24 @@ class Batch:
         return take(self.state), take(self.tags), take(self.params)
 
 
-def member_mapping(stacked: bool = False) -> str:
+def member_mapping() -> str:
     """How a batch's members are run: "vmap" (one vectorised program over all members) on
-    accelerators; on the CPU "map" (`lax.map`, one member after the other inside the compiled
-    program), or with stacked=True "stacked" (`jaxsph.stacked`: the members one particle system
-    for their lists and rates; what the calibration asks for its buckets). The environment
-    variable JAXSPH_BATCH ("vmap", "map" or "stacked") overrides either.
+    accelerators, "map" (`lax.map`, one member after the other inside the compiled program) on
+    the CPU, unless the environment variable JAXSPH_BATCH says "vmap", "map" or "stacked"
+    (`jaxsph.stacked`: the members one particle system for their lists and rates; an option).
 
     On the CPU the vectorised batch is slower: its gathers and scatters carry a batch dimension,
     and its pair arrays hold every member at once. Measured on 12 tests x 4 R_d x 3 members at
     4 mm (benchmarks/batch_throughput.py): one step of all 144 members 171 ms vectorised, 110 ms
-    one member at a time. Mapped and vectorised members give the same results to the bit as
-    their single runs; stacked ones the same to float32 round-off (their pair sums in another
-    order), which is why only the calibration, whose buckets it makes faster
-    (benchmarks/stacked_buckets.py), asks for it."""
+    one member at a time. Stacked, the calibration's buckets step 1.0 to 1.2 times as fast as
+    mapped without an observer and 0.97 to 1.11 with the calibration's, and the 4 mm
+    calibration took the same CPU time cold (benchmarks/stacked_buckets.py,
+    benchmarks/calibration_against_commit.py), so it is not the default. Mapped and vectorised
+    members give their single runs' results to the bit, stacked ones to float32 round-off."""
     mode = os.environ.get("JAXSPH_BATCH", "")
     if mode not in ("", *MAPPINGS):
         raise ValueError(f"JAXSPH_BATCH={mode!r}; expected one of {', '.join(MAPPINGS)}")
-    if mode:
-        return mode
-    if jax.default_backend() != "cpu":
-        return "vmap"
-    return "stacked" if stacked else "map"
+    return mode or ("map" if jax.default_backend() == "cpu" else "vmap")
 
 
 MAPPINGS = ("vmap", "map", "stacked")

@@ -1,6 +1,7 @@
-"""A batch's members stacked into one particle system (`jaxsph.stacked`, the calibration's
-buckets on the CPU) give what the members mapped one by one give: states, clocks, flags and
-observers, tangents, and a run resumed from a mapped run's carry."""
+"""A batch's members stacked into one particle system (`jaxsph.stacked`, JAXSPH_BATCH=stacked,
+an option) give what the members mapped one by one give: states, clocks, flags and observers,
+tangents, and a run resumed from a mapped run's carry. The two runs are slow (37 and 90 s,
+compiling): the option is not the default, and the default run keeps its 10 minutes."""
 
 import jax
 import jax.numpy as jnp
@@ -35,8 +36,9 @@ def _run(mode, batch, **kw):
                     **kw)
 
 
+@pytest.mark.slow
 def test_stacked_members_run_as_the_mapped_members_do():
-    """(37 s, most of it compiling the two programs.)"""
+    """Measured: velocities within 3.7e-6 of 0.30 m/s, the same steps and clocks."""
     _, batch = _batch()
     a = _run("map", batch)
     b = _run("stacked", batch)
@@ -53,8 +55,7 @@ def test_stacked_members_run_as_the_mapped_members_do():
                                    atol=1e-6)
 
 
-@pytest.mark.slow  # (60 s, compiling two tangent programs; the default suite's calibration
-# tests run their tangents stacked, and the forward equality above is in the default run)
+@pytest.mark.slow
 def test_stacked_tangents_and_a_resumed_stacked_run_equal_the_mapped_ones():
     _, batch = _batch()
     one = tangents.directions(lambda rd=0.011, dtype=None: jaxsph.channel(
@@ -91,14 +92,11 @@ def test_stacked_members_must_share_their_period():
     check_shared_length(sweep(scene, rd=[0.01, 0.02]).params)
 
 
-def test_the_calibration_asks_for_stacked_buckets_on_the_cpu_and_the_environment_overrides(
-        monkeypatch):
+def test_the_environment_selects_the_mapping(monkeypatch):
     monkeypatch.delenv("JAXSPH_BATCH", raising=False)
-    cpu = jax.default_backend() == "cpu"
-    assert member_mapping(stacked=True) == ("stacked" if cpu else "vmap")
-    assert member_mapping() == ("map" if cpu else "vmap")  # other batches: bit for bit
-    monkeypatch.setenv("JAXSPH_BATCH", "map")
-    assert member_mapping(stacked=True) == "map"
+    assert member_mapping() == ("map" if jax.default_backend() == "cpu" else "vmap")
+    monkeypatch.setenv("JAXSPH_BATCH", "stacked")
+    assert member_mapping() == "stacked"
     monkeypatch.setenv("JAXSPH_BATCH", "stack")
     with pytest.raises(ValueError, match="JAXSPH_BATCH"):
         member_mapping()

@@ -41,7 +41,6 @@ from calibration.ensemble.settings import (
     normal_gravity_of,
 )
 from jaxsph import distributed, io, row_count, status, tangents
-from jaxsph.batch import member_mapping
 from jaxsph.diagnostics import depth_mean_velocity
 from jaxsph.runner import json_roundtrip
 from jaxsph.simulate import simulate
@@ -249,8 +248,7 @@ def _run_bucket(b, group, specs, s, observer, sphere_diameter, workdir, say, lab
     blocks = max(1, int(round(chunk / dt_est / batch.cfg.shepard_every)))
     res = simulate(batch, duration=s.duration, observer=observer, callback=on_chunk,
                    carry=carry, time_offset=t0, t_end=s.duration, blocks_per_chunk=blocks,
-                   tangent=dirs, tangent_carry=tan0, mapping=member_mapping(stacked=True),
-                   **options)
+                   tangent=dirs, tangent_carry=tan0, **options)
     from jaxsph.runner import _final_carry
 
     final = _final_carry(res)
