@@ -71,7 +71,7 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--observer", action="store_true", help="with the calibration's observer")
     args = ap.parse_args(argv)
-    machine()
+    print(machine())
     _, batches = calibration_buckets(args.dp)
     print(f"\nd_p = {args.dp} m, chunks of {args.blocks * 30} steps, medians of {args.rounds}"
           " interleaved rounds, " + ("with" if args.observer else "without")
