@@ -56,9 +56,9 @@ def member_mapping() -> str:
     On the CPU the vectorised batch is slower: its gathers and scatters carry a batch dimension,
     and its pair arrays hold every member at once. Measured on 12 tests x 4 R_d x 3 members at
     4 mm (benchmarks/batch_throughput.py): one step of all 144 members 171 ms vectorised, 110 ms
-    one member at a time. Stacked, the calibration's buckets step 1.0 to 1.2 times as fast as
-    mapped without an observer and 0.97 to 1.11 with the calibration's, and the 4 mm
-    calibration took the same CPU time cold (benchmarks/stacked_buckets.py,
+    one member at a time. Stacked, one step of the calibration's three 4 mm buckets is 1.08 to
+    1.19 times as fast as mapped (a bucket 1.01 to 1.29), 1.14 with the calibration's observer,
+    but the 4 mm calibration took the same CPU time cold (benchmarks/stacked_buckets.py,
     benchmarks/calibration_against_commit.py), so it is not the default. Mapped and vectorised
     members give their single runs' results to the bit, stacked ones to float32 round-off."""
     mode = os.environ.get("JAXSPH_BATCH", "")

@@ -63,8 +63,8 @@ def unflat(tree, members: int):
 def per_particle(params, n: int):
     """The members' parameters [M] as one value per slot [M N] (body_force [M N, 2]), but the
     period L, which the members share (`check_shared_length`): a traced L per particle made
-    each pair's minimum image a division by an array, and a stacked rate evaluation 1.2 times
-    as dear (measured on the calibration's 6-member bucket at 4 mm)."""
+    each pair's minimum image a division by an array, and a stacked rate evaluation 1.25 to 1.3
+    times as dear (measured on the calibration's 6-member bucket at 4 mm)."""
     full = jax.tree.map(lambda a: jnp.repeat(a, n, axis=0), params)
     return full._replace(length=params.length[0])
 

@@ -206,11 +206,13 @@ def test_a_column_evaluates_its_objective_alone_unless_asked_for_the_gradient():
     assert full.grad[0] == pytest.approx(central, rel=1e-4)
 
 
+@pytest.mark.slow  # (85 to 145 s, compiling; the default run keeps its 10 minutes and checks a
+# reverse-mode rollout gradient against central differences in tests/test_gradients.py)
 def test_the_2d_rollout_gradient_is_the_slope_of_its_objective_in_both_datums():
     """The reverse-mode gradient through the particle solver carries the scene's own
     dependence on R_d (in the crest datum the model is H + R_d deep): against central
     differences of the same objective and the lattice column's sign, crest and bed datum in one
-    batch (about 50 s, most of it compiling). Held to the scene, it had the wrong sign in the
+    batch (85 to 145 s, most of it compiling). Held to the scene, it had the wrong sign in the
     crest datum. Measured: crest 7.70 against 8.00 (column 7.58), bed 10.96 against 11.41, in a
     channel of 10 columns as in one of 40."""
     model = SphModel(dp=0.004, spinup=0.01, average=0.01, bucket=2, gradient_bucket=2,
@@ -247,7 +249,8 @@ def test_sph_twin_is_recovered_by_gradient_descent_through_the_particle_solver(d
     calibration/sph.py) in each datum: a twin made by the 2D model at R_d = 9 mm is recovered
     from 20 mm with no fallback to the sweep. About 9 minutes each on the busy 2-core CPU, most
     of it compiling: in the crest datum each new row count of H + R_d is a new program; the
-    default suite's check of the same gradient against central differences takes 50 s."""
+    check of the same gradient against central differences, in both datums, takes 85 to 145
+    s."""
     model = SphModel(dp=0.004, spinup=0.01, average=0.01, bucket=4)
     twin = synthesise(model, 0.009, data.reconstruction("S004H40", datum=Datum(datum)))
     r = fit.descend(model, [twin], rd0=START_RD, steps=14, learning_rate=0.4)[0]
